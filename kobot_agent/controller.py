@@ -1,0 +1,207 @@
+"""The tick-based controller: BEECLUST's state machine plus the landmark-action layer.
+
+Pure: ``step(frame, now, rng)`` reads nothing but its arguments and returns a
+:class:`~hal.commands.MotionCommand`.  It never reads a clock, never touches a
+global random generator and imports no backend, so the same object runs on a
+robot and in simulation (the ARGoS-style Init / ControlStep / Reset triple is
+``__init__`` / ``step`` / ``reset``).
+
+States: WALK (forward at full speed), TURN (to a heading, by odometry), WAIT
+(BEECLUST's wait on the cue) and DRIVE (a landmark action's straight leg, by
+odometry).  SPEC §4 fixes BEECLUST; SPEC §5–6 the actions; docs/controller.md
+lists the choices made where both are silent.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+import numpy as np
+
+from hal.commands import MotionCommand
+from hal.frames import CLEAR, PROXIMITY_BEARINGS_DEG, Kind, SensorFrame
+from hal.geometry import wrap_angle
+from hal.robot import RobotSpec
+from kobot_agent.methods.base import Method, Outcome, RandomTurn, Target
+from kobot_agent.params import ControllerParams
+
+#: a turn is done when odometry's heading is this close to the target (rad)
+TURN_TOLERANCE = 1e-6
+#: a drive is done when this little of it is left (m)
+DRIVE_TOLERANCE = 1e-6
+
+_COS = [math.cos(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
+_SIN = [math.sin(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
+_BEARING = [wrap_angle(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
+
+
+class State(IntEnum):
+    WALK = 0
+    TURN = 1
+    WAIT = 2
+    DRIVE = 3
+
+
+class Controller:
+    """One robot's controller.  ``tick_s`` is the period it is stepped at."""
+
+    def __init__(
+        self,
+        params: ControllerParams,
+        robot: RobotSpec,
+        tick_s: float,
+        method: Method | None = None,
+    ) -> None:
+        if tick_s <= 0:
+            raise ValueError(f"tick_s must be > 0, got {tick_s}")
+        self.params = params
+        self.robot = robot
+        self.tick_s = tick_s
+        self.method = method if method is not None else Method()
+        bee = params.beeclust
+        half = math.radians(bee.encounter_half_angle_deg)
+        # robots at |bearing| <= half count; obstacles only strictly ahead (< 90 deg),
+        # so a wall beside the robot does not make it turn again and again
+        self._robot_ahead = [abs(b) <= half + 1e-9 for b in _BEARING]
+        self._obstacle_ahead = [abs(b) < math.pi / 2 - 1e-9 for b in _BEARING]
+        self._cruise = MotionCommand(robot.max_speed, 0.0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the current behaviour (not what the method has learned)."""
+        self.state = State.WALK
+        self._after_turn = State.WALK
+        self._heading_goal = 0.0
+        self._wait_end = 0.0
+        self._hold = MotionCommand(0.0, 0.0)
+        self._escape_until = -math.inf
+        self._target: Target | None = None
+        self._drive_from = (0.0, 0.0)
+        self._drive_length = 0.0
+        self._max_intensity = 0.0
+
+    @property
+    def in_action(self) -> bool:
+        """True while a landmark action (its turn or its drive) is under way."""
+        return self._target is not None
+
+    # -- the tick ---------------------------------------------------------------
+
+    def step(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:
+        """One control step: the command for the tick starting at ``now``."""
+        state = self.state
+        if (
+            state is State.WALK
+            and frame.proximity is CLEAR
+            and not (frame.landmarks and self.method.uses_landmarks)
+        ):
+            return self._cruise  # the common case, kept cheap for big swarms
+        if state is State.WAIT:
+            if now < self._wait_end:
+                return self._hold
+            self._escape_until = self._wait_end + self.params.beeclust.escape_s
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
+        if state is State.TURN:
+            left = wrap_angle(self._heading_goal - frame.odometry.theta)
+            if abs(left) > TURN_TOLERANCE:
+                return self._turn_command(left)
+            self.state = self._after_turn
+            if self.state is State.DRIVE:
+                self._drive_from = (frame.odometry.x, frame.odometry.y)
+        return self._move(frame, now, rng)
+
+    def _move(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:
+        left = 0.0
+        if self.state is State.DRIVE:
+            if frame.intensity > self._max_intensity:
+                self._max_intensity = frame.intensity
+            ox, oy = frame.odometry.x, frame.odometry.y
+            fx, fy = self._drive_from
+            left = self._drive_length - math.hypot(ox - fx, oy - fy)
+            if left <= DRIVE_TOLERANCE:
+                self._end_action(Outcome.REACHED, frame, now)
+        if frame.proximity is not CLEAR:
+            command = self._react(frame, now, rng)
+            if command is not None:
+                return command
+        if self.state is State.WALK:
+            if frame.landmarks and self.method.uses_landmarks:
+                command = self._consider_landmarks(frame, now, rng)
+                if command is not None:
+                    return command
+            return self._cruise
+        return MotionCommand(min(self.robot.max_speed, left / self.tick_s), 0.0)
+
+    def _react(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand | None:
+        """BEECLUST's reactions to a robot or an obstacle ahead; None if nothing is ahead."""
+        rx = ry = ox = oy = 0.0
+        robot = obstacle = False
+        for k, reading in enumerate(frame.proximity):
+            kind = reading.kind
+            if kind is Kind.ROBOT and self._robot_ahead[k]:
+                robot = True
+                rx += _COS[k]
+                ry += _SIN[k]
+            elif kind is Kind.OBSTACLE and self._obstacle_ahead[k]:
+                obstacle = True
+                ox += _COS[k]
+                oy += _SIN[k]
+        if robot and now >= self._escape_until:
+            if self._target is not None:
+                self._end_action(Outcome.ROBOT, frame, now)
+            self.method.encounter(frame, now)
+            wait = self.params.beeclust.wait_s(frame.intensity)
+            if wait > 0.0:
+                self.state = State.WAIT
+                self._wait_end = now + wait
+                self._hold = MotionCommand(0.0, 0.0, self._wait_end)
+                return self._hold
+            self._escape_until = now + self.params.beeclust.escape_s
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
+        if obstacle or robot:
+            if self._target is not None:
+                self._end_action(Outcome.WALL if obstacle else Outcome.ROBOT, frame, now)
+            away = math.atan2(oy, ox) if obstacle else math.atan2(ry, rx)
+            away += math.pi + rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
+            return self._turn(frame, wrap_angle(away), State.WALK)
+        return None
+
+    def _consider_landmarks(
+        self, frame: SensorFrame, now: float, rng: np.random.Generator
+    ) -> MotionCommand | None:
+        decision = self.method.choose(frame, now, rng)
+        if isinstance(decision, Target):
+            self._target = decision
+            self._drive_length = math.hypot(decision.x, decision.y)
+            self._max_intensity = frame.intensity
+            return self._turn(frame, math.atan2(decision.y, decision.x), State.DRIVE)
+        if isinstance(decision, RandomTurn):
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
+        return None
+
+    def _end_action(self, outcome: Outcome, frame: SensorFrame, now: float) -> None:
+        self._target = None
+        self.state = State.WALK
+        self.method.finish(outcome, frame, self._max_intensity, now)
+
+    # -- turning ----------------------------------------------------------------
+
+    def _turn(self, frame: SensorFrame, angle: float, then: State) -> MotionCommand:
+        """Start turning by ``angle`` (by odometry), then go on in state ``then``."""
+        self.state = State.TURN
+        self._after_turn = then
+        self._heading_goal = frame.odometry.theta + angle
+        return self._turn_command(wrap_angle(angle))
+
+    def _turn_command(self, left: float) -> MotionCommand:
+        limit = self.robot.max_turn_rate
+        omega = max(-limit, min(limit, left / self.tick_s))
+        return MotionCommand(0.0, omega)
+
+
+def make_controller(params: ControllerParams, robot: RobotSpec, tick_s: float) -> Controller:
+    """A controller running ``params.method``, stepped every ``tick_s`` seconds."""
+    from kobot_agent.methods import make_method
+
+    return Controller(params, robot, tick_s, make_method(params))

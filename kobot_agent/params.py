@@ -1,0 +1,110 @@
+"""Controller parameters: the one place each behaviour default is defined (SPEC §4–6).
+
+Scenario presets and the robot's config file only override these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from hal.config import require
+
+PAPER_LENGTHS = (1.25, 2.5, 3.75, 5.0)
+PAPER_ANGLES_DEG = tuple(float(a) for a in range(0, 181, 18))
+
+
+@dataclass(frozen=True)
+class BeeclustParams:
+    """BEECLUST (SPEC §4): wait w = w_max I^2 / (I^2 + c), then escape for escape_s."""
+
+    w_max: float = 120.0
+    c: float = 5000.0
+    escape_s: float = 5.0
+    #: a robot seen within this angle of the heading is an encounter (deg)
+    encounter_half_angle_deg: float = 90.0
+
+    def __post_init__(self) -> None:
+        require(self.w_max >= 0, "w_max", self.w_max, ">= 0")
+        require(self.c > 0, "c", self.c, "> 0")
+        require(self.escape_s >= 0, "escape_s", self.escape_s, ">= 0")
+        require(
+            0 <= self.encounter_half_angle_deg <= 180,
+            "encounter_half_angle_deg",
+            self.encounter_half_angle_deg,
+            "0..180",
+        )
+
+    def wait_s(self, intensity: float) -> float:
+        """Eq. 1: the wait for an encounter at cue intensity ``intensity``."""
+        i2 = intensity * intensity
+        return self.w_max * i2 / (i2 + self.c)
+
+
+@dataclass(frozen=True)
+class ActionSet:
+    """RLA's displacement vectors a = (l, psi), landmark frame: every length x every angle."""
+
+    lengths: tuple[float, ...] = PAPER_LENGTHS
+    angles_deg: tuple[float, ...] = PAPER_ANGLES_DEG
+
+    def __post_init__(self) -> None:
+        require(bool(self.lengths), "lengths", self.lengths, "at least one length")
+        require(all(v > 0 for v in self.lengths), "lengths", self.lengths, "lengths > 0")
+        require(bool(self.angles_deg), "angles_deg", self.angles_deg, "at least one angle")
+        require(all(0 <= a <= 180 for a in self.angles_deg), "angles_deg", self.angles_deg, "0..180 deg")
+
+    def vectors(self) -> list[tuple[float, float]]:
+        """(l, psi_rad) per action, lengths outer, angles inner: index = li * n_angles + ai."""
+        import math
+
+        return [(l, math.radians(a)) for l in self.lengths for a in self.angles_deg]
+
+    def __len__(self) -> int:
+        return len(self.lengths) * len(self.angles_deg)
+
+
+@dataclass(frozen=True)
+class RlaParams:
+    """RLA (SPEC §5): Q-learning per landmark, epsilon-greedy with a schedule."""
+
+    alpha: float = 0.1
+    schedule: Literal["cyclical", "vdbe", "constant"] = "cyclical"
+    amp: float = 1.0
+    period: float = 100.0
+    sigma: float = 1.0
+    epsilon: float = 0.1
+    actions: ActionSet = field(default_factory=ActionSet)
+
+    def __post_init__(self) -> None:
+        require(0 < self.alpha <= 1, "alpha", self.alpha, "0 < alpha <= 1")
+        require(0 < self.amp <= 1, "amp", self.amp, "0 < amp <= 1")
+        require(self.period > 0, "period", self.period, "> 0")
+        require(self.sigma > 0, "sigma", self.sigma, "> 0")
+        require(0 <= self.epsilon <= 1, "epsilon", self.epsilon, "0..1")
+
+
+@dataclass(frozen=True)
+class LbaParams:
+    """LBA (SPEC §6): forget a learned vector after more than tau_e failures."""
+
+    tau_e: int = 4
+
+    def __post_init__(self) -> None:
+        require(self.tau_e >= 0, "tau_e", self.tau_e, ">= 0")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Which method runs, and every method's parameters."""
+
+    method: Literal["beeclust", "lba", "rla"] = "beeclust"
+    #: the marker ids that are landmarks (RLA's states), in Q-table row order
+    landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+    beeclust: BeeclustParams = field(default_factory=BeeclustParams)
+    rla: RlaParams = field(default_factory=RlaParams)
+    lba: LbaParams = field(default_factory=LbaParams)
+
+    def __post_init__(self) -> None:
+        ids = self.landmark_ids
+        require(len(set(ids)) == len(ids), "landmark_ids", ids, "distinct ids")

@@ -1,0 +1,1 @@
+"""The simulated HAL backend: a kinematic world of disc robots (SPEC §2–3)."""

@@ -1,0 +1,14 @@
+# paper-static, but the cue jumps to (1.41, 4.23) halfway through (§4.1, Fig. 7, 10).
+dt: 0.512
+duration: 100000
+robots: 10
+arena: {width: 2.82, height: 5.65}
+cue: {x: 1.41, y: 1.41, radius: 1.0, move_to: [1.41, 4.23], change_at: 0.5}
+landmarks: {per_wall: 3}
+controller:
+  beeclust: {w_max: 120, c: 5000}
+  lba: {tau_e: 4}
+  rla:
+    actions:
+      lengths: [1.25, 2.5, 3.75, 5.0]
+      angles_deg: [0, 18, 36, 54, 72, 90, 108, 126, 144, 162, 180]

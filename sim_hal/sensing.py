@@ -1,0 +1,154 @@
+"""What a simulated robot perceives: the world turned into a :class:`SensorFrame`.
+
+Only sensor-shaped information crosses this boundary: floor intensities,
+proximity kind and gap per sensor, landmark range/bearing/yaw, odometry.
+Nothing here reveals a true pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+from hal.frames import (
+    CLEAR,
+    DARK_FLOOR,
+    NO_LANDMARKS,
+    NOTHING,
+    PROXIMITY_BEARINGS_DEG,
+    Kind,
+    LandmarkSighting,
+    ProximityReading,
+    SensorFrame,
+)
+from sim_hal.world import Landmark, World
+
+_SECTOR = 2.0 * math.pi / len(PROXIMITY_BEARINGS_DEG)
+_SENSOR_ANGLES = [math.radians(b) for b in PROXIMITY_BEARINGS_DEG]
+TAU = 2.0 * math.pi
+
+
+class Senses:
+    """Builds robot i's frame from the world; precomputes what does not change."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        sensing = world.scenario.sensing
+        r = world.radius
+        self.r_col = sensing.r_col
+        self.robot_reach2 = (2.0 * r + sensing.r_col) ** 2
+        self.wall_reach = r + sensing.r_col
+        self.floor_offset = sensing.floor_offset
+        self.half_fov = math.radians(sensing.fov_deg) / 2.0
+        self.lm_range = sensing.landmark_range
+        self.lm_range2 = sensing.landmark_range**2
+        self._lm_cell = max(sensing.landmark_range, 0.05)
+        self._lm_ny = int(world.height / self._lm_cell) + 2
+        nx = int(world.width / self._lm_cell) + 2
+        self._lm_cells = [self._candidates(cx, cy) for cx in range(nx) for cy in range(self._lm_ny)]
+
+    def _candidates(self, cx: int, cy: int) -> tuple[Landmark, ...]:
+        """Landmarks that can be within range of some point of grid cell (cx, cy)."""
+        h = self._lm_cell
+        x0, y0 = cx * h, cy * h
+        out = []
+        for lm in self.world.landmarks:
+            dx = max(x0 - lm.x, 0.0, lm.x - (x0 + h))
+            dy = max(y0 - lm.y, 0.0, lm.y - (y0 + h))
+            if dx * dx + dy * dy <= self.lm_range2:
+                out.append(lm)
+        return tuple(out)
+
+    def frame(self, i: int, t: float) -> SensorFrame:
+        """Robot i's sensor frame at time t."""
+        w = self.world
+        x = w.xs[i]
+        y = w.ys[i]
+        th = w.ths[i]
+        # floor IR: four sensors around the centre
+        cue = w.cue
+        dx = x - cue.x
+        dy = y - cue.y
+        reach = cue.radius + self.floor_offset
+        if dx * dx + dy * dy > reach * reach:
+            floor = DARK_FLOOR
+            intensity = 0.0
+        else:
+            o = self.floor_offset
+            c = o * math.cos(th)
+            s = o * math.sin(th)
+            f = cue.intensity
+            floor = (f(x + c, y + s), f(x - c, y - s), f(x - s, y + c), f(x + s, y - c))
+            intensity = (floor[0] + floor[1] + floor[2] + floor[3]) * 0.25
+        # proximity: walls by ray per sensor, robots by the sector they lie in
+        prox = CLEAR
+        wr = self.wall_reach
+        readings = None
+        if x < wr or y < wr or x > w.width - wr or y > w.height - wr:
+            readings = self._walls(x, y, th)
+        xs = w.xs
+        ys = w.ys
+        reach2 = self.robot_reach2
+        c0 = w.cell_of[i]
+        cells = w.cells
+        for d in w.block:
+            for j in cells[c0 + d]:
+                if j == i:
+                    continue
+                ddx = xs[j] - x
+                ddy = ys[j] - y
+                d2 = ddx * ddx + ddy * ddy
+                if d2 > reach2:
+                    continue
+                if readings is None:
+                    readings = list(CLEAR)
+                k = int(((math.atan2(ddy, ddx) - th) % TAU + 0.5 * _SECTOR) // _SECTOR) % 8
+                gap = math.sqrt(d2) - 2.0 * w.radius
+                if gap < 0.0:
+                    gap = 0.0
+                if gap < readings[k].range_m:
+                    readings[k] = ProximityReading(Kind.ROBOT, gap)
+        if readings is not None:
+            prox = tuple(readings)
+        # camera: landmarks in range, in the field of view, robot in front of the marker
+        landmarks = NO_LANDMARKS
+        cand = self._lm_cells[int(x / self._lm_cell) * self._lm_ny + int(y / self._lm_cell)]
+        if cand:
+            seen = []
+            for lm in cand:
+                lx = lm.x - x
+                ly = lm.y - y
+                d2 = lx * lx + ly * ly
+                if d2 > self.lm_range2 or lx * lm.nx + ly * lm.ny >= 0.0:
+                    continue
+                bearing = (math.atan2(ly, lx) - th + math.pi) % TAU - math.pi
+                if abs(bearing) > self.half_fov:
+                    continue
+                yaw = (math.atan2(lm.ny, lm.nx) - th + math.pi) % TAU - math.pi
+                seen.append(LandmarkSighting(lm.marker_id, math.sqrt(d2), bearing, yaw))
+            if seen:
+                landmarks = tuple(seen)
+        return SensorFrame(t, floor, intensity, prox, landmarks, w.odometry[i])
+
+    def _walls(self, x: float, y: float, th: float) -> list[ProximityReading] | None:
+        """Per sensor, the wall its ray meets within r_col of the robot's surface."""
+        w = self.world
+        r = w.radius
+        limit = r + self.r_col
+        readings = None
+        for k, a in enumerate(_SENSOR_ANGLES):
+            ux = math.cos(th + a)
+            uy = math.sin(th + a)
+            best = math.inf
+            if ux < -1e-12:
+                best = min(best, x / -ux)
+            elif ux > 1e-12:
+                best = min(best, (w.width - x) / ux)
+            if uy < -1e-12:
+                best = min(best, y / -uy)
+            elif uy > 1e-12:
+                best = min(best, (w.height - y) / uy)
+            if best <= limit:
+                if readings is None:
+                    readings = [NOTHING] * len(_SENSOR_ANGLES)
+                readings[k] = ProximityReading(Kind.OBSTACLE, max(best - r, 0.0))
+        return readings

@@ -1,0 +1,123 @@
+"""The swarm runner: N robots, each with its own controller, in one world.
+
+Each tick every robot senses the same world state, its controller decides,
+then the world integrates all commands.  This is the runtime's tick (HAL read,
+controller, HAL drive) for N robots at once, without the runtime.  A robot
+whose controller promised to hold a command (a BEECLUST wait) is neither
+sensed nor stepped until then: it would ignore both, so results are the same.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from hal.commands import STOP, MotionCommand
+from kobot_agent.controller import make_controller
+from sim_hal.scenario import Scenario
+from sim_hal.sensing import Senses
+from sim_hal.world import World
+
+
+class Swarm:
+    """A seeded swarm simulation; ``external`` robots get their commands from outside."""
+
+    def __init__(self, scenario: Scenario, seed: int, external: tuple[int, ...] = ()) -> None:
+        self.scenario = scenario
+        self.seed = seed
+        root = np.random.SeedSequence(seed)
+        world_seq, *robot_seqs = root.spawn(scenario.robots + 1)
+        self.world = World(scenario, np.random.default_rng(world_seq))
+        self.senses = Senses(self.world)
+        ids = tuple(lm.marker_id for lm in self.world.landmarks)
+        params = dataclasses.replace(scenario.controller, landmark_ids=ids)
+        self.controller_params = params
+        self.controllers = [make_controller(params, scenario.robot, scenario.dt) for _ in robot_seqs]
+        self.rngs = [np.random.default_rng(s) for s in robot_seqs]
+        self.external = frozenset(external)
+        n = scenario.robots
+        self.commands: list[MotionCommand] = [STOP] * n
+        self._hold = [-math.inf] * n
+        self.ticks = 0
+        self.change_time = scenario.change_time
+        self.cue_moved = False
+        self.samples: list[tuple[float, float]] = []
+        self._next_sample = 0.0
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the next tick (s)."""
+        return self.ticks * self.scenario.dt
+
+    def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
+        """Advance one tick; ``external`` gives this tick's commands of external robots."""
+        t = self.ticks * self.scenario.dt
+        if self.change_time is not None and not self.cue_moved and t >= self.change_time:
+            self.world.move_cue(*self.scenario.cue.move_to)
+            self.cue_moved = True
+        if t >= self._next_sample:
+            self.samples.append((t, self.world.nas()))
+            self._next_sample += self.scenario.nas.interval_s
+        commands = self.commands
+        hold = self._hold
+        frame = self.senses.frame
+        controllers = self.controllers
+        rngs = self.rngs
+        outside = self.external
+        for i in range(len(commands)):
+            if i in outside:
+                commands[i] = external.get(i, STOP) if external else STOP
+            elif hold[i] <= t:
+                cmd = controllers[i].step(frame(i, t), t, rngs[i])
+                commands[i] = cmd
+                hold[i] = cmd.hold_until
+        apply = self.world.apply
+        for i, cmd in enumerate(commands):
+            if cmd.v != 0.0 or cmd.omega != 0.0:
+                apply(i, cmd)
+        self.ticks += 1
+
+    def run(self, duration: float, progress: Callable[[float], None] | None = None) -> None:
+        """Run until ``duration`` simulated seconds; ``progress(t)`` about once a wall second."""
+        dt = self.scenario.dt
+        end = math.ceil(duration / dt - 1e-9)
+        step = self.step
+        last = time.monotonic()
+        while self.ticks < end:
+            chunk = min(end, self.ticks + 2000)
+            while self.ticks < chunk:
+                step()
+            if progress is not None and time.monotonic() - last >= 1.0:
+                last = time.monotonic()
+                progress(self.t)
+
+    def summary(self) -> dict[str, Any]:
+        """The run's figures: NAS steady state and mean, sizes, and (dynamic) around the move."""
+        nas = [v for _, v in self.samples]
+        k = self.scenario.nas.steady_samples
+        out: dict[str, Any] = {
+            "scenario": self.scenario.name,
+            "method": self.scenario.controller.method,
+            "seed": self.seed,
+            "robots": self.scenario.robots,
+            "nas_steady": _mean(nas[-k:]),
+            "nas_mean": _mean(nas),
+            "nas_samples": len(nas),
+            "sim_seconds": self.t,
+            "robot_ticks": self.ticks * self.scenario.robots,
+        }
+        if self.change_time is not None:
+            before = [v for t, v in self.samples if t < self.change_time]
+            out["nas_steady_before_change"] = _mean(before[-k:])
+            out["nas_steady_after_change"] = _mean(nas[-k:])
+            out["change_time"] = self.change_time
+        return out
+
+
+def _mean(values: list[float]) -> float:
+    return float(sum(values) / len(values)) if values else 0.0

@@ -1,0 +1,259 @@
+"""The simulated world (SPEC §2): arena, cue, landmarks and robot bodies.
+
+Ground truth lives here and nowhere else: true poses (``xs``, ``ys``, ``ths``),
+the cue's position, the landmarks.  Robots perceive it only through
+``sim_hal.sensing``.  Kinematics follow Eq. 6 and resolve contact: a move is
+cut short where it would touch a wall or another robot, so bodies never
+overlap.  Neighbours are found through a uniform grid, never all pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from hal.commands import MotionCommand
+from hal.frames import Pose
+from sim_hal.noise import OdometryNoise
+from sim_hal.scenario import Scenario
+
+
+class Landmark(NamedTuple):
+    """A marker on a wall: id, centre (m) and inward unit normal."""
+
+    marker_id: int
+    x: float
+    y: float
+    nx: float
+    ny: float
+
+
+def place_landmarks(width: float, height: float, per_wall: int) -> list[Landmark]:
+    """``per_wall`` markers on each of the two long walls, facing into the arena.
+
+    The walls x = 0 and x = width when the arena is at least as tall as wide,
+    else y = 0 and y = height; ids run along the first wall, then the second.
+    """
+    marks = []
+    fractions = [(k + 1) / (per_wall + 1) for k in range(per_wall)]
+    if height >= width:
+        marks += [Landmark(k, 0.0, height * f, 1.0, 0.0) for k, f in enumerate(fractions)]
+        marks += [Landmark(per_wall + k, width, height * f, -1.0, 0.0) for k, f in enumerate(fractions)]
+    else:
+        marks += [Landmark(k, width * f, 0.0, 0.0, 1.0) for k, f in enumerate(fractions)]
+        marks += [Landmark(per_wall + k, width * f, height, 0.0, -1.0) for k, f in enumerate(fractions)]
+    return marks
+
+
+class Cue:
+    """The cue disc: I(d) = peak exp(-d^2 / (2 s^2)) inside radius R, 0 outside."""
+
+    def __init__(self, x: float, y: float, radius: float, sigma_fraction: float, peak: float) -> None:
+        self.x, self.y, self.radius, self.peak = x, y, radius, peak
+        self.radius2 = radius * radius
+        s = sigma_fraction * radius
+        self._k = -1.0 / (2.0 * s * s)
+
+    def intensity(self, px: float, py: float) -> float:
+        """The cue's intensity at point (px, py), 0..peak."""
+        d2 = (px - self.x) ** 2 + (py - self.y) ** 2
+        if d2 > self.radius2:
+            return 0.0
+        return self.peak * math.exp(self._k * d2)
+
+    def contains(self, px: float, py: float) -> bool:
+        return (px - self.x) ** 2 + (py - self.y) ** 2 <= self.radius2
+
+
+class World:
+    """Bodies in an arena, with their odometers.  Seeded by ``rng``."""
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator, robots: int | None = None) -> None:
+        self.scenario = scenario
+        self.rng = rng
+        self.n = robots if robots is not None else scenario.robots
+        self.width = scenario.arena.width
+        self.height = scenario.arena.height
+        self.dt = scenario.dt
+        body = scenario.robot
+        self.radius = body.radius
+        self.max_speed = body.max_speed
+        self.max_turn = body.max_turn_rate * scenario.dt
+        c = scenario.cue
+        self.cue = Cue(c.x, c.y, c.radius, c.sigma_fraction, c.peak)
+        self.landmarks = place_landmarks(self.width, self.height, scenario.landmarks.per_wall)
+        self.noise = OdometryNoise(scenario.noise.model, scenario.noise.sigma_deg, self.n, rng)
+        # grid: a cell holds every body that can touch or sense a body in its 3 x 3 block
+        reach = 2.0 * self.radius + max(scenario.sensing.r_col, self.max_speed * self.dt)
+        self.cell = reach * 1.0001
+        self._ny = int(self.height / self.cell) + 3
+        nx = int(self.width / self.cell) + 3
+        self.cells: list[list[int]] = [[] for _ in range(nx * self._ny)]
+        ny = self._ny
+        self.block = [dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+        self.xs: list[float] = []
+        self.ys: list[float] = []
+        self.ths: list[float] = []
+        self.cell_of: list[int] = []
+        self._place()
+        #: each robot's odometry pose, in its own odometry frame (starts at the origin)
+        self.odometry = [Pose(0.0, 0.0, 0.0)] * self.n
+        self._turning = [False] * self.n
+
+    # -- set-up -----------------------------------------------------------------
+
+    def cell_index(self, x: float, y: float) -> int:
+        return (int(x / self.cell) + 1) * self._ny + int(y / self.cell) + 1
+
+    def _place(self) -> None:
+        """Uniform random, non-overlapping positions and headings (SPEC §2)."""
+        r = self.radius
+        if self.width <= 2 * r or self.height <= 2 * r:
+            raise ValueError("arena is smaller than one robot")
+        free_area = (self.width - 2 * r) * (self.height - 2 * r)
+        if self.n * math.pi * r * r > 0.5 * free_area:
+            raise ValueError(f"{self.n} robots do not fit in a {self.width} x {self.height} m arena")
+        sep2 = (2 * r) ** 2
+        for _ in range(self.n):
+            for _attempt in range(100000):
+                x = float(self.rng.uniform(r, self.width - r))
+                y = float(self.rng.uniform(r, self.height - r))
+                c = self.cell_index(x, y)
+                if all(
+                    (self.xs[j] - x) ** 2 + (self.ys[j] - y) ** 2 > sep2
+                    for d in self.block
+                    for j in self.cells[c + d]
+                ):
+                    break
+            else:  # pragma: no cover - guarded by the density check above
+                raise ValueError("could not place the robots without overlap")
+            self.xs.append(x)
+            self.ys.append(y)
+            self.ths.append(float(self.rng.uniform(-math.pi, math.pi)))
+            self.cell_of.append(c)
+            self.cells[c].append(len(self.xs) - 1)
+
+    def move_cue(self, x: float, y: float) -> None:
+        self.cue.x, self.cue.y = x, y
+
+    # -- ground truth -------------------------------------------------------------
+
+    def nas(self) -> float:
+        """Normalized aggregation size: robots whose centre is on the cue, over N."""
+        cue = self.cue
+        return sum(cue.contains(x, y) for x, y in zip(self.xs, self.ys, strict=True)) / self.n
+
+    def pose(self, i: int) -> Pose:
+        """Robot i's true pose (simulation ground truth, never given to a controller)."""
+        return Pose(self.xs[i], self.ys[i], self.ths[i])
+
+    def neighbours(self, i: int) -> list[int]:
+        """Bodies in robot i's 3 x 3 grid block (candidates for contact and sensing)."""
+        c = self.cell_of[i]
+        return [j for d in self.block for j in self.cells[c + d] if j != i]
+
+    # -- kinematics -----------------------------------------------------------------
+
+    def apply(self, i: int, command: MotionCommand) -> None:
+        """Integrate robot i's command over one tick (Eq. 6), truncated at contact."""
+        v = command.v
+        omega = command.omega
+        if omega == 0.0:
+            self._turning[i] = False
+        if v != 0.0:
+            self._drive(i, v)
+        if omega != 0.0:
+            turn = omega * self.dt
+            limit = self.max_turn
+            if turn > limit:
+                turn = limit
+            elif turn < -limit:
+                turn = -limit
+            true_turn = turn
+            noise = self.noise
+            if noise.turns_active and not self._turning[i]:
+                true_turn += noise.turn_error(i)
+            self._turning[i] = True
+            self.ths[i] = (self.ths[i] + true_turn + math.pi) % (2 * math.pi) - math.pi
+            o = self.odometry[i]
+            self.odometry[i] = Pose(o.x, o.y, o.theta + turn)
+
+    def _drive(self, i: int, v: float) -> None:
+        vmax = self.max_speed
+        s = (vmax if v > vmax else -vmax if v < -vmax else v) * self.dt
+        x = self.xs[i]
+        y = self.ys[i]
+        th = self.ths[i]
+        ux = math.cos(th)
+        uy = math.sin(th)
+        if s < 0.0:
+            ux, uy, s = -ux, -uy, -s
+        r = self.radius
+        # walls
+        if ux > 0.0:
+            lim = (self.width - r - x) / ux
+            if lim < s:
+                s = lim
+        elif ux < 0.0:
+            lim = (r - x) / ux
+            if lim < s:
+                s = lim
+        if uy > 0.0:
+            lim = (self.height - r - y) / uy
+            if lim < s:
+                s = lim
+        elif uy < 0.0:
+            lim = (r - y) / uy
+            if lim < s:
+                s = lim
+        if s < 0.0:
+            s = 0.0
+        # other robots: first contact along the ray
+        if s > 0.0:
+            xs = self.xs
+            ys = self.ys
+            d2 = 4.0 * r * r
+            reach = s + 2.0 * r
+            cells = self.cells
+            c0 = self.cell_of[i]
+            for d in self.block:
+                for j in cells[c0 + d]:
+                    if j == i:
+                        continue
+                    wx = xs[j] - x
+                    wy = ys[j] - y
+                    b = wx * ux + wy * uy
+                    if b <= 0.0 or b > reach:
+                        continue
+                    cc = wx * wx + wy * wy - d2
+                    if cc <= 0.0:
+                        s = 0.0
+                        break
+                    disc = b * b - cc
+                    if disc > 0.0:
+                        t = b - math.sqrt(disc)
+                        if t < s:
+                            s = t if t > 0.0 else 0.0
+                if s == 0.0:
+                    break
+        if s == 0.0:
+            return
+        nx = x + s * ux
+        ny = y + s * uy
+        self.xs[i] = nx
+        self.ys[i] = ny
+        c = self.cell_index(nx, ny)
+        if c != self.cell_of[i]:
+            self.cells[self.cell_of[i]].remove(i)
+            self.cells[c].append(i)
+            self.cell_of[i] = c
+        if v < 0.0:
+            s = -s
+        o = self.odometry[i]
+        oth = o.theta
+        self.odometry[i] = Pose(o.x + s * math.cos(oth), o.y + s * math.sin(oth), oth)
+        noise = self.noise
+        if noise.drift_active:
+            self.ths[i] += noise.slip(i, s)
