@@ -129,6 +129,10 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         if value in typing.get_args(tp):
             return value
         raise _bad(key, value, tp)
+    if tp is dict or origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key}: got {value!r}, expected a mapping")
+        return dict(value)
     if origin in (tuple, list):
         if not isinstance(value, list | tuple):
             raise _bad(key, value, tp)

@@ -28,5 +28,8 @@ def open_backend(name: str, settings: Mapping[str, Any] | None = None, **kwargs:
         known = ", ".join(sorted(BACKENDS))
         raise UnknownBackend(f"unknown backend {name!r} (known: {known})") from None
     module_name, _, factory = target.partition(":")
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise UnknownBackend(f"backend {name!r} cannot be loaded here: {exc}") from None
     return getattr(module, factory)(dict(settings or {}), **kwargs)

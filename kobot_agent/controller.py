@@ -59,12 +59,10 @@ class Controller:
         self.robot = robot
         self.tick_s = tick_s
         self.method = method if method is not None else Method()
-        bee = params.beeclust
-        half = math.radians(bee.encounter_half_angle_deg)
-        # robots at |bearing| <= half count; obstacles only strictly ahead (< 90 deg),
-        # so a wall beside the robot does not make it turn again and again
-        self._robot_ahead = [abs(b) <= half + 1e-9 for b in _BEARING]
-        self._obstacle_ahead = [abs(b) < math.pi / 2 - 1e-9 for b in _BEARING]
+        # "ahead" is strictly within the half angle: with the default 90 deg that is the
+        # sensors at 0 and +-45 deg; the side sensors face across the direction of travel
+        half = math.radians(params.beeclust.ahead_half_angle_deg) - 1e-9
+        self._ahead = [abs(b) < half for b in _BEARING]
         self._cruise = MotionCommand(robot.max_speed, 0.0)
         self.reset()
 
@@ -139,11 +137,11 @@ class Controller:
         robot = obstacle = False
         for k, reading in enumerate(frame.proximity):
             kind = reading.kind
-            if kind is Kind.ROBOT and self._robot_ahead[k]:
+            if kind is Kind.ROBOT and self._ahead[k]:
                 robot = True
                 rx += _COS[k]
                 ry += _SIN[k]
-            elif kind is Kind.OBSTACLE and self._obstacle_ahead[k]:
+            elif kind is Kind.OBSTACLE and self._ahead[k]:
                 obstacle = True
                 ox += _COS[k]
                 oy += _SIN[k]

@@ -21,19 +21,15 @@ class BeeclustParams:
     w_max: float = 120.0
     c: float = 5000.0
     escape_s: float = 5.0
-    #: a robot seen within this angle of the heading is an encounter (deg)
-    encounter_half_angle_deg: float = 90.0
+    #: a robot or obstacle seen strictly within this angle of the heading is "ahead" (deg)
+    ahead_half_angle_deg: float = 90.0
 
     def __post_init__(self) -> None:
         require(self.w_max >= 0, "w_max", self.w_max, ">= 0")
         require(self.c > 0, "c", self.c, "> 0")
         require(self.escape_s >= 0, "escape_s", self.escape_s, ">= 0")
-        require(
-            0 <= self.encounter_half_angle_deg <= 180,
-            "encounter_half_angle_deg",
-            self.encounter_half_angle_deg,
-            "0..180",
-        )
+        half = self.ahead_half_angle_deg
+        require(0 < half <= 180, "ahead_half_angle_deg", half, "0 < angle <= 180")
 
     def wait_s(self, intensity: float) -> float:
         """Eq. 1: the wait for an encounter at cue intensity ``intensity``."""

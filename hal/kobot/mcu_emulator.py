@@ -1,0 +1,250 @@
+"""An emulated microcontroller speaking protocol v1 on a pseudo-terminal.
+
+The host side (:class:`hal.kobot.mcu.McuLink`) opens :attr:`McuEmulator.path` as if it were
+the real serial port.  What the emulator senses and what its motors do come from two
+callbacks, so it can be bound to anything (a simulated robot, a test double).  It behaves
+like the firmware should: answers HELLO, streams SENSOR reports after the first HELLO,
+applies WHEELS, and stops the motors (wheel callback with zeros, an ERROR WATCHDOG and the
+SENSOR watchdog flag) when no WHEELS or HEARTBEAT has arrived for ``watchdog`` seconds.
+For tests it can go silent, inject garbage or corrupted frames, and be unplugged and
+plugged back in (with ``link_path``, a stable symlink to the current pty, like udev's
+``/dev/serial/by-id``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+from typing import NamedTuple
+
+from hal.kobot.protocol import (
+    FLAG_WATCHDOG,
+    NO_RAB,
+    PROTOCOL_VERSION,
+    Decoder,
+    Error,
+    ErrorCode,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    Message,
+    RabReading,
+    SensorReport,
+    Wheels,
+    cobs_decode,
+    cobs_encode,
+    encode,
+)
+
+
+class SensorValues(NamedTuple):
+    """What the sensor callback returns: raw floor values, cumulative encoder counts, RAB ring."""
+
+    floor: tuple[int, int, int, int] = (0, 0, 0, 0)
+    encoder_left: int = 0
+    encoder_right: int = 0
+    rab: tuple[RabReading, ...] = (NO_RAB,) * 8
+
+
+class McuEmulator:
+    """The MCU end of a pty; ``start()``, hand :attr:`path` to the host, ``close()``."""
+
+    def __init__(
+        self,
+        sensors: Callable[[], SensorValues] = SensorValues,
+        on_wheels: Callable[[int, int], None] = lambda left, right: None,
+        *,
+        report_period: float = 0.02,
+        watchdog: float = 0.3,
+        firmware_version: tuple[int, int, int] = (1, 0, 0),
+        protocol_version: int = PROTOCOL_VERSION,
+        link_path: str | None = None,
+    ):
+        self._sensors, self._on_wheels = sensors, on_wheels
+        self.report_period, self.watchdog = report_period, watchdog
+        self.firmware_version, self.protocol_version = firmware_version, protocol_version
+        self.link_path = link_path
+        #: While True nothing is transmitted; commands are still received and applied.
+        self.silent = False
+        self.decoder = Decoder()
+        self.wheels = (0, 0)
+        self.wheels_rx = self.heartbeats_rx = self.hellos_rx = self.watchdog_trips = 0
+        self.frames_tx = self.tx_dropped = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._fds: tuple[int, int] | None = None
+        self._tx_seq = 0
+        self._streaming = False
+        self._armed = False  # a command arrived since the last watchdog trip
+        self._tripped = False  # the watchdog stopped the motors and no command came since
+        self._last_cmd = 0.0
+        self._cmd_seq = 0
+        self._t0 = time.monotonic()
+        self._pty_path = ""
+
+    @property
+    def path(self) -> str:
+        """The device path the host should open (the symlink when ``link_path`` is set)."""
+        return self.link_path or self._pty_path
+
+    def start(self) -> McuEmulator:
+        """Create the pty and start serving it on a thread."""
+        self.plug()
+        self._thread = threading.Thread(target=self._run, name="mcu-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the thread and remove the pty (and symlink)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.unplug()
+
+    def __enter__(self) -> McuEmulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def unplug(self) -> None:
+        """Close the pty as a USB unplug would: the host's next read or write fails."""
+        with self._lock:
+            fds, self._fds = self._fds, None
+            self._streaming = False
+        if self.link_path:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.link_path)
+        if fds is not None:
+            for fd in fds:
+                os.close(fd)
+
+    def plug(self) -> None:
+        """Create a fresh pty (a new /dev/pts/N) and point ``link_path`` at it."""
+        if self._fds is not None:
+            self.unplug()
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line editing before the host configures the port
+        os.set_blocking(master, False)
+        self._pty_path = os.ttyname(slave)
+        if self.link_path:
+            tmp = f"{self.link_path}.tmp"
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            os.symlink(self._pty_path, tmp)
+            os.replace(tmp, self.link_path)
+        with self._lock:
+            # The emulator keeps the slave open too, so the master survives the host closing it.
+            self._fds = (master, slave)
+
+    def inject(self, data: bytes) -> None:
+        """Send raw bytes (garbage) to the host."""
+        self._write(data)
+
+    def inject_corrupt(self, msg: Message | None = None) -> None:
+        """Send one frame whose CRC cannot match (one payload byte flipped)."""
+        payload = bytearray(cobs_decode(self._next_frame(msg or Heartbeat())[:-1]) or b"")
+        payload[-1] ^= 0x01  # a CRC byte: the frame stays well-formed, only its CRC is wrong
+        self._write(cobs_encode(bytes(payload)) + b"\x00")
+
+    def send(self, msg: Message) -> None:
+        """Send one message (e.g. an Error) with the emulator's next sequence number."""
+        if self._write(self._next_frame(msg)):
+            self.frames_tx += 1
+
+    # ------------------------------------------------------------------ the thread
+    def _run(self) -> None:
+        next_report = time.monotonic()
+        while not self._stop.is_set():
+            timeout = max(0.0, min(next_report - time.monotonic(), 0.01))
+            data = b""
+            with self._lock:  # the fds are not closed while we wait on them
+                if self._fds is not None:
+                    try:
+                        ready, _, _ = select.select([self._fds[0]], [], [], timeout)
+                        data = os.read(self._fds[0], 4096) if ready else b""
+                    except OSError:
+                        pass
+            if data:
+                self._receive(data)
+            elif self._fds is None:
+                self._stop.wait(0.01)
+            now = time.monotonic()
+            self._check_watchdog(now)
+            if now >= next_report:
+                next_report = max(next_report + self.report_period, now)
+                if self._streaming:
+                    self._report(now)
+
+    def _receive(self, data: bytes) -> None:
+        for frame in self.decoder.feed(data):
+            msg = frame.msg
+            if isinstance(msg, Hello):
+                self.hellos_rx += 1
+                reply = HelloReply(self.protocol_version, self.firmware_version, frame.seq)
+                self._streaming = True
+                self.send(reply)
+            elif isinstance(msg, Wheels):
+                self.wheels_rx += 1
+                self._feed_watchdog(frame.seq)
+                self._apply((msg.left_mm_s, msg.right_mm_s))
+            elif isinstance(msg, Heartbeat):
+                self.heartbeats_rx += 1
+                self._feed_watchdog(None)
+
+    def _feed_watchdog(self, cmd_seq: int | None) -> None:
+        self._last_cmd = time.monotonic()
+        self._armed, self._tripped = True, False
+        if cmd_seq is not None:
+            self._cmd_seq = cmd_seq
+
+    def _check_watchdog(self, now: float) -> None:
+        if self._armed and now - self._last_cmd > self.watchdog:
+            self._armed, self._tripped = False, True
+            self.watchdog_trips += 1
+            self._apply((0, 0))
+            self.send(
+                Error(ErrorCode.WATCHDOG, f"no command for {self.watchdog * 1e3:.0f} ms: motors stopped")
+            )
+
+    def _apply(self, wheels: tuple[int, int]) -> None:
+        self.wheels = wheels
+        self._on_wheels(*wheels)
+
+    def _report(self, now: float) -> None:
+        v = self._sensors()
+        self.send(
+            SensorReport(
+                mcu_time_ms=int((now - self._t0) * 1000) & 0xFFFFFFFF,
+                floor=v.floor,
+                encoder_left=v.encoder_left,
+                encoder_right=v.encoder_right,
+                rab=v.rab,
+                cmd_seq=self._cmd_seq,
+                flags=FLAG_WATCHDOG if self._tripped else 0,
+            )
+        )
+
+    def _next_frame(self, msg: Message) -> bytes:
+        with self._lock:
+            seq, self._tx_seq = self._tx_seq, (self._tx_seq + 1) & 0xFFFF
+        return encode(msg, seq, version=self.protocol_version)
+
+    def _write(self, data: bytes) -> bool:
+        """Write to the host; drop (and count) what does not fit, as a UART would."""
+        with self._lock:
+            if self.silent or self._fds is None:
+                return False
+            try:
+                written = os.write(self._fds[0], data)
+            except OSError:  # BlockingIOError included: nobody is reading
+                written = 0
+        if written < len(data):
+            self.tx_dropped += 1
+        return written == len(data)

@@ -1,0 +1,86 @@
+"""LBA (SPEC §6; Sadeghi Amjadi et al. 2021): learn a landmark-to-cue vector by odometry.
+
+LBA sees only a landmark's distance and bearing, so everything it learns lives
+in the robot's odometry frame.  Meeting an unlearned landmark k, it notes k's
+position in that frame, turns at random and moves on; at the next robot
+encounter on the cue it stores V_k = (position now) - (landmark k).  Meeting a
+learned landmark, it heads by odometry for landmark + V_k until stopped or past
+the target; more than tau_e fruitless trips in a row and V_k is forgotten.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hal.frames import SensorFrame
+from hal.geometry import frame_to_robot, polar, robot_to_frame
+from kobot_agent.learning import LearningState
+from kobot_agent.methods.base import Decision, Method, Outcome, RandomTurn, Target
+from kobot_agent.params import ControllerParams
+
+
+class Lba(Method):
+    """Landmark-based aggregation; its learned vectors live in ``self.state``."""
+
+    name = "lba"
+    uses_landmarks = True
+
+    def __init__(self, params: ControllerParams, state: LearningState | None = None) -> None:
+        self.tau_e = params.lba.tau_e
+        self.state = state if state is not None else LearningState.empty(params)
+        self._known = frozenset(self.state.landmark_ids)
+        #: the unlearned landmark being tracked: (id, x, y in the odometry frame)
+        self.tracking: tuple[int, float, float] | None = None
+        self._following: int | None = None
+        self.rewards = 0.0
+        self.rewarded = 0
+        self.trace: list[tuple] | None = None
+
+    def choose(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> Decision:
+        seen = [s for s in frame.landmarks if s.marker_id in self._known]
+        if not seen:
+            return None
+        s = seen[int(rng.integers(len(seen)))] if len(seen) > 1 else seen[0]
+        pose = frame.odometry
+        lx, ly = robot_to_frame(pose, *polar(s.range_m, s.bearing_rad))
+        vector = self.state.lba_vectors.get(s.marker_id)
+        if vector is not None:
+            tx, ty = frame_to_robot(pose, lx + vector[0], ly + vector[1])
+            self._following = s.marker_id
+            self.state.epoch += 1
+            return Target(tx, ty, s.marker_id, -1)
+        if self.tracking is not None and self.tracking[0] == s.marker_id:
+            return None  # still the landmark being tracked: keep going
+        self.tracking = (s.marker_id, lx, ly)
+        return RandomTurn(s.marker_id)
+
+    def encounter(self, frame: SensorFrame, now: float) -> None:
+        if self.tracking is None or frame.intensity <= 0.0:
+            return
+        marker, lx, ly = self.tracking
+        self.tracking = None
+        pose = frame.odometry
+        self.state.lba_vectors[marker] = (pose.x - lx, pose.y - ly)
+        self.state.lba_errors[marker] = 0
+
+    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
+        marker = self._following
+        self._following = None
+        if marker is None:
+            return
+        errors = self.state.lba_errors
+        if max_intensity > 0.0:
+            errors[marker] = 0
+            self.rewards += 1.0
+        else:
+            errors[marker] = errors.get(marker, 0) + 1
+            if errors[marker] > self.tau_e:
+                self.state.lba_vectors.pop(marker, None)
+                errors[marker] = 0
+        self.rewarded += 1
+        if self.trace is not None:
+            reached = 1.0 if max_intensity > 0.0 else 0.0
+            self.trace.append((now, self.state.epoch, marker, -1, 0.0, int(outcome), reached))
+
+    def learning_state(self) -> LearningState:
+        return self.state

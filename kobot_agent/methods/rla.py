@@ -1,0 +1,100 @@
+"""RLA (SPEC §5): per landmark, an epsilon-greedy bandit over displacement vectors.
+
+A sighting of landmark s picks action a = (l, psi) in s's frame; the controller
+turns towards T = R + a and drives |T| by odometry.  Reaching the end gives the
+cue intensity there as reward, a wall -1, a robot nothing.  Eq. 2 with gamma = 0:
+Q(s, a) <- (1 - alpha) Q(s, a) + alpha r.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hal.frames import SensorFrame
+from hal.geometry import landmark_to_robot
+from kobot_agent.learning import LearningState
+from kobot_agent.methods.base import Decision, Method, Outcome, Target
+from kobot_agent.params import ControllerParams
+from kobot_agent.schedules import cyclical, vdbe_update
+
+WALL_REWARD = -1.0
+
+
+class Rla(Method):
+    """Q-learning over landmark states; the learning state is ``self.state``."""
+
+    name = "rla"
+    uses_landmarks = True
+
+    def __init__(self, params: ControllerParams, state: LearningState | None = None) -> None:
+        self.params = params.rla
+        self.state = state if state is not None else LearningState.empty(params)
+        self._row = {marker: k for k, marker in enumerate(self.state.landmark_ids)}
+        self._vectors = [
+            (l * math.cos(math.radians(a)), l * math.sin(math.radians(a))) for l, a in self.state.actions
+        ]
+        self._delta = 1.0 / len(self._vectors)
+        self._pending: tuple[int, int, float] | None = None
+        self.rewards = 0.0
+        self.rewarded = 0
+        #: when a list, every finished action is appended as
+        #: (t, epoch, landmark row, action, epsilon, outcome, reward or nan)
+        self.trace: list[tuple] | None = None
+
+    def epsilon(self, row: int) -> float:
+        """The exploration rate for state ``row`` now."""
+        p = self.params
+        if p.schedule == "cyclical":
+            return cyclical(p.amp, p.period, self.state.epoch)
+        if p.schedule == "vdbe":
+            return self.state.epsilon[row]
+        return p.epsilon
+
+    def choose(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> Decision:
+        seen = [s for s in frame.landmarks if s.marker_id in self._row]
+        if not seen:
+            return None
+        sighting = seen[int(rng.integers(len(seen)))] if len(seen) > 1 else seen[0]
+        row = self._row[sighting.marker_id]
+        eps = self.epsilon(row)
+        q = self.state.q[row]
+        if rng.random() < eps:
+            action = int(rng.integers(len(q)))
+        else:
+            best = max(q)
+            ties = [k for k, v in enumerate(q) if v == best]
+            action = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
+        self.state.epoch += 1
+        self._pending = (row, action, eps)
+        ax, ay = self._vectors[action]
+        tx, ty = landmark_to_robot(sighting, ax, ay)
+        return Target(tx, ty, sighting.marker_id, action)
+
+    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
+        if self._pending is None:
+            return
+        row, action, eps = self._pending
+        self._pending = None
+        reward = math.nan
+        if outcome is not Outcome.ROBOT:
+            reward = frame.intensity if outcome is Outcome.REACHED else WALL_REWARD
+            self.update(row, action, reward)
+        if self.trace is not None:
+            self.trace.append((now, self.state.epoch, row, action, eps, int(outcome), reward))
+
+    def update(self, row: int, action: int, reward: float) -> None:
+        """Eq. 2 for (row, action), then VDBE's epsilon update (Eq. 3–4) for the state."""
+        q = self.state.q[row]
+        old = q[action]
+        new = (1.0 - self.params.alpha) * old + self.params.alpha * reward
+        q[action] = new
+        self.rewards += reward
+        self.rewarded += 1
+        if self.params.schedule == "vdbe":
+            eps = self.state.epsilon
+            eps[row] = vdbe_update(eps[row], new - old, self.params.sigma, self._delta)
+
+    def learning_state(self) -> LearningState:
+        return self.state

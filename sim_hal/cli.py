@@ -1,0 +1,125 @@
+"""``kobot-sim``: one swarm simulation per call.
+
+kobot-sim --scenario paper-static --method beeclust --robots 10 --duration 50000 --seed 1
+          [--set KEY=VALUE ...] [--out DIR] [--snapshot FILE.png] [--json]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hal.cliutil import Parser, fail
+from hal.config import ConfigError, parse_override
+from sim_hal.scenario import PRESETS, load_scenario
+from sim_hal.swarm import Swarm
+
+#: shorthand flags and the dotted key each one sets
+SHORTHANDS = {
+    "method": "controller.method",
+    "robots": "robots",
+    "duration": "duration",
+    "schedule": "controller.rla.schedule",
+    "amp": "controller.rla.amp",
+    "period": "controller.rla.period",
+    "sigma": "controller.rla.sigma",
+    "epsilon": "controller.rla.epsilon",
+    "tau_e": "controller.lba.tau_e",
+    "noise_deg": "noise.sigma_deg",
+    "noise_model": "noise.model",
+}
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.")
+    p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
+    p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
+    p.add_argument("--robots", type=int, help="swarm size N")
+    p.add_argument("--duration", type=float, help="simulated seconds")
+    p.add_argument("--seed", type=int, default=1, help="random seed (same seed, same run)")
+    p.add_argument("--schedule", choices=("cyclical", "vdbe", "constant"), help="RLA epsilon schedule")
+    p.add_argument("--amp", type=float, help="cyclical schedule amplitude AMP")
+    p.add_argument("--period", type=float, help="cyclical schedule period p (epochs)")
+    p.add_argument("--sigma", type=float, help="VDBE inverse sensitivity")
+    p.add_argument("--epsilon", type=float, help="constant schedule epsilon")
+    p.add_argument("--tau-e", dest="tau_e", type=int, help="LBA error threshold")
+    p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
+    p.add_argument("--noise-model", dest="noise_model", choices=("paper", "independent", "drift"))
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any scenario or controller parameter by dotted key",
+    )
+    p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
+    p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def overrides_from(args: Any) -> list[tuple[str, Any]]:
+    """Shorthand flags first, then ``--set`` (so ``--set`` wins)."""
+    out = [(key, getattr(args, flag)) for flag, key in SHORTHANDS.items() if getattr(args, flag) is not None]
+    for text in args.overrides:
+        out.append(parse_override(text))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario, overrides_from(args))
+        swarm = Swarm(scenario, args.seed)
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc), "kobot-sim")
+    if args.snapshot is not None and args.snapshot.suffix.lower() != ".png":
+        fail(f"--snapshot {args.snapshot}: expected a .png file name", "kobot-sim")
+    tty = sys.stderr.isatty()
+
+    def progress(t: float) -> None:
+        if args.quiet:
+            return
+        line = f"kobot-sim: t {t:9.0f} / {scenario.duration:.0f} s  NAS {swarm.world.nas():.2f}"
+        print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    start = time.perf_counter()
+    try:
+        swarm.run(scenario.duration, progress)
+    except KeyboardInterrupt:
+        print(file=sys.stderr)
+        fail("interrupted", "kobot-sim", code=130)
+    summary = swarm.summary()
+    summary["wall_seconds"] = round(time.perf_counter() - start, 3)
+    if tty and not args.quiet:
+        print(file=sys.stderr)
+    if args.out is not None:
+        write_outputs(args.out, swarm, summary)
+    if args.snapshot is not None:
+        from sim_hal.snapshot import render, write_png
+
+        write_png(args.snapshot, render(swarm.world))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:>26}: {value}")
+    return 0
+
+
+def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
+    """NAS samples as CSV and the summary as JSON (plus learning output, see swarm)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "nas.csv", "w", encoding="utf-8") as fh:
+        fh.write("t,nas\n")
+        fh.writelines(f"{t:.3f},{v:.4f}\n" for t, v in swarm.samples)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,150 @@
+"""The fleet inventory (``FLEET.yaml``, ``docs/inventory.md``), shared by kobot-fleet and the deploy tool.
+
+A top-level ``robots:`` list of entries (``id``, ``host``, ``ssh_port``, ``ssh_user``,
+``link_port``, ``config``, ``service_manager``) and an optional ``defaults:`` mapping
+applied under every entry.  Every problem raises :class:`InventoryError` naming the
+entry and the key, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import yaml
+
+from kobot_agent.link import DEFAULT_PORT
+
+ID_RE = re.compile(r"[A-Za-z0-9._-]{1,64}")
+DOTTED_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+DEFAULTS: dict[str, Any] = {
+    "ssh_port": 22,
+    "ssh_user": "pi",
+    "link_port": DEFAULT_PORT,
+    "config": {},
+    "service_manager": "systemd",
+}
+ENTRY_KEYS = ("id", "host", *DEFAULTS)
+
+
+class InventoryError(ValueError):
+    """The inventory is malformed (one-line message naming the entry and key)."""
+
+
+@dataclass(frozen=True)
+class Robot:
+    """One inventory entry, defaults applied; ``config`` holds dotted keys (robot.id included)."""
+
+    id: str
+    host: str
+    ssh_port: int = 22
+    ssh_user: str = "pi"
+    link_port: int = DEFAULT_PORT
+    config: Mapping[str, Any] = field(default_factory=dict)
+    #: "systemd", or a mapping of action -> shell command for machines without systemd
+    service_manager: str | Mapping[str, str] = "systemd"
+
+
+def load_inventory(path: str | os.PathLike[str]) -> list[Robot]:
+    """Read and validate ``FLEET.yaml``."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except OSError as exc:
+        raise InventoryError(f"inventory {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise InventoryError(f"inventory {path}:{where} not valid YAML") from None
+    return parse_inventory(data, str(path))
+
+
+def parse_inventory(data: Any, source: str = "inventory") -> list[Robot]:
+    """Validate already-loaded inventory data; ids must be unique."""
+    if not isinstance(data, Mapping):
+        raise InventoryError(f"{source}: expected a mapping with a 'robots' list")
+    unknown = sorted(set(map(str, data)) - {"robots", "defaults"})
+    if unknown:
+        raise InventoryError(f"{source}: unknown top-level key {unknown[0]!r} (known: defaults, robots)")
+    defaults = data.get("defaults") or {}
+    if not isinstance(defaults, Mapping):
+        raise InventoryError(f"{source}: defaults: expected a mapping")
+    for key in defaults:
+        if key not in DEFAULTS:
+            raise InventoryError(f"{source}: defaults.{key}: unknown key (known: {', '.join(DEFAULTS)})")
+    base = {k: _check(f"{source}: defaults", k, defaults.get(k, v)) for k, v in DEFAULTS.items()}
+    entries = data.get("robots")
+    if not isinstance(entries, list) or not entries:
+        raise InventoryError(f"{source}: robots: expected a non-empty list of entries")
+    robots: list[Robot] = []
+    seen: set[str] = set()
+    for i, entry in enumerate(entries):
+        robot = _entry(f"{source}: robots[{i}]", entry, base)
+        if robot.id in seen:
+            raise InventoryError(f"{source}: robots[{i}] ({robot.id}): id: duplicate of an earlier entry")
+        seen.add(robot.id)
+        robots.append(robot)
+    return robots
+
+
+def select(robots: Iterable[Robot], ids: Iterable[str]) -> list[Robot]:
+    """The robots named in ``ids`` (inventory order); an unknown id is an error."""
+    robots = list(robots)
+    wanted = set(ids)
+    missing = sorted(wanted - {r.id for r in robots})
+    if missing:
+        raise InventoryError(f"no robot {missing[0]!r} in the inventory")
+    return [r for r in robots if r.id in wanted]
+
+
+def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
+    if not isinstance(entry, Mapping):
+        raise InventoryError(f"{where}: expected a mapping with id and host")
+    rid = entry.get("id")
+    if not isinstance(rid, str) or not ID_RE.fullmatch(rid):
+        raise InventoryError(f"{where}: id: got {rid!r}, expected 1-64 characters of A-Za-z0-9._-")
+    where = f"{where} ({rid})"
+    for key in entry:
+        if key not in ENTRY_KEYS:
+            raise InventoryError(f"{where}: {key}: unknown key (known: {', '.join(ENTRY_KEYS)})")
+    host = entry.get("host")
+    if not isinstance(host, str) or not host or any(c.isspace() for c in host):
+        raise InventoryError(f"{where}: host: got {host!r}, expected a host name or address")
+    values = {k: _check(where, k, entry[k]) if k in entry else v for k, v in base.items()}
+    config = {**base["config"], **(values["config"] if "config" in entry else {})}
+    robot_id = config.setdefault("robot.id", rid)
+    if robot_id != rid:
+        raise InventoryError(f"{where}: config.robot.id: got {robot_id!r}, expected the entry's id {rid!r}")
+    return Robot(id=rid, host=host.strip("[]"), **{**values, "config": config})
+
+
+def _check(where: str, key: str, value: Any) -> Any:
+    if key in ("ssh_port", "link_port"):
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 65535:
+            raise InventoryError(f"{where}: {key}: got {value!r}, expected a port 1..65535")
+    elif key == "ssh_user":
+        if not isinstance(value, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", value):
+            raise InventoryError(f"{where}: {key}: got {value!r}, expected a user name")
+    elif key == "config":
+        if not isinstance(value, Mapping):
+            raise InventoryError(f"{where}: config: got {value!r}, expected a mapping of dotted keys")
+        for k in value:
+            if not isinstance(k, str) or not DOTTED_RE.fullmatch(k):
+                raise InventoryError(f"{where}: config: key {k!r} is not a dotted key like agent.tick_s")
+        return dict(value)
+    elif key == "service_manager":
+        if isinstance(value, Mapping):
+            for action, command in value.items():
+                if not isinstance(action, str) or not isinstance(command, str) or not command.strip():
+                    raise InventoryError(
+                        f"{where}: service_manager.{action}: expected a shell command string"
+                    )
+            return dict(value)
+        if value != "systemd":
+            raise InventoryError(
+                f"{where}: service_manager: got {value!r}, expected 'systemd' or a mapping action -> command"
+            )
+    return value
