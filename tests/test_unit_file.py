@@ -99,7 +99,7 @@ def analyze(*args: str) -> subprocess.CompletedProcess[str]:
 @needs_analyze
 def test_systemd_analyze_verify(tmp_path: Path) -> None:
     copy = adapted_copy(tmp_path)
-    r = analyze("verify", "--man=no", str(copy))
+    r = analyze("verify", str(copy))
     complaints = [line for line in (r.stdout + r.stderr).splitlines() if copy.name in line]
     assert r.returncode == 0 and complaints == [], r.stdout + r.stderr
 
@@ -109,7 +109,7 @@ def test_verify_catches_a_bad_unit(tmp_path: Path) -> None:
     """Guards the test above: a misspelt key must produce a complaint."""
     copy = adapted_copy(tmp_path)
     copy.write_text(copy.read_text().replace("ProtectClock=", "ProtectClok="))
-    r = analyze("verify", "--man=no", str(copy))
+    r = analyze("verify", str(copy))
     assert "ProtectClok" in r.stdout + r.stderr
 
 
