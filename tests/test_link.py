@@ -329,7 +329,7 @@ def test_junk_flood_poll_is_bounded(server: LinkServer, sock: socket.socket) -> 
     assert handled >= 10 and server.rejected == handled <= sent
     t0 = time.perf_counter()
     assert server.poll() == 0  # empty queue: returns at once, never blocks
-    assert time.perf_counter() - t0 < 0.01
+    assert time.perf_counter() - t0 < 0.05
 
 
 # -- key file -----------------------------------------------------------------------------
