@@ -14,8 +14,11 @@ from typing import Any
 
 from hal.cliutil import Parser, fail
 from hal.config import ConfigError, parse_override
+from kobot_agent.methods.base import Outcome
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
+
+OUTCOMES = {int(o): o.name.lower() for o in Outcome}
 
 #: shorthand flags and the dotted key each one sets
 SHORTHANDS = {
@@ -75,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, overrides_from(args))
-        swarm = Swarm(scenario, args.seed)
+        swarm = Swarm(scenario, args.seed, trace=args.out is not None)
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-sim")
     if args.snapshot is not None and args.snapshot.suffix.lower() != ".png":
@@ -113,12 +116,26 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
-    """NAS samples as CSV and the summary as JSON (plus learning output, see swarm)."""
+    """NAS samples (CSV), summary and world (JSON); for LBA and RLA each robot's final
+    learning state and the trace of every finished action (epsilon and reward)."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "nas.csv", "w", encoding="utf-8") as fh:
         fh.write("t,nas\n")
         fh.writelines(f"{t:.3f},{v:.4f}\n" for t, v in swarm.samples)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "world.json").write_text(json.dumps(swarm.world_description(), indent=2) + "\n")
+    methods = [c.method for c in swarm.controllers]
+    if all(m.learning_state() is None for m in methods):
+        return
+    learning = out / "learning"
+    learning.mkdir(exist_ok=True)
+    for i, m in enumerate(methods):
+        (learning / f"robot-{i:03d}.json").write_text(json.dumps(m.learning_state().to_dict()) + "\n")
+    with open(out / "trace.csv", "w", encoding="utf-8") as fh:
+        fh.write("robot,t,epoch,landmark,action,epsilon,outcome,reward\n")
+        for i, m in enumerate(methods):
+            for t, epoch, row, action, eps, outcome, reward in m.trace or ():
+                fh.write(f"{i},{t:.3f},{epoch},{row},{action},{eps:.6f},{OUTCOMES[outcome]},{reward:g}\n")
 
 
 if __name__ == "__main__":  # pragma: no cover

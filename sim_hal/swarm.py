@@ -27,7 +27,9 @@ from sim_hal.world import World
 class Swarm:
     """A seeded swarm simulation; ``external`` robots get their commands from outside."""
 
-    def __init__(self, scenario: Scenario, seed: int, external: tuple[int, ...] = ()) -> None:
+    def __init__(
+        self, scenario: Scenario, seed: int, external: tuple[int, ...] = (), trace: bool = False
+    ) -> None:
         self.scenario = scenario
         self.seed = seed
         root = np.random.SeedSequence(seed)
@@ -39,6 +41,10 @@ class Swarm:
         self.controller_params = params
         self.controllers = [make_controller(params, scenario.robot, scenario.dt) for _ in robot_seqs]
         self.rngs = [np.random.default_rng(s) for s in robot_seqs]
+        if trace:
+            for c in self.controllers:
+                if hasattr(c.method, "trace"):
+                    c.method.trace = []
         self.external = frozenset(external)
         n = scenario.robots
         self.commands: list[MotionCommand] = [STOP] * n
@@ -48,6 +54,16 @@ class Swarm:
         self.cue_moved = False
         self.samples: list[tuple[float, float]] = []
         self._next_sample = 0.0
+
+    def world_description(self) -> dict[str, Any]:
+        """Arena, cue (start and now) and landmarks, for tools that draw learned actions."""
+        sc, w = self.scenario, self.world
+        return {
+            "arena": {"width": w.width, "height": w.height},
+            "cue_start": {"x": sc.cue.x, "y": sc.cue.y, "radius": sc.cue.radius},
+            "cue_now": {"x": w.cue.x, "y": w.cue.y, "radius": w.cue.radius},
+            "landmarks": [lm._asdict() for lm in w.landmarks],
+        }
 
     @property
     def t(self) -> float:
@@ -83,7 +99,7 @@ class Swarm:
         self.ticks += 1
 
     def run(self, duration: float, progress: Callable[[float], None] | None = None) -> None:
-        """Run until ``duration`` simulated seconds; ``progress(t)`` about once a wall second."""
+        """Run until ``duration`` simulated seconds; ``progress(t)`` each wall second and at the end."""
         dt = self.scenario.dt
         end = math.ceil(duration / dt - 1e-9)
         step = self.step
@@ -92,7 +108,7 @@ class Swarm:
             chunk = min(end, self.ticks + 2000)
             while self.ticks < chunk:
                 step()
-            if progress is not None and time.monotonic() - last >= 1.0:
+            if progress is not None and (time.monotonic() - last >= 1.0 or self.ticks >= end):
                 last = time.monotonic()
                 progress(self.t)
 
@@ -111,6 +127,11 @@ class Swarm:
             "sim_seconds": self.t,
             "robot_ticks": self.ticks * self.scenario.robots,
         }
+        methods = [c.method for c in self.controllers]
+        states = [m.learning_state() for m in methods]
+        rewarded = sum(getattr(m, "rewarded", 0) for m in methods)
+        out["actions"] = sum(st.epoch for st in states if st is not None)
+        out["mean_reward"] = sum(getattr(m, "rewards", 0.0) for m in methods) / rewarded if rewarded else 0.0
         if self.change_time is not None:
             before = [v for t, v in self.samples if t < self.change_time]
             out["nas_steady_before_change"] = _mean(before[-k:])

@@ -135,6 +135,15 @@ class World:
             self.cell_of.append(c)
             self.cells[c].append(len(self.xs) - 1)
 
+    def put(self, i: int, x: float, y: float, theta: float) -> None:
+        """Place robot i at a true pose (set-up and tests; odometry is not told)."""
+        self.xs[i], self.ys[i], self.ths[i] = x, y, theta
+        c = self.cell_index(x, y)
+        if c != self.cell_of[i]:
+            self.cells[self.cell_of[i]].remove(i)
+            self.cells[c].append(i)
+            self.cell_of[i] = c
+
     def move_cue(self, x: float, y: float) -> None:
         self.cue.x, self.cue.y = x, y
 

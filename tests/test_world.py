@@ -1,0 +1,110 @@
+"""The simulated world: contact, grid, cue, landmarks, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hal.commands import MotionCommand
+from sim_hal.scenario import load_scenario
+from sim_hal.swarm import Swarm
+from sim_hal.world import Cue, World, place_landmarks
+
+
+def _assert_no_overlap(world: World, tol: float = 1e-9) -> None:
+    r = world.radius
+    for i in range(world.n):
+        x, y = world.xs[i], world.ys[i]
+        assert r - tol <= x <= world.width - r + tol
+        assert r - tol <= y <= world.height - r + tol
+        for j in range(i):
+            d = math.hypot(world.xs[j] - x, world.ys[j] - y)
+            assert d >= 2 * r - tol, f"robots {i} and {j} overlap by {2 * r - d}"
+
+
+def test_no_overlap_after_ten_thousand_random_ticks():
+    # a crowded small arena: 30 robots in 1.5 x 1.5 m, random speeds and turns
+    sc = load_scenario("paper-static", [("robots", 30), ("arena.width", 1.5), ("arena.height", 1.5)])
+    world = World(sc, np.random.default_rng(7))
+    rng = np.random.default_rng(8)
+    for _ in range(10_000):
+        for i in range(world.n):
+            world.apply(i, MotionCommand(float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-7, 7))))
+    _assert_no_overlap(world)
+    # the grid still knows where everyone is
+    for i in range(world.n):
+        assert i in world.cells[world.cell_index(world.xs[i], world.ys[i])]
+
+
+def test_move_is_cut_short_at_contact():
+    sc = load_scenario("paper-static", [("robots", 2)])
+    world = World(sc, np.random.default_rng(0))
+    world.put(0, 1.0, 1.0, 0.0)
+    world.put(1, 1.2, 1.0, 0.0)
+    world.apply(0, MotionCommand(0.14, 0.0))  # 8 cm of room: the full 7.2 cm
+    assert math.isclose(world.xs[0], 1.0 + 0.14 * 0.512)
+    world.apply(0, MotionCommand(0.14, 0.0))  # now only 0.8 cm of room is left
+    assert math.isclose(world.xs[1] - world.xs[0], 0.12, abs_tol=1e-9)
+    assert math.isclose(
+        world.odometry[0].x, world.xs[0] - 1.0, abs_tol=1e-9
+    )  # odometry counts what was driven
+
+
+def test_walls_stop_robots():
+    sc = load_scenario("paper-static", [("robots", 1)])
+    world = World(sc, np.random.default_rng(0))
+    world.put(0, 0.1, 1.0, math.pi)
+    world.apply(0, MotionCommand(0.14, 0.0))
+    assert math.isclose(world.xs[0], world.radius)
+
+
+def test_turn_rate_is_limited():
+    sc = load_scenario("paper-static", [("robots", 1)])
+    world = World(sc, np.random.default_rng(0))
+    world.ths[0] = 0.0
+    world.apply(0, MotionCommand(0.0, 100.0))
+    assert math.isclose(world.odometry[0].theta, 2 * math.pi * 0.512)
+
+
+def test_cue_profile_is_the_gaussian_of_spec_2():
+    cue = Cue(1.0, 1.0, 1.0, 1.0 / 3.0, 255.0)
+    assert cue.intensity(1.0, 1.0) == 255.0
+    d = 0.5
+    assert math.isclose(cue.intensity(1.0 + d, 1.0), 255.0 * math.exp(-(d**2) / (2 * (1 / 3) ** 2)))
+    assert cue.intensity(2.0 + 1e-9, 1.0) == 0.0
+    assert 0.0 < cue.intensity(1.0, 1.999) < 0.012 * 255  # all but vanished at the perimeter
+
+
+def test_landmarks_sit_on_the_long_walls_facing_in():
+    marks = place_landmarks(2.82, 5.65, 3)
+    assert [m.marker_id for m in marks] == [0, 1, 2, 3, 4, 5]
+    assert {(m.x, m.nx) for m in marks} == {(0.0, 1.0), (2.82, -1.0)}
+    assert sorted({round(m.y, 4) for m in marks}) == [round(5.65 * k / 4, 4) for k in (1, 2, 3)]
+    wide = place_landmarks(2.8, 1.4, 3)
+    assert {(m.y, m.ny) for m in wide} == {(0.0, 1.0), (1.4, -1.0)}
+
+
+def test_same_seed_same_run_other_seed_other_run():
+    sc = load_scenario("paper-static", [("duration", 3000), ("controller.method", "rla")])
+    runs = []
+    for seed in (5, 5, 6):
+        swarm = Swarm(sc, seed)
+        swarm.run(sc.duration)
+        runs.append((swarm.samples, swarm.world.xs[:], swarm.world.ths[:]))
+    assert runs[0] == runs[1]
+    assert runs[0] != runs[2]
+
+
+def test_dynamic_scenario_moves_the_cue_at_half_time():
+    sc = load_scenario("paper-dynamic", [("duration", 200)])
+    swarm = Swarm(sc, 1)
+    swarm.run(99)
+    assert (swarm.world.cue.x, swarm.world.cue.y) == (1.41, 1.41)
+    swarm.run(101)
+    assert (swarm.world.cue.x, swarm.world.cue.y) == (1.41, 4.23)
+
+
+def test_overcrowded_arena_is_refused():
+    sc = load_scenario("paper-static", [("robots", 500), ("arena.width", 1.0), ("arena.height", 1.0)])
+    with pytest.raises(ValueError, match="do not fit"):
+        World(sc, np.random.default_rng(0))
