@@ -98,6 +98,9 @@ class World:
         self.ths: list[float] = []
         self.cell_of: list[int] = []
         self._place()
+        #: cos and sin of each true heading, kept in step with ``ths``
+        self.ux = [math.cos(t) for t in self.ths]
+        self.uy = [math.sin(t) for t in self.ths]
         #: each robot's odometry pose, in its own odometry frame (starts at the origin)
         self.odometry = [Pose(0.0, 0.0, 0.0)] * self.n
         self._turning = [False] * self.n
@@ -138,6 +141,7 @@ class World:
     def put(self, i: int, x: float, y: float, theta: float) -> None:
         """Place robot i at a true pose (set-up and tests; odometry is not told)."""
         self.xs[i], self.ys[i], self.ths[i] = x, y, theta
+        self.ux[i], self.uy[i] = math.cos(theta), math.sin(theta)
         c = self.cell_index(x, y)
         if c != self.cell_of[i]:
             self.cells[self.cell_of[i]].remove(i)
@@ -185,68 +189,31 @@ class World:
             if noise.turns_active and not self._turning[i]:
                 true_turn += noise.turn_error(i)
             self._turning[i] = True
-            self.ths[i] = (self.ths[i] + true_turn + math.pi) % (2 * math.pi) - math.pi
+            self._set_heading(i, self.ths[i] + true_turn)
             o = self.odometry[i]
             self.odometry[i] = Pose(o.x, o.y, o.theta + turn)
+
+    def _set_heading(self, i: int, theta: float) -> None:
+        theta = (theta + math.pi) % (2 * math.pi) - math.pi
+        self.ths[i] = theta
+        self.ux[i] = math.cos(theta)
+        self.uy[i] = math.sin(theta)
 
     def _drive(self, i: int, v: float) -> None:
         vmax = self.max_speed
         s = (vmax if v > vmax else -vmax if v < -vmax else v) * self.dt
         x = self.xs[i]
         y = self.ys[i]
-        th = self.ths[i]
-        ux = math.cos(th)
-        uy = math.sin(th)
+        ux = self.ux[i]
+        uy = self.uy[i]
         if s < 0.0:
             ux, uy, s = -ux, -uy, -s
         r = self.radius
-        # walls
-        if ux > 0.0:
-            lim = (self.width - r - x) / ux
-            if lim < s:
-                s = lim
-        elif ux < 0.0:
-            lim = (r - x) / ux
-            if lim < s:
-                s = lim
-        if uy > 0.0:
-            lim = (self.height - r - y) / uy
-            if lim < s:
-                s = lim
-        elif uy < 0.0:
-            lim = (r - y) / uy
-            if lim < s:
-                s = lim
-        if s < 0.0:
-            s = 0.0
-        # other robots: first contact along the ray
+        m = r + s
+        if not (m < x < self.width - m and m < y < self.height - m):
+            s = self._wall_limit(x, y, ux, uy, s)
         if s > 0.0:
-            xs = self.xs
-            ys = self.ys
-            d2 = 4.0 * r * r
-            reach = s + 2.0 * r
-            cells = self.cells
-            c0 = self.cell_of[i]
-            for d in self.block:
-                for j in cells[c0 + d]:
-                    if j == i:
-                        continue
-                    wx = xs[j] - x
-                    wy = ys[j] - y
-                    b = wx * ux + wy * uy
-                    if b <= 0.0 or b > reach:
-                        continue
-                    cc = wx * wx + wy * wy - d2
-                    if cc <= 0.0:
-                        s = 0.0
-                        break
-                    disc = b * b - cc
-                    if disc > 0.0:
-                        t = b - math.sqrt(disc)
-                        if t < s:
-                            s = t if t > 0.0 else 0.0
-                if s == 0.0:
-                    break
+            s = self._contact_limit(i, x, y, ux, uy, s)
         if s == 0.0:
             return
         nx = x + s * ux
@@ -265,4 +232,47 @@ class World:
         self.odometry[i] = Pose(o.x + s * math.cos(oth), o.y + s * math.sin(oth), oth)
         noise = self.noise
         if noise.drift_active:
-            self.ths[i] += noise.slip(i, s)
+            self._set_heading(i, self.ths[i] + noise.slip(i, s))
+
+    def _wall_limit(self, x: float, y: float, ux: float, uy: float, s: float) -> float:
+        """The longest move up to ``s`` along (ux, uy) that keeps the body inside the walls."""
+        r = self.radius
+        if ux > 0.0:
+            s = min(s, (self.width - r - x) / ux)
+        elif ux < 0.0:
+            s = min(s, (r - x) / ux)
+        if uy > 0.0:
+            s = min(s, (self.height - r - y) / uy)
+        elif uy < 0.0:
+            s = min(s, (r - y) / uy)
+        return s if s > 0.0 else 0.0
+
+    def _contact_limit(self, i: int, x: float, y: float, ux: float, uy: float, s: float) -> float:
+        """The longest move up to ``s`` along (ux, uy) before robot i touches another robot."""
+        xs = self.xs
+        ys = self.ys
+        r = self.radius
+        d2 = 4.0 * r * r
+        reach = s + 2.0 * r
+        cells = self.cells
+        c0 = self.cell_of[i]
+        for d in self.block:
+            for j in cells[c0 + d]:
+                if j == i:
+                    continue
+                wx = xs[j] - x
+                wy = ys[j] - y
+                b = wx * ux + wy * uy
+                if b <= 0.0 or b > reach:
+                    continue
+                cc = wx * wx + wy * wy - d2
+                if cc <= 0.0:
+                    return 0.0
+                disc = b * b - cc
+                if disc > 0.0:
+                    t = b - math.sqrt(disc)
+                    if t < s:
+                        if t <= 0.0:
+                            return 0.0
+                        s = t
+        return s

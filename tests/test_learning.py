@@ -1,0 +1,179 @@
+"""RLA and LBA (SPEC §5–6): equations, the learning state, and what a run learns."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hal.frames import CLEAR, DARK_FLOOR, LandmarkSighting, Pose, SensorFrame
+from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.methods.base import Outcome
+from kobot_agent.methods.rla import Rla
+from kobot_agent.params import ActionSet, ControllerParams, RlaParams
+from kobot_agent.schedules import cyclical, vdbe_f, vdbe_update
+from sim_hal.scenario import load_scenario
+from sim_hal.swarm import Swarm
+
+
+def test_eq5_cyclical_schedule():
+    assert cyclical(1.0, 100, 0) == 1.0
+    assert math.isclose(cyclical(1.0, 100, 50), 0.0, abs_tol=1e-12)
+    assert math.isclose(cyclical(1.0, 100, 25), 0.5)
+    assert math.isclose(cyclical(0.5, 100, 100), 0.5)
+    assert math.isclose(cyclical(0.8, 10, 2), 0.8 * (1 + math.cos(0.4 * math.pi)) / 2)
+
+
+def test_eq3_eq4_vdbe():
+    # |dQ| = 1, sigma = 1: f = (1 - e^-1) / (1 + e^-1) = tanh(0.5) = 0.46211715726
+    assert math.isclose(vdbe_f(1.0, 1.0), 0.46211715726000974)
+    assert vdbe_f(0.0, 1.0) == 0.0
+    assert math.isclose(vdbe_f(-25.5, 50.0), math.tanh(25.5 / 100))
+    # eps <- delta f + (1 - delta) eps with delta = 1/44
+    assert math.isclose(vdbe_update(1.0, 1.0, 1.0, 1 / 44), 0.46211715726000974 / 44 + 43 / 44)
+
+
+def _sighting_frame(intensity=0.0):
+    floor = DARK_FLOOR if intensity == 0 else (intensity,) * 4
+    lm = (LandmarkSighting(3, 0.4, 0.0, math.pi),)
+    return SensorFrame(0.0, floor, intensity, CLEAR, lm, Pose(0.0, 0.0, 0.0))
+
+
+def test_eq2_q_update_and_vdbe_epsilon_through_the_method():
+    params = ControllerParams(method="rla", rla=RlaParams(schedule="vdbe", sigma=1.0))
+    rla = Rla(params)
+    rng = np.random.default_rng(0)
+    target = rla.choose(_sighting_frame(), 0.0, rng)
+    row, a = 3, target.action
+    rla.finish(Outcome.REACHED, _sighting_frame(200.0), 200.0, 1.0)
+    assert rla.state.q[row][a] == pytest.approx(0.1 * 200.0)
+    f = (1 - math.exp(-20.0)) / (1 + math.exp(-20.0))
+    assert rla.state.epsilon[row] == pytest.approx(f / 44 + 43 / 44)
+    rla.choose(_sighting_frame(), 2.0, rng)
+    a2 = rla._pending[1]
+    before = rla.state.q[row][a2]
+    rla.finish(Outcome.WALL, _sighting_frame(), 0.0, 3.0)
+    assert rla.state.q[row][a2] == pytest.approx(0.9 * before - 0.1)
+    snapshot = [r[:] for r in rla.state.q]
+    rla.choose(_sighting_frame(), 4.0, rng)
+    rla.finish(Outcome.ROBOT, _sighting_frame(100.0), 100.0, 5.0)
+    assert rla.state.q == snapshot  # a robot met on the way: no update
+    assert rla.state.epoch == 3
+
+
+def test_greedy_choice_takes_the_best_action_and_breaks_ties_at_random():
+    params = ControllerParams(method="rla", rla=RlaParams(schedule="constant", epsilon=0.0))
+    rla = Rla(params)
+    rng = np.random.default_rng(1)
+    picks = {rla.choose(_sighting_frame(), 0.0, rng).action for _ in range(300)}
+    assert len(picks) > 30  # all zero: ties everywhere
+    rla.state.q[3][17] = 5.0
+    assert {rla.choose(_sighting_frame(), 0.0, rng).action for _ in range(50)} == {17}
+
+
+def test_learning_state_round_trip_and_refusals():
+    params = ControllerParams(method="rla")
+    swarm = Swarm(load_scenario("paper-static", [("duration", 3000), ("controller.method", "rla")]), 2)
+    swarm.run(3000)
+    state = swarm.controllers[0].method.state
+    assert state.epoch > 0
+    data = json.loads(json.dumps(state.to_dict()))
+    back = LearningState.from_dict(data, expect=params)
+    assert back == state
+    other = dataclasses.replace(
+        params, rla=RlaParams(actions=ActionSet(lengths=(1.0, 1.4), angles_deg=(36, 90, 144)))
+    )
+    with pytest.raises(StateMismatch, match="another action space"):
+        LearningState.from_dict(data, expect=other)
+    with pytest.raises(StateMismatch, match="another action space"):
+        LearningState.from_dict(data, expect=dataclasses.replace(params, landmark_ids=(0, 1, 2, 3, 4, 7)))
+    tampered = dict(data, actions=[*data["actions"][:-1], [5.0, 179.0]])
+    with pytest.raises(StateMismatch, match="fingerprint"):
+        LearningState.from_dict(tampered)
+    with pytest.raises(StateMismatch, match="version"):
+        LearningState.from_dict(dict(data, version=99))
+    with pytest.raises(StateMismatch, match="malformed"):
+        LearningState.from_dict({k: v for k, v in data.items() if k != "q"})
+    with pytest.raises(StateMismatch, match="not 6 x 44"):
+        LearningState.from_dict(dict(data, q=data["q"][:-1]))
+
+
+def _true_endpoint_best(world, lm, actions):
+    """Per landmark, the action whose endpoint (reachable, inside the arena) is brightest."""
+    best, value = None, 0.0
+    r = world.radius
+    for k, (l, psi) in enumerate(actions):
+        psi = math.radians(psi)
+        ax, ay = l * math.cos(psi), l * math.sin(psi)
+        ex, ey = lm.x + ax * lm.ny + ay * lm.nx, lm.y - ax * lm.nx + ay * lm.ny
+        if not (r <= ex <= world.width - r and r <= ey <= world.height - r):
+            continue
+        i = world.cue.intensity(ex, ey)
+        if i > value:
+            best, value = k, i
+    return best
+
+
+def test_rla_learns_the_best_action_per_landmark_on_a_small_scenario():
+    sc = load_scenario("real-4", [("controller.method", "rla"), ("noise.sigma_deg", 0), ("duration", 20000)])
+    swarm = Swarm(sc, 4)
+    swarm.run(sc.duration)
+    q = np.mean([c.method.state.q for c in swarm.controllers], axis=0)
+    actions = swarm.controllers[0].method.state.actions
+    checked = 0
+    for row, lm in enumerate(swarm.world.landmarks):
+        best = _true_endpoint_best(swarm.world, lm, actions)
+        if best is None:
+            continue
+        checked += 1
+        assert int(np.argmax(q[row])) == best, (lm, q[row].round(1))
+    assert checked >= 4
+
+
+def test_after_a_paper_run_the_landmarks_next_to_the_cue_point_into_it():
+    """The paper's Fig. 8: arg-max actions of the landmarks beside the cue end on the cue."""
+    sc = load_scenario("paper-static", [("controller.method", "rla"), ("duration", 30000)])
+    swarm = Swarm(sc, 1)
+    swarm.run(sc.duration)
+    q = np.mean([c.method.state.q for c in swarm.controllers], axis=0)
+    actions = swarm.controllers[0].method.state.actions
+    cue = swarm.world.cue
+    near = [
+        row for row, lm in enumerate(swarm.world.landmarks) if math.hypot(lm.x - cue.x, lm.y - cue.y) < 1.5
+    ]
+    assert len(near) == 2
+    for row in near:
+        lm = swarm.world.landmarks[row]
+        l, psi = actions[int(np.argmax(q[row]))]
+        psi = math.radians(psi)
+        ax, ay = l * math.cos(psi), l * math.sin(psi)
+        ex, ey = lm.x + ax * lm.ny + ay * lm.nx, lm.y - ax * lm.nx + ay * lm.ny
+        assert cue.contains(ex, ey), (lm, l, math.degrees(psi))
+
+
+def test_lba_without_noise_learns_the_true_landmark_to_cue_vector():
+    sc = load_scenario("paper-static", [("controller.method", "lba"), ("duration", 20000)])
+    swarm = Swarm(sc, 3)
+    start = [swarm.world.pose(i) for i in range(sc.robots)]
+    learned = 0
+    for _ in range(int(sc.duration / sc.dt)):
+        before = [dict(c.method.state.lba_vectors) for c in swarm.controllers]
+        swarm.step()
+        for i, c in enumerate(swarm.controllers):
+            for marker, v in c.method.state.lba_vectors.items():
+                if before[i].get(marker) == v:
+                    continue
+                # the vector from the landmark to where the robot stands, in its odometry frame
+                lm = swarm.world.landmarks[marker]
+                th0 = start[i].theta
+                p = swarm.world.pose(i)
+                dx, dy = p.x - lm.x, p.y - lm.y
+                tx = math.cos(-th0) * dx - math.sin(-th0) * dy
+                ty = math.sin(-th0) * dx + math.cos(-th0) * dy
+                assert math.hypot(v[0] - tx, v[1] - ty) < 0.01
+                assert swarm.world.cue.intensity(p.x, p.y) > 0  # learned on the cue
+                learned += 1
+        if learned >= 5:
+            break
+    assert learned >= 5
