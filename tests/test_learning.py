@@ -172,7 +172,8 @@ def test_lba_without_noise_learns_the_true_landmark_to_cue_vector():
                 tx = math.cos(-th0) * dx - math.sin(-th0) * dy
                 ty = math.sin(-th0) * dx + math.cos(-th0) * dy
                 assert math.hypot(v[0] - tx, v[1] - ty) < 0.01
-                assert swarm.world.cue.intensity(p.x, p.y) > 0  # learned on the cue
+                cue = swarm.world.cue
+                assert math.hypot(p.x - cue.x, p.y - cue.y) <= cue.radius + 0.03  # learned on the cue
                 learned += 1
         if learned >= 5:
             break
