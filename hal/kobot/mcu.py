@@ -11,6 +11,7 @@ commands zero speed and forgets the last target until the runtime sets a new one
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -59,8 +60,8 @@ class McuLinkConfig:
         require(0 < self.keepalive_period < 0.3, "keepalive_period", self.keepalive_period, "in (0, 0.3)")
         for key in ("max_age", "command_max_age", "handshake_timeout", "silence_reconnect"):
             require(getattr(self, key) > 0, key, getattr(self, key), "> 0")
-        require(0 < self.backoff_initial <= self.backoff_max, "backoff_initial", self.backoff_initial,
-                "in (0, backoff_max]")  # fmt: skip
+        ok = 0 < self.backoff_initial <= self.backoff_max
+        require(ok, "backoff_initial", self.backoff_initial, "in (0, backoff_max]")
         require(0 < self.max_wheel_mm_s <= 32767, "max_wheel_mm_s", self.max_wheel_mm_s, "in 1..32767")
 
 
@@ -94,7 +95,9 @@ class _LinkDown(Exception):
 class McuLink:
     """The microcontroller over a serial port: ``start()``, ``set_wheels()``, ``fresh_report()``."""
 
-    def __init__(self, config: McuLinkConfig | None = None, host_version: tuple[int, int, int] = (0, 1, 0)):
+    def __init__(
+        self, config: McuLinkConfig | None = None, host_version: tuple[int, int, int] = (0, 1, 0)
+    ) -> None:
         self.config = config or McuLinkConfig()
         self._hello = Hello(PROTOCOL_VERSION, host_version)
         self._decoder = Decoder()
@@ -238,7 +241,9 @@ class McuLink:
     def _open(self) -> Any:
         import serial  # lazily: the rest of the project must import without pyserial
 
-        ser = serial.Serial(self.config.port, self.config.baud, timeout=_READ_TIMEOUT, write_timeout=0.2)
+        ser = serial.Serial(
+            self.config.port, self.config.baud, timeout=_READ_TIMEOUT, write_timeout=0.2, exclusive=True
+        )
         ser.reset_input_buffer()
         self._decoder.reset()
         ser.write(b"\x00")  # terminate whatever partial frame the MCU may hold
@@ -327,7 +332,5 @@ class McuLink:
 
     def _close_port(self, ser: Any) -> None:
         self._connected = False
-        try:
+        with contextlib.suppress(OSError):
             ser.close()
-        except OSError:
-            pass

@@ -52,7 +52,11 @@ class SensorValues(NamedTuple):
 
 
 class McuEmulator:
-    """The MCU end of a pty; ``start()``, hand :attr:`path` to the host, ``close()``."""
+    """The MCU end of a pty; ``start()``, hand :attr:`path` to the host, ``close()``.
+
+    ``sensors`` is called once per report and ``on_wheels(left_mm_s, right_mm_s)`` on every
+    applied command, both on the emulator's thread.
+    """
 
     def __init__(
         self,
@@ -64,7 +68,7 @@ class McuEmulator:
         firmware_version: tuple[int, int, int] = (1, 0, 0),
         protocol_version: int = PROTOCOL_VERSION,
         link_path: str | None = None,
-    ):
+    ) -> None:
         self._sensors, self._on_wheels = sensors, on_wheels
         self.report_period, self.watchdog = report_period, watchdog
         self.firmware_version, self.protocol_version = firmware_version, protocol_version
@@ -81,8 +85,8 @@ class McuEmulator:
         self._fds: tuple[int, int] | None = None
         self._tx_seq = 0
         self._streaming = False
-        self._armed = False  # a command arrived since the last watchdog trip
-        self._tripped = False  # the watchdog stopped the motors and no command came since
+        self._armed = False  # a WHEELS arrived since boot or the last watchdog trip
+        self._tripped = False  # the watchdog stopped the motors and no WHEELS came since
         self._last_cmd = 0.0
         self._cmd_seq = 0
         self._t0 = time.monotonic()
@@ -192,17 +196,12 @@ class McuEmulator:
                 self.send(reply)
             elif isinstance(msg, Wheels):
                 self.wheels_rx += 1
-                self._feed_watchdog(frame.seq)
+                self._last_cmd, self._cmd_seq = time.monotonic(), frame.seq
+                self._armed, self._tripped = True, False
                 self._apply((msg.left_mm_s, msg.right_mm_s))
             elif isinstance(msg, Heartbeat):
                 self.heartbeats_rx += 1
-                self._feed_watchdog(None)
-
-    def _feed_watchdog(self, cmd_seq: int | None) -> None:
-        self._last_cmd = time.monotonic()
-        self._armed, self._tripped = True, False
-        if cmd_seq is not None:
-            self._cmd_seq = cmd_seq
+                self._last_cmd = time.monotonic()  # restarts the timer; only WHEELS re-arms it
 
     def _check_watchdog(self, now: float) -> None:
         if self._armed and now - self._last_cmd > self.watchdog:
