@@ -36,10 +36,6 @@ class CorruptState(ValueError):
     """A state file is truncated, unparsable, of an unknown version or fails its checksum."""
 
 
-class StateMismatch(ValueError):
-    """A stored state was made for another action set or landmark set."""
-
-
 class LoadStatus(enum.Enum):
     LOADED = "loaded"  # a valid generation was found
     NONE = "none"  # no state at all: nothing was ever saved here
@@ -118,16 +114,6 @@ def decode(data: bytes, path: Path) -> Generation:
 def read_file(path: Path) -> Generation:
     """Read and check one state file (OSError if it cannot be read, CorruptState if it is bad)."""
     return decode(Path(path).read_bytes(), Path(path))
-
-
-def check_fingerprint(payload: dict[str, Any], expected: str) -> None:
-    """Refuse (StateMismatch) a stored state whose fingerprint is not ``expected``."""
-    found = payload.get("fingerprint")
-    if found != expected:
-        raise StateMismatch(
-            f"stored learning state has fingerprint {found!r} but this robot's action set and landmarks "
-            f"give {expected!r}; refusing to apply it (reset learning or move the state files away)"
-        )
 
 
 def _fsync_dir(directory: Path) -> None:

@@ -20,9 +20,7 @@ from kobot_agent.store import (
     CorruptState,
     LoadStatus,
     SaveThrottle,
-    StateMismatch,
     StateStore,
-    check_fingerprint,
     read_file,
 )
 
@@ -169,14 +167,6 @@ def test_decode_rejects_envelope_problems(tmp_path: Path) -> None:
     with pytest.raises(CorruptState, match="checksum"):
         store.decode(json.dumps({**doc, "payload": {**doc["payload"], "epoch": 2}}).encode(), tmp_path)
     assert store.decode(good, tmp_path).payload == payload(1)
-
-
-def test_fingerprint_mismatch_is_refused() -> None:
-    check_fingerprint(payload(1), "abc123")
-    with pytest.raises(StateMismatch, match="abc123"):
-        check_fingerprint(payload(1), "other")
-    with pytest.raises(StateMismatch):
-        check_fingerprint({"epoch": 1}, "abc123")
 
 
 def test_throttle() -> None:
