@@ -1,12 +1,19 @@
 """``kobot-agent``: the on-robot agent (and, with ``--hal sim``, its laptop twin).
 
-kobot-agent [--config FILE] [--hal sim|kobot] [--set KEY=VALUE ...]
-            [--speed X|max] [--duration S]
+    kobot-agent [--config FILE] [--hal sim|kobot] [--set KEY=VALUE ...]
+                [--speed X|max] [--duration S]
+    kobot-agent --print-default-config
+    kobot-agent [--config FILE] --show-state
+
+Exit status: 0 after a clean stop (SIGTERM, SIGINT, --duration), 1 when a tick
+failed (motors stopped first), 2 for bad configuration or usage.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -17,11 +24,16 @@ from hal.cliutil import Parser, fail
 from hal.config import ConfigError, parse_override
 from hal.registry import UnknownBackend, open_backend
 from kobot_agent import __version__
-from kobot_agent.config import DEFAULT_CONFIG_PATH, AgentConfig, load_config
-from kobot_agent.controller import make_controller
-from kobot_agent.runtime import Runtime, install_signal_handlers, parse_speed
+from kobot_agent.agent import Agent, StartupError, load_learning, state_store
+from kobot_agent.config import DEFAULT_CONFIG_PATH, AgentConfig, default_config_yaml, load_config
+from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.logsetup import setup_logging
+from kobot_agent.runtime import Runtime, parse_speed
+from kobot_agent.store import LoadStatus
 
 log = logging.getLogger("kobot_agent")
+
+EXIT_NO_STATE = 3
 
 
 def build_parser() -> Parser:
@@ -40,6 +52,15 @@ def build_parser() -> Parser:
     )
     p.add_argument("--speed", default="1", help="times real time, or 'max' (default 1)")
     p.add_argument("--duration", type=float, help="stop after this many seconds of robot time")
+    p.add_argument(
+        "--print-default-config", action="store_true", help="print the default config (YAML) and exit"
+    )
+    p.add_argument(
+        "--show-state",
+        action="store_true",
+        help="print the stored learning state's summary as JSON; exit 0 valid, 3 none, 1 unloadable",
+    )
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--version", action="version", version=f"kobot-agent {__version__}")
     return p
 
@@ -54,35 +75,123 @@ def config_from(args: Any) -> AgentConfig:
     return load_config(path, overrides)
 
 
+def show_state(cfg: AgentConfig) -> int:
+    """``--show-state``: the stored learning state's summary, read-only."""
+    result = state_store(cfg).load(move_aside=False)
+    summary: dict[str, Any] = {"dir": cfg.state.dir, "status": result.status.value}
+    if result.status is not LoadStatus.LOADED:
+        print(json.dumps(summary))
+        return EXIT_NO_STATE if result.status is LoadStatus.NONE else 1
+    summary.update(
+        file=str(result.path),
+        from_previous=result.from_previous,
+        saved_at=result.saved_at.isoformat() if result.saved_at else None,
+    )
+    try:
+        state = LearningState.from_dict(result.payload)
+    except StateMismatch as exc:
+        summary.update(status="unloadable", error=str(exc))
+        print(json.dumps(summary))
+        return 1
+    summary.update(
+        method=state.method,
+        epoch=state.epoch,
+        shape=list(state.shape),
+        fingerprint=state.fingerprint,
+        lba_vectors=len(state.lba_vectors),
+    )
+    try:
+        LearningState.from_dict(result.payload, expect=cfg.controller)
+        summary["matches_config"] = True
+    except StateMismatch as exc:
+        summary.update(matches_config=False, error=str(exc))
+    print(json.dumps(summary))
+    return 0 if summary["matches_config"] else 1
+
+
+def open_link(cfg: AgentConfig, runtime: Runtime) -> Any:
+    """The UDP command link, when enabled (the key file must be private)."""
+    from kobot_agent.link import LinkServer, load_key
+
+    key = load_key(cfg.link.key_file)
+    counters = Path(cfg.state.dir) / "link-counters.json"
+    return LinkServer(cfg.link.bind, cfg.link.port, key, counters, runtime.handle, robot_id=cfg.robot.id)
+
+
+def check_state_dir(cfg: AgentConfig) -> None:
+    directory = Path(cfg.state.dir)
+    try:
+        directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError as exc:
+        raise ConfigError(f"state.dir: {cfg.state.dir!r} cannot be created ({exc.strerror})") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(message)s")
+    if args.print_default_config:
+        sys.stdout.write(default_config_yaml())
+        return 0
+    setup_logging(args.log_level)
     try:
         speed = parse_speed(args.speed)
         if args.duration is not None and args.duration < 0:
             raise ValueError(f"--duration {args.duration}: expected >= 0")
         cfg = config_from(args)
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc), "kobot-agent")
+    if args.show_state:
+        return show_state(cfg)
+    learning_method = cfg.controller.method != "beeclust"
+    try:
+        if learning_method:
+            check_state_dir(cfg)
+        learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
         backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
+    except StartupError as exc:
+        fail(str(exc), "kobot-agent", code=1)
     except (ConfigError, UnknownBackend, ValueError) as exc:
         fail(str(exc), "kobot-agent")
-    controller = make_controller(cfg.controller, cfg.robot.body, cfg.agent.tick_s)
-    rng = np.random.default_rng(cfg.agent.seed)
-    runtime = Runtime(backend, controller, rng, cfg.agent.tick_s, speed, cfg.agent.status_every_s)
-    install_signal_handlers(runtime)
+    agent = Agent(cfg, learning)
+    runtime = Runtime(
+        backend,
+        agent,
+        np.random.default_rng(cfg.agent.seed),
+        cfg.agent.tick_s,
+        speed,
+        cfg.agent.status_every_s,
+        store=state_store(cfg) if learning_method else None,
+        save_every_s=cfg.state.save_every_s,
+    )
+    if cfg.link.enabled:
+        from kobot_agent.link import LinkError
+
+        try:
+            check_state_dir(cfg)
+            runtime.link = open_link(cfg, runtime)
+        except (LinkError, ConfigError, OSError) as exc:
+            backend.close()
+            fail(f"link: {exc}", "kobot-agent")
+    runtime.install_signal_handlers()
     log.info(
-        "kobot-agent %s robot=%s backend=%s method=%s tick=%.3fs",
+        "kobot-agent %s robot=%s backend=%s method=%s state=%s tick=%.3fs link=%s",
         __version__,
         cfg.robot.id,
         cfg.hal.backend,
         cfg.controller.method,
+        agent.state.value,
         cfg.agent.tick_s,
+        f"{cfg.link.bind}:{runtime.link.address[1]}" if runtime.link else "off",
     )
     try:
         code = runtime.run(args.duration)
     finally:
+        if runtime.link is not None:
+            runtime.link.close()
         backend.close()
-    log.info("stopped after %d ticks (%d overruns)", runtime.ticks, runtime.overruns)
+    log.info("stopped after %d ticks (%d overruns), exit %d", runtime.ticks, runtime.overruns, code)
     return code
 
 

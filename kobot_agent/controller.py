@@ -23,6 +23,7 @@ from hal.commands import MotionCommand
 from hal.frames import CLEAR, PROXIMITY_BEARINGS_DEG, Kind, SensorFrame
 from hal.geometry import wrap_angle
 from hal.robot import RobotSpec
+from kobot_agent.learning import LearningState
 from kobot_agent.methods.base import Method, Outcome, RandomTurn, Target
 from kobot_agent.params import ControllerParams
 
@@ -198,8 +199,10 @@ class Controller:
         return MotionCommand(0.0, omega)
 
 
-def make_controller(params: ControllerParams, robot: RobotSpec, tick_s: float) -> Controller:
-    """A controller running ``params.method``, stepped every ``tick_s`` seconds."""
+def make_controller(
+    params: ControllerParams, robot: RobotSpec, tick_s: float, state: LearningState | None = None
+) -> Controller:
+    """A controller running ``params.method`` (learning ``state`` or a fresh one), every ``tick_s``."""
     from kobot_agent.methods import make_method
 
-    return Controller(params, robot, tick_s, make_method(params))
+    return Controller(params, robot, tick_s, make_method(params, state))

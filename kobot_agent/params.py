@@ -64,11 +64,17 @@ class ActionSet:
 class RlaParams:
     """RLA (SPEC §5): Q-learning per landmark, epsilon-greedy with a schedule."""
 
+    #: learning rate of Eq. 2
     alpha: float = 0.1
+    #: epsilon schedule: cyclical (Eq. 5), vdbe (Eq. 3-4) or constant
     schedule: Literal["cyclical", "vdbe", "constant"] = "cyclical"
+    #: cyclical amplitude AMP
     amp: float = 1.0
+    #: cyclical period p (epochs)
     period: float = 100.0
+    #: VDBE inverse sensitivity
     sigma: float = 1.0
+    #: the constant schedule's epsilon
     epsilon: float = 0.1
     actions: ActionSet = field(default_factory=ActionSet)
 
@@ -84,6 +90,7 @@ class RlaParams:
 class LbaParams:
     """LBA (SPEC §6): forget a learned vector after more than tau_e failures."""
 
+    #: error threshold: failures tolerated before a vector is forgotten
     tau_e: int = 4
 
     def __post_init__(self) -> None:
@@ -94,6 +101,7 @@ class LbaParams:
 class ControllerParams:
     """Which method runs, and every method's parameters."""
 
+    #: beeclust, lba or rla
     method: Literal["beeclust", "lba", "rla"] = "beeclust"
     #: the marker ids that are landmarks (RLA's states), in Q-table row order
     landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)

@@ -1,15 +1,25 @@
-"""The agent's tick loop: HAL read, controller step, HAL drive, at a fixed period.
+"""The agent's tick loop: HAL read, agent/controller step, HAL drive, at a fixed period.
 
-Time, sleeping and signals live here, never in the controller.  The loop runs
-on the monotonic clock; at ``speed`` > 1 it paces ``speed`` times faster than
-``tick_s`` (for simulated backends), and with ``speed=None`` it does not sleep.
+Time, sleeping, signals, files and sockets live here, never in the controller.
+The loop runs on the monotonic clock; at ``speed`` > 1 it paces ``speed`` times
+faster than ``tick_s`` (simulated backends), with ``speed=None`` it does not
+sleep.  Between ticks it waits in ``select`` on the command link and a signal
+wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
+
+Every tick: count overruns, save the learning state when it changed (at most
+every ``save_every_s``), feed the systemd watchdog.  Any exception from the HAL
+or the controller stops the motors first, is logged, and ``run`` returns 1.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import os
+import select
 import signal
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -17,99 +27,201 @@ from typing import Any
 import numpy as np
 
 from hal.backend import Backend
-from kobot_agent.controller import Controller
+from kobot_agent import notify
+from kobot_agent.agent import Agent
+from kobot_agent.store import SaveThrottle, StateStore
 
 log = logging.getLogger("kobot_agent")
 
+#: how many datagrams one wake-up may handle: bounded so junk never delays a tick
+LINK_BATCH = 16
+
 
 class Runtime:
-    """Runs one controller against one backend until stopped or out of time."""
+    """Runs one agent against one backend until stopped, out of time, or failed."""
 
     def __init__(
         self,
         backend: Backend,
-        controller: Controller,
+        agent: Agent,
         rng: np.random.Generator,
         tick_s: float,
         speed: float | None = 1.0,
         status_every_s: float = 300.0,
+        store: StateStore | None = None,
+        save_every_s: float = 5.0,
+        link: Any = None,
         clock: Callable[[], float] = time.monotonic,
-        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         self.backend = backend
-        self.controller = controller
+        self.agent = agent
         self.rng = rng
         self.period = 0.0 if speed is None else tick_s / speed
         self.status_every_s = status_every_s
+        self.store = store
+        self.throttle = SaveThrottle(save_every_s)
+        self.link = link
         self.clock = clock
-        self.sleep = sleep
         self.ticks = 0
         self.overruns = 0
+        self.busy_s = 0.0
+        self.started = clock()
         self._stop = False
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        watchdog = notify.watchdog_interval()
+        self._watchdog_every = watchdog / 3 if watchdog else None
+        self._last_watchdog = -math.inf
+
+    # -- control from outside -------------------------------------------------------
 
     def request_stop(self, *_: Any) -> None:
-        """Ask the loop to stop at the end of the current tick (signal-safe)."""
+        """Ask the loop to stop at once (signal-safe; ends the current wait)."""
         self._stop = True
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"\0")
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT and SIGTERM stop the loop cleanly (main thread only)."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self.request_stop)
+
+    def handle(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
+        """The link's handler: the agent's reply plus the runtime's own figures."""
+        before = self.agent.state
+        body = self.agent.command(command)
+        if command == "STOP" and before is not self.agent.state:
+            self.backend.stop()
+        if command in ("STOP", "RESET-LEARNING"):
+            self.save()
+        body.update(uptime_s=round(self.clock() - self.started, 3), ticks=self.ticks, overruns=self.overruns)
+        return body
+
+    # -- the loop -------------------------------------------------------------------
 
     def run(self, duration: float | None = None) -> int:
-        """Tick until stopped, or until ``duration`` seconds of backend time have passed."""
+        """Tick until stopped (0), out of ``duration`` backend seconds (0), or failed (1)."""
         backend = self.backend
-        step = self.controller.step
+        agent = self.agent
         rng = self.rng
+        clock = self.clock
         start: float | None = None
         next_status = 0.0
-        deadline = self.clock()
+        deadline = clock()
+        code = 0
+        if agent.unsaved:
+            self.save()  # from the first tick on there is always a loadable state
+        notify.ready()
         try:
             while not self._stop:
+                begin = clock()
                 frame = backend.read()
                 if start is None:
                     start = frame.t
                 elapsed = frame.t - start
                 if duration is not None and elapsed >= duration:
                     break
-                backend.drive(step(frame, frame.t, rng))
+                backend.drive(agent.tick(frame, rng))
                 self.ticks += 1
+                if agent.unsaved:
+                    self.throttle.mark_dirty()
+                if self.throttle.due(begin):
+                    self.save()
                 if elapsed >= next_status:
                     next_status += self.status_every_s
                     self._status(frame.t, frame.intensity)
-                if self.period > 0.0:
-                    deadline += self.period
-                    delay = deadline - self.clock()
-                    if delay > 0.0:
-                        self.sleep(delay)
-                    else:
-                        self.overruns += 1
-                        if delay < -self.period:
-                            deadline = self.clock()  # far behind: do not try to catch up
+                self._feed_watchdog(begin)
+                self.busy_s += clock() - begin
+                deadline = self._wait(deadline)
+        except Exception:
+            with contextlib.suppress(Exception):
+                backend.stop()
+            log.exception("tick failed: motors stopped, exiting")
+            code = 1
         finally:
-            backend.stop()
-        return 0
+            with contextlib.suppress(Exception):
+                backend.stop()
+            notify.stopping()
+            self.save()
+            os.close(self._wake_r)
+            os.close(self._wake_w)
+        return code
+
+    def save(self) -> None:
+        """Write the learning state now if it changed (never raises: a failed save is logged)."""
+        learning = self.agent.learning
+        if self.store is None or learning is None or not self.agent.unsaved:
+            return
+        try:
+            self.store.save(learning.to_dict())
+        except Exception:
+            log.exception("saving the learning state to %s failed", self.store.directory)
+            return
+        self.agent.mark_saved()
+        self.throttle.saved(self.clock())
+
+    def _wait(self, deadline: float) -> float:
+        """Sleep until the next tick, answering the link meanwhile; the next deadline."""
+        link = self.link
+        if self.period <= 0.0:
+            if link is not None:
+                link.poll(LINK_BATCH)
+            return deadline
+        deadline += self.period
+        late = self.clock() - deadline
+        if late > 0.0:  # this tick's work ran past the next tick's start
+            self.overruns += 1
+            if late > self.period:
+                deadline = self.clock()  # far behind: do not try to catch up
+        watch = [self._wake_r] if link is None else [self._wake_r, link.fileno()]
+        while not self._stop:
+            delay = deadline - self.clock()
+            if delay <= 0.0:
+                break
+            ready, _, _ = select.select(watch, [], [], delay)
+            if self._wake_r in ready:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 64)
+            if link is not None and (link.fileno() in ready):
+                link.poll(LINK_BATCH)
+        return deadline
+
+    def _feed_watchdog(self, now: float) -> None:
+        if self._watchdog_every is not None and now - self._last_watchdog >= self._watchdog_every:
+            self._last_watchdog = now
+            notify.watchdog()
 
     def _status(self, t: float, intensity: float) -> None:
-        extra = getattr(self.backend, "diagnostics", None)
+        agent = self.agent
         fields: dict[str, Any] = {
             "t": round(t, 1),
-            "state": self.controller.state.name,
+            "state": agent.state.value,
+            "behaviour": agent.controller.state.name,
             "I": round(intensity),
             "ticks": self.ticks,
             "overruns": self.overruns,
         }
+        if agent.learning is not None:
+            fields["epoch"] = agent.learning.epoch
+        if self.link is not None:
+            fields["link_rejected"] = self.link.rejected
+        extra = getattr(self.backend, "diagnostics", None)
         if extra is not None:
             fields.update(extra())
         log.info("status %s", " ".join(f"{k}={v}" for k, v in fields.items()))
-
-
-def install_signal_handlers(runtime: Runtime) -> None:
-    """SIGINT and SIGTERM stop the loop cleanly at the next tick boundary."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, runtime.request_stop)
 
 
 def parse_speed(text: str) -> float | None:
     """``"max"`` -> None (no pacing); otherwise a positive factor of real time."""
     if text == "max":
         return None
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"--speed {text!r}: expected a positive number or 'max'")
     return value

@@ -48,6 +48,8 @@ class Method:
 
     name = "beeclust"
     uses_landmarks = False
+    #: bumped whenever the learning state changes (the runtime saves when it moves)
+    revision = 0
 
     def choose(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> Decision:
         """What to do about the landmarks in ``frame`` (called only while walking)."""

@@ -48,6 +48,7 @@ class Lba(Method):
             tx, ty = frame_to_robot(pose, lx + vector[0], ly + vector[1])
             self._following = s.marker_id
             self.state.epoch += 1
+            self.revision += 1
             return Target(tx, ty, s.marker_id, -1)
         if self.tracking is not None and self.tracking[0] == s.marker_id:
             return None  # still the landmark being tracked: keep going
@@ -62,6 +63,7 @@ class Lba(Method):
         pose = frame.odometry
         self.state.lba_vectors[marker] = (pose.x - lx, pose.y - ly)
         self.state.lba_errors[marker] = 0
+        self.revision += 1
 
     def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
         marker = self._following
@@ -69,6 +71,7 @@ class Lba(Method):
         if marker is None:
             return
         errors = self.state.lba_errors
+        self.revision += 1
         if max_intensity > 0.0:
             errors[marker] = 0
             self.rewards += 1.0

@@ -67,6 +67,7 @@ class Rla(Method):
             ties = [k for k, v in enumerate(q) if v == best]
             action = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
         self.state.epoch += 1
+        self.revision += 1
         self._pending = (row, action, eps)
         ax, ay = self._vectors[action]
         tx, ty = landmark_to_robot(sighting, ax, ay)
@@ -90,6 +91,7 @@ class Rla(Method):
         old = q[action]
         new = (1.0 - self.params.alpha) * old + self.params.alpha * reward
         q[action] = new
+        self.revision += 1
         self.rewards += reward
         self.rewarded += 1
         if self.params.schedule == "vdbe":

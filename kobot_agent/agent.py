@@ -1,0 +1,129 @@
+"""The agent around the controller: run state, learning persistence and the link's commands.
+
+States: IDLE (motors off, waiting for START), RUNNING (the controller drives),
+STOPPED (motors off after STOP).  ``agent.autostart`` starts in RUNNING.  The
+learning state is loaded from ``state.dir`` at start and saved there by the
+runtime; a stored state for another action space is refused, never applied.
+"""
+
+from __future__ import annotations
+
+import logging
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hal.commands import STOP, MotionCommand
+from hal.frames import SensorFrame
+from kobot_agent import __version__
+from kobot_agent.config import AgentConfig
+from kobot_agent.controller import Controller, make_controller
+from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.store import LoadResult, LoadStatus, StateStore
+
+log = logging.getLogger("kobot_agent")
+
+
+class RunState(Enum):
+    IDLE = "IDLE"
+    RUNNING = "RUNNING"
+    STOPPED = "STOPPED"
+
+
+class StartupError(RuntimeError):
+    """The agent cannot start with what is on disk (one-line reason)."""
+
+
+def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[LearningState | None, LoadResult]:
+    """The stored learning state for this config, or None when there is none.
+
+    Corrupt files are moved aside by the store (and the previous generation used);
+    a state for another action set or landmark set raises StartupError.
+    """
+    result = store.load()
+    for path in result.moved_aside:
+        log.error("learning state file %s was corrupt: moved aside", path)
+    if result.status is LoadStatus.NONE:
+        return None, result
+    if result.status is LoadStatus.UNLOADABLE:
+        log.error("no loadable learning state in %s: starting from scratch", store.directory)
+        return None, result
+    try:
+        state = LearningState.from_dict(result.payload, expect=cfg.controller)
+    except StateMismatch as exc:
+        raise StartupError(f"{result.path}: {exc}; move it aside to start learning afresh") from None
+    if result.from_previous:
+        log.warning("loaded the previous generation %s", result.path)
+    log.info("learning state loaded from %s (epoch %d)", result.path, state.epoch)
+    return state, result
+
+
+class Agent:
+    """One robot's agent; the runtime ticks it and the link commands it."""
+
+    def __init__(self, cfg: AgentConfig, learning: LearningState | None = None) -> None:
+        self.cfg = cfg
+        self.controller: Controller = make_controller(
+            cfg.controller, cfg.robot.body, cfg.agent.tick_s, learning
+        )
+        self.state = RunState.RUNNING if cfg.agent.autostart else RunState.IDLE
+        self.saved_revision = self.controller.method.revision if learning is not None else -1
+
+    @property
+    def learning(self) -> LearningState | None:
+        return self.controller.method.learning_state()
+
+    @property
+    def unsaved(self) -> bool:
+        """True when the learning state changed since it was last saved."""
+        return self.learning is not None and self.controller.method.revision != self.saved_revision
+
+    def mark_saved(self) -> None:
+        self.saved_revision = self.controller.method.revision
+
+    def tick(self, frame: SensorFrame, rng: np.random.Generator) -> MotionCommand:
+        """This tick's command: the controller's while RUNNING, motors off otherwise."""
+        if self.state is RunState.RUNNING:
+            return self.controller.step(frame, frame.t, rng)
+        return STOP
+
+    def command(self, name: str) -> dict[str, Any]:
+        """START, STOP, STATUS or RESET-LEARNING; returns the reply body."""
+        if name == "START":
+            if self.state is not RunState.RUNNING:
+                self.controller.reset()
+                self.state = RunState.RUNNING
+                log.info("START: running")
+        elif name == "STOP":
+            if self.state is RunState.RUNNING:
+                self.state = RunState.STOPPED
+                log.info("STOP: motors off")
+        elif name == "RESET-LEARNING":
+            if self.learning is not None:
+                fresh = LearningState.empty(self.cfg.controller)
+                self.controller = make_controller(
+                    self.cfg.controller, self.cfg.robot.body, self.cfg.agent.tick_s, fresh
+                )
+                self.saved_revision = -1
+                log.warning("RESET-LEARNING: learning state cleared")
+        elif name != "STATUS":
+            return {"ok": False, "error": f"unknown command {name!r}"}
+        return self.status()
+
+    def status(self) -> dict[str, Any]:
+        learning = self.learning
+        return {
+            "robot_id": self.cfg.robot.id,
+            "state": self.state.value,
+            "method": self.cfg.controller.method,
+            "epoch": learning.epoch if learning is not None else 0,
+            "behaviour": self.controller.state.name,
+            "version": __version__,
+        }
+
+
+def state_store(cfg: AgentConfig) -> StateStore:
+    """The learning-state store under ``state.dir``."""
+    return StateStore(Path(cfg.state.dir))
