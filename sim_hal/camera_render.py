@@ -2,8 +2,9 @@
 
 For hardware-in-the-loop runs (the real detector reads frames of a simulated world) and for
 the detector's tests.  Markers hang on vertical walls; each is drawn as its ArUco pattern with
-a white quiet border, pasted by a homography onto a mid-grey background.  No lens distortion,
-no noise, no lighting: the frames are as clean as a camera could ever give.
+a white quiet border, pasted by a homography onto a mid-grey background, area-sampled so that
+edges fall where the geometry puts them.  No lens distortion, blur, noise or lighting: callers
+that want a rougher camera add them to the frame.
 
 World frame: x, y on the floor, z up, angles counter-clockwise.  The camera's optical frame is
 OpenCV's: x right, y down, z forward.  cv2 is imported lazily; nothing of sim_hal is needed.
@@ -24,7 +25,8 @@ _NEAR_M = 0.01
 class Marker(NamedTuple):
     """A marker on a wall: id, centre (m; ``z`` its height), inward normal yaw (rad), edge (m).
 
-    ``edge_m`` is the side of the black square, as ArUco's marker length is.
+    ``edge_m`` is the side of the black square, as ArUco's marker length is.  From a world
+    landmark with unit normal (nx, ny): ``normal_rad = atan2(ny, nx)``.
     """
 
     marker_id: int
@@ -86,7 +88,6 @@ class PinholeRenderer:
 
     def render(self, pose: CameraPose, markers: Iterable[Marker]) -> np.ndarray:
         """The frame the camera at ``pose`` sees; markers behind it or turned away are skipped."""
-        cv2 = self._cv2
         image = np.full((self.height, self.width), self.background, dtype=np.uint8)
         rot = world_from_optical(pose.heading, pose.pitch)
         centre = np.array([pose.x, pose.y, pose.z])

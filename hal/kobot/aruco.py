@@ -6,6 +6,12 @@ marker's pose in the optical frame; the marker's own z axis points out of its pr
 towards the camera: that is the inward normal (into the arena).  The mount then carries both
 into the robot frame, and the floor plane keeps x and y only.
 
+The inward-normal yaw of a 5 cm marker at 0.5 m (26 pixels across at 320x240) rests on corner
+positions good to a few hundredths of a pixel, finer than ArUco's own corners (biased inward
+by 0.2 to 0.7 px, cornerSubPix included).  So each edge of the marker is re-located to sub-pixel
+precision from intensity profiles across it and the corners are taken where the edge lines
+meet (:func:`refine_corners`), before ``solvePnP``.
+
 cv2 is imported inside the constructor: the simulator imports ``hal`` without OpenCV.
 """
 
@@ -21,6 +27,11 @@ from hal.frames import LandmarkSighting
 
 #: Optical frame (x right, y down, z forward) to robot frame (x forward, y left, z up).
 OPTICAL_TO_ROBOT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+_STEP_PX = 0.25  # spacing of the samples across an edge
+_ALONG = np.linspace(0.15, 0.85, 10)  # where along each edge to sample, clear of the corners
+_MIN_CONTRAST = 10.0  # grey levels between the black border and the white margin
+_MAX_PASSES = 3  # ArUco searches per frame (see LandmarkDetector._find_markers)
 
 
 @dataclass(frozen=True)
@@ -104,27 +115,52 @@ class LandmarkDetector:
         if not isinstance(code, int):
             raise ValueError(f"unknown ArUco dictionary {dictionary!r}")
         params = cv2.aruco.DetectorParameters()
-        # sub-pixel corners: the yaw of a 25-pixel marker rests on fractions of a pixel
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(code), params)
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_corners does it better
+        # At the default 0.125 (4.10 and 5.x), OpenCV 5.1 often takes the outline of a marker's
+        # one-module white margin for the marker and then loses both; the older 0.05 does not.
+        params.minMarkerDistanceRate = 0.05
+        aruco_dict = cv2.aruco.getPredefinedDictionary(code)
+        self._modules = int(aruco_dict.markerSize) + 2  # cells across, the black border included
+        self._detector = cv2.aruco.ArucoDetector(aruco_dict, params)
 
     def detect(self, gray: np.ndarray) -> list[LandmarkSighting]:
         """Every landmark marker in ``gray`` (uint8, HxW; BGR is converted), nearest first."""
         cv2 = self._cv2
         if gray.ndim == 3:
             gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None or len(ids) == 0:  # None in OpenCV 4.x, empty in 5.x
-            return []
         out = []
-        for marker_id, quad in zip(np.asarray(ids).ravel().tolist(), corners, strict=True):
+        for marker_id, quad in self._find_markers(gray):
             if self.landmark_ids is not None and marker_id not in self.landmark_ids:
                 continue
-            sighting = self._measure(int(marker_id), np.asarray(quad, dtype=np.float64).reshape(4, 2))
+            sighting = self._measure(marker_id, refine_corners(gray, quad, self._modules))
             if sighting is not None:
                 out.append(sighting)
         out.sort(key=lambda s: s.range_m)
         return out
+
+    def _find_markers(self, gray: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """ArUco's markers as (id, 4x2 corners), in as many passes as it takes.
+
+        OpenCV's candidate identification (seen in 4.10 and 5.1) sometimes gives up on a marker
+        it finds on its own when other markers are in view.  So the markers found are painted
+        over, margin included, and the image searched again until a pass finds nothing new.
+        """
+        cv2 = self._cv2
+        found: list[tuple[int, np.ndarray]] = []
+        work, fill = gray, 0
+        grow = 1.0 + 3.0 / self._modules  # out to 1.5 modules beyond the black border
+        for _ in range(_MAX_PASSES):
+            corners, ids, _ = self._detector.detectMarkers(work)
+            if ids is None or len(ids) == 0:  # None in OpenCV 4.x, empty in 5.x
+                break
+            if work is gray:
+                work, fill = gray.copy(), int(gray.mean())
+            for marker_id, quad in zip(np.asarray(ids).ravel().tolist(), corners, strict=True):
+                quad = np.asarray(quad, dtype=np.float64).reshape(4, 2)
+                found.append((int(marker_id), quad))
+                centre = quad.mean(axis=0)
+                cv2.fillConvexPoly(work, np.round(centre + grow * (quad - centre)).astype(np.int32), fill)
+        return found
 
     def _measure(self, marker_id: int, quad: np.ndarray) -> LandmarkSighting | None:
         """One marker's sighting from its four image corners, or None if out of range."""
@@ -142,3 +178,75 @@ class LandmarkDetector:
         return LandmarkSighting(
             marker_id, range_m, math.atan2(centre[1], centre[0]), math.atan2(normal[1], normal[0])
         )
+
+
+def refine_corners(gray: np.ndarray, quad: np.ndarray, modules: int = 6, passes: int = 2) -> np.ndarray:
+    """Corners where the four re-fitted edge lines of a marker meet (``quad``: 4x2, ArUco order).
+
+    Each pass samples intensity profiles across every edge, half a module either side, and puts
+    the edge where a step from the black border to the white margin would enclose the same area
+    under the profile: unbiased for any symmetric blur and any sub-pixel phase, unlike a
+    threshold crossing.  The second pass re-centres the profiles on the first pass's edges.
+    A pass that fails or moves a corner implausibly far keeps the corners it was given.
+    ``modules``: cells across the marker, black border included (6 for the 4x4 dictionaries).
+    Edges are fitted as straight lines in the raw image: lens distortion bends a 5 cm marker's
+    edges by far less than it displaces the marker, and solvePnP undoes the displacement.
+    """
+    import cv2
+
+    for _ in range(passes):
+        quad = _refit_edges(cv2, gray, quad, modules)
+    return quad
+
+
+def _refit_edges(cv2, gray: np.ndarray, quad: np.ndarray, modules: int) -> np.ndarray:
+    start, vec = quad, np.roll(quad, -1, axis=0) - quad
+    length = np.hypot(vec[:, 0], vec[:, 1])
+    if length.min() < 4.0:
+        return quad
+    module = float(length.mean()) / modules
+    half = max(1.5, 0.5 * module)
+    across = np.arange(-half, half + 1e-9, _STEP_PX)
+    d = vec / length[:, None]
+    normal = np.stack([d[:, 1], -d[:, 0]], axis=1)  # outward for clockwise (image) corners
+    if vec[0, 0] * vec[1, 1] - vec[0, 1] * vec[1, 0] < 0:  # counter-clockwise after all
+        normal = -normal
+    base = start[:, None, :] + _ALONG[None, :, None] * vec[:, None, :]  # (4, M, 2)
+    pts = (base[:, :, None, :] + across[None, None, :, None] * normal[:, None, None, :]).astype(np.float32)
+    m = len(_ALONG)
+    prof = (
+        cv2.remap(
+            gray,
+            pts[..., 0].reshape(4 * m, -1),
+            pts[..., 1].reshape(4 * m, -1),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        .reshape(4, m, -1)
+        .astype(np.float64)
+    )
+    k = max(1, len(across) // 6)
+    lo, hi = prof[..., :k].mean(axis=-1), prof[..., -k:].mean(axis=-1)
+    ok = hi - lo > _MIN_CONTRAST
+    frac = (prof - lo[..., None]) / np.where(ok, hi - lo, 1.0)[..., None]
+    offset = across[-1] - 0.5 * _STEP_PX * (frac[..., :-1] + frac[..., 1:]).sum(axis=-1)
+    ok &= np.abs(offset) < half - _STEP_PX
+    edges = base + offset[..., None] * normal[:, None, :]
+    lines = []
+    for i in range(4):
+        pts_i = edges[i][ok[i]]
+        if len(pts_i) < 3:
+            return quad
+        centre = pts_i.mean(axis=0)
+        direction = np.linalg.svd(pts_i - centre, full_matrices=False)[2][0]
+        lines.append((centre, direction))
+    out = np.empty_like(quad)
+    for i in range(4):  # corner i joins edge i-1 (ending at it) and edge i (starting from it)
+        (c1, d1), (c2, d2) = lines[i - 1], lines[i]
+        a = np.array([d1, -d2]).T
+        if abs(np.linalg.det(a)) < 1e-6:
+            return quad
+        out[i] = c1 + np.linalg.solve(a, c2 - c1)[0] * d1
+    if np.abs(out - quad).max() > max(1.5, 0.5 * module):
+        return quad
+    return out

@@ -1,0 +1,321 @@
+"""ArUco landmark detection on rendered frames, the camera sources and the camera thread."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from hal.frames import LandmarkSighting  # noqa: E402
+from hal.geometry import wrap_angle  # noqa: E402
+from hal.kobot.aruco import CameraMount, LandmarkDetector, marker_object_points  # noqa: E402
+from hal.kobot.camera import LandmarkCamera, ReplaySource, open_source  # noqa: E402
+from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer  # noqa: E402
+
+EDGE = 0.05  # 5 cm markers (SPEC §8)
+CAM_Z, MARKER_Z = 0.08, 0.07
+ROBOT = (1.2, 0.7, 2.0)  # an arbitrary world pose, so world and robot frames differ
+
+
+def pi_camera_v2(width: int, height: int) -> np.ndarray:
+    """Pi camera v2 intrinsics at this resolution: 62.2 deg horizontal field of view."""
+    f = 0.5 * width / math.tan(math.radians(62.2 / 2))
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def marker_seen_at(range_m: float, bearing: float, yaw_off: float, marker_id: int = 3) -> Marker:
+    """A marker at (range, bearing) from the robot, its normal ``yaw_off`` from facing the robot."""
+    x, y, th = ROBOT
+    mx, my = x + range_m * math.cos(th + bearing), y + range_m * math.sin(th + bearing)
+    return Marker(marker_id, mx, my, MARKER_Z, math.atan2(y - my, x - mx) + yaw_off, EDGE)
+
+
+def expected(marker: Marker) -> tuple[float, float, float]:
+    """Ground truth (range, bearing, yaw) of ``marker`` in the robot frame."""
+    x, y, th = ROBOT
+    dx, dy = marker.x - x, marker.y - y
+    return math.hypot(dx, dy), wrap_angle(math.atan2(dy, dx) - th), wrap_angle(marker.normal_rad - th)
+
+
+def camera_pose(mount: CameraMount | None = None) -> CameraPose:
+    x, y, th = ROBOT
+    if mount is None:
+        return CameraPose(x, y, th, CAM_Z)
+    ox, oy = mount.x * math.cos(th) - mount.y * math.sin(th), mount.x * math.sin(th) + mount.y * math.cos(th)
+    return CameraPose(
+        x + ox, y + oy, th + math.radians(mount.yaw_deg), mount.z, math.radians(mount.pitch_deg)
+    )
+
+
+def setup(size: tuple[int, int], **kwargs) -> tuple[PinholeRenderer, LandmarkDetector]:
+    k = pi_camera_v2(*size)
+    return PinholeRenderer(k, size), LandmarkDetector(k, None, EDGE, **kwargs)
+
+
+def errors(s: LandmarkSighting, marker: Marker) -> tuple[float, float, float]:
+    """Relative range error, bearing error (deg), yaw error (deg)."""
+    r, b, y = expected(marker)
+    return (
+        abs(s.range_m - r) / r,
+        abs(math.degrees(wrap_angle(s.bearing_rad - b))),
+        abs(math.degrees(wrap_angle(s.yaw_rad - y))),
+    )
+
+
+@pytest.mark.parametrize("size", [(320, 240), (640, 480)])
+def test_range_bearing_yaw_within_tolerance(size):
+    """0.2-0.5 m, bearings across the field of view, marker yaw up to 50 deg off head-on."""
+    renderer, detector = setup(size, max_range_m=0.6)  # a true 0.5 m may measure 0.5001
+    failures = []
+    for range_m in (0.2, 0.3, 0.4, 0.5):
+        for bearing_deg in (-22, -11, 0, 11, 22):  # +-22: a 0.2 m marker, margin and all, still in view
+            for yaw_deg in (-50, -25, 0, 25, 50):
+                m = marker_seen_at(range_m, math.radians(bearing_deg), math.radians(yaw_deg))
+                found = detector.detect(renderer.render(camera_pose(), [m]))
+                case = (range_m, bearing_deg, yaw_deg)
+                if len(found) != 1 or found[0].marker_id != m.marker_id:
+                    failures.append((case, found))
+                    continue
+                er, eb, ey = errors(found[0], m)
+                if er > 0.02 or eb > 1.0 or ey > 5.0:
+                    failures.append((case, round(er, 4), round(eb, 2), round(ey, 2)))
+    assert not failures
+
+
+def test_every_marker_found_when_several_are_in_view():
+    """A single ArUco pass loses marker 28 here (OpenCV 4.10 and 5.1); the detector must not."""
+    renderer, detector = setup((320, 240))
+    cases = [(16, 0.23, -20, -45), (28, 0.22, 0, 15), (37, 0.29, 20, -10)]
+    markers = {i: marker_seen_at(r, math.radians(b), math.radians(y), marker_id=i) for i, r, b, y in cases}
+    found = detector.detect(renderer.render(camera_pose(), markers.values()))
+    assert sorted(s.marker_id for s in found) == [16, 28, 37]
+    for s in found:
+        er, eb, ey = errors(s, markers[s.marker_id])
+        assert er < 0.02 and eb < 1.0 and ey < 5.0, (s, er, eb, ey)
+
+
+def test_blur_and_sensor_noise_keep_the_tolerances():
+    """A real lens blurs and a real sensor is noisy; the edge refinement must not need clean frames."""
+    renderer, detector = setup((320, 240), max_range_m=0.6)
+    rng = np.random.default_rng(7)
+    for range_m in (0.25, 0.5):
+        for bearing_deg in (-15, 15):
+            for yaw_deg in (-50, 0, 50):
+                m = marker_seen_at(range_m, math.radians(bearing_deg), math.radians(yaw_deg))
+                frame = cv2.GaussianBlur(renderer.render(camera_pose(), [m]), (0, 0), 0.6)
+                frame = np.clip(frame + rng.normal(0.0, 3.0, frame.shape), 0, 255).astype(np.uint8)
+                (s,) = detector.detect(frame)
+                er, eb, ey = errors(s, m)
+                assert er < 0.02 and eb < 1.0 and ey < 5.0, (range_m, bearing_deg, yaw_deg, er, eb, ey)
+
+
+def test_mount_offset_and_tilt_are_undone():
+    """Sightings are relative to the robot centre and axis, wherever the camera sits."""
+    mount = CameraMount(x=0.04, y=-0.01, z=0.09, yaw_deg=15.0, pitch_deg=8.0)
+    renderer, detector = setup((640, 480), mount=mount)
+    for range_m, bearing_deg, yaw_deg in [(0.25, 30.0, 0.0), (0.4, 5.0, -40.0), (0.35, 20.0, 45.0)]:
+        m = marker_seen_at(range_m, math.radians(bearing_deg), math.radians(yaw_deg))
+        (s,) = detector.detect(renderer.render(camera_pose(mount), [m]))
+        er, eb, ey = errors(s, m)
+        assert er < 0.02 and eb < 1.0 and ey < 5.0, (range_m, bearing_deg, yaw_deg, er, eb, ey)
+
+
+def test_nothing_reported_beyond_max_range():
+    """The limit applies to the distance from the robot centre, not from the camera."""
+    mount = CameraMount(x=0.05, z=CAM_Z)
+    renderer, detector = setup((640, 480), mount=mount, max_range_m=0.5)
+    _, far_sighted = setup((640, 480), mount=mount, max_range_m=2.0)
+    for range_m in (0.53, 0.6, 0.8):
+        frame = renderer.render(camera_pose(mount), [marker_seen_at(range_m, 0.0, 0.0)])
+        assert far_sighted.detect(frame), "the marker is visible"
+        assert detector.detect(frame) == []
+    frame = renderer.render(camera_pose(mount), [marker_seen_at(0.48, 0.0, 0.0)])
+    assert [s.marker_id for s in detector.detect(frame)] == [3]
+
+
+def test_only_landmark_ids_reported_nearest_first():
+    renderer, everything = setup((640, 480))
+    _, landmarks_only = setup((640, 480), landmark_ids=[7, 9])
+    markers = [
+        marker_seen_at(0.45, math.radians(12), 0.0, marker_id=3),
+        marker_seen_at(0.3, math.radians(-12), 0.0, marker_id=7),
+    ]
+    frame = renderer.render(camera_pose(), markers)
+    assert [s.marker_id for s in everything.detect(frame)] == [7, 3]
+    assert [s.marker_id for s in landmarks_only.detect(frame)] == [7]
+
+
+def test_empty_images_give_no_sightings():
+    _, detector = setup((320, 240))
+    assert detector.detect(np.full((240, 320), 128, np.uint8)) == []
+    assert detector.detect(np.zeros((240, 320, 3), np.uint8)) == []
+    noise = np.random.default_rng(1).integers(0, 256, (240, 320), dtype=np.uint8)
+    assert detector.detect(noise) == []
+
+
+@pytest.mark.parametrize("no_ids", [None, np.empty((0, 1), np.int32)], ids=["opencv4", "opencv5"])
+def test_no_markers_either_opencv_convention(no_ids):
+    """OpenCV 4.x says ``ids is None``, 5.x an empty array."""
+    _, detector = setup((320, 240))
+
+    class Stub:
+        def detectMarkers(self, gray):
+            return (), no_ids, ()
+
+    detector._detector = Stub()
+    assert detector.detect(np.zeros((240, 320), np.uint8)) == []
+
+
+def test_object_points_follow_aruco_corner_order():
+    """SOLVEPNP_IPPE_SQUARE's order: top-left, top-right, bottom-right, bottom-left; y up."""
+    pts = marker_object_points(0.05)
+    assert pts.tolist() == [[-0.025, 0.025, 0], [0.025, 0.025, 0], [0.025, -0.025, 0], [-0.025, -0.025, 0]]
+
+
+def test_renderer_skips_markers_behind_or_turned_away():
+    renderer, _ = setup((320, 240))
+    blank = np.full((240, 320), 128, np.uint8)
+    behind = marker_seen_at(0.3, math.pi, 0.0)
+    x, y, th = ROBOT
+    facing_away = Marker(3, x + 0.3 * math.cos(th), y + 0.3 * math.sin(th), MARKER_Z, th, EDGE)
+    assert np.array_equal(renderer.render(camera_pose(), [behind, facing_away]), blank)
+    assert not np.array_equal(renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0)]), blank)
+
+
+def test_hal_modules_do_not_import_cv2():
+    code = (
+        "import sys, hal.kobot.aruco, hal.kobot.camera, sim_hal.camera_render\n"
+        "assert 'cv2' not in sys.modules, 'cv2 imported at module level'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def write_frames(folder, ids: list[int]) -> None:
+    """One PNG per id, a single marker in each, written out of name order."""
+    renderer, _ = setup((320, 240))
+    for i in reversed(range(len(ids))):
+        frame = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0, marker_id=ids[i])])
+        cv2.imwrite(str(folder / f"frame_{i:03d}.png"), frame)
+    (folder / "notes.txt").write_text("not an image")
+
+
+def test_replay_source_reads_a_folder_in_name_order(tmp_path):
+    write_frames(tmp_path, [4, 1, 8])
+    _, detector = setup((320, 240))
+    source = ReplaySource(tmp_path)
+    seen, times = [], []
+    while (got := source.read()) is not None:
+        t, gray = got
+        assert gray.dtype == np.uint8 and gray.shape == (240, 320)
+        times.append(t)
+        seen += [s.marker_id for s in detector.detect(gray)]
+    assert seen == [4, 1, 8]
+    assert times == sorted(times)
+    looping = ReplaySource(tmp_path, loop=True)
+    frames = [looping.read()[1] for _ in range(4)]
+    assert [s.marker_id for f in frames for s in detector.detect(f)] == [4, 1, 8, 4]
+    source.close()
+    looping.close()
+    assert isinstance(open_source(str(tmp_path)), ReplaySource)
+
+
+def test_replay_source_reads_a_video_file(tmp_path):
+    renderer, detector = setup((320, 240))
+    path = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240), isColor=False)
+    if not writer.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    for marker_id in (2, 6):
+        writer.write(renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0, marker_id=marker_id)]))
+    writer.release()
+    once, looping = ReplaySource(path), ReplaySource(path, loop=True)
+    frames = [once.read(), once.read()]
+    assert once.read() is None
+    assert all(f[1].ndim == 2 for f in frames)
+    assert [s.marker_id for f in frames for s in detector.detect(f[1])] == [2, 6]
+    assert [s.marker_id for _ in range(3) for s in detector.detect(looping.read()[1])] == [2, 6, 2]
+    once.close()
+    looping.close()
+
+
+class OneFrame:
+    """A source that yields one frame stamped ``t`` and then nothing."""
+
+    def __init__(self, t: float, frame: np.ndarray) -> None:
+        self.items = [(t, frame)]
+        self.closed = threading.Event()
+
+    def read(self):
+        return self.items.pop() if self.items else None
+
+    def close(self) -> None:
+        self.closed.set()
+
+
+def wait_for(predicate, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.005)
+
+
+def test_landmark_camera_drops_stale_sightings():
+    renderer, detector = setup((320, 240))
+    m = marker_seen_at(0.3, 0.0, 0.0)
+    source = OneFrame(100.0, renderer.render(camera_pose(), [m]))
+    now = [100.0]
+    camera = LandmarkCamera(source, detector, max_age_s=0.5, clock=lambda: now[0])
+    assert camera.latest() is None
+    with camera:
+        wait_for(lambda: camera.frames == 1)
+        now[0] = 100.4
+        got = camera.latest()
+        assert got is not None and got.capture_time == 100.0
+        assert [s.marker_id for s in got.sightings] == [3]
+        assert camera.sightings() == got.sightings and camera.detections == 1
+        now[0] = 100.51
+        assert camera.latest() is None and camera.sightings() == ()
+    assert not camera.running and source.closed.is_set()
+
+
+def test_landmark_camera_thread_on_a_live_replay(tmp_path):
+    """Real clock, paced replay: fresh sightings keep coming; after stop they go stale."""
+    write_frames(tmp_path, [5, 5])
+    _, detector = setup((320, 240))
+    camera = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=100), detector, max_age_s=0.3).start()
+    try:
+        wait_for(lambda: camera.frames >= 10)
+        got = camera.latest()
+        assert got is not None and [s.marker_id for s in got.sightings] == [5]
+        assert 0.0 <= time.monotonic() - got.capture_time <= 0.35  # stamped on the monotonic clock
+    finally:
+        camera.stop()
+    assert not camera.running
+    frames = camera.frames
+    time.sleep(0.35)
+    assert camera.latest() is None and camera.frames == frames
+
+
+def test_landmark_camera_survives_a_failing_read():
+    renderer, detector = setup((320, 240))
+    frame = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0)])
+
+    class Flaky(OneFrame):
+        def read(self):
+            if not hasattr(self, "failed"):
+                self.failed = True
+                raise OSError("camera hiccup")
+            return super().read()
+
+    source = Flaky(time.monotonic(), frame)
+    with LandmarkCamera(source, detector, max_age_s=10.0, idle_s=0.001) as camera:
+        wait_for(lambda: camera.frames == 1)
+        assert camera.errors == 1 and len(camera.sightings()) == 1
+    assert source.closed.is_set()
