@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import random
 import signal
 import socket
@@ -326,3 +327,32 @@ def test_idle_agent_keeps_the_motors_off():
     assert agent.tick(frame, np.random.default_rng(0)) == STOP
     agent.command("START")
     assert agent.tick(frame, np.random.default_rng(0)).v > 0
+
+
+def test_agent_tells_systemd_ready_and_feeds_the_watchdog(tmp_path):
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(5.0)
+    env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="600000")
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kobot_agent.cli", "--hal", "sim", "--speed", "5", "--duration", "20"],
+        env=env,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        messages = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and "STOPPING=1" not in messages:
+            try:
+                messages.append(sock.recv(4096).decode())
+            except TimeoutError:
+                break
+        assert proc.wait(timeout=20) == 0
+    finally:
+        proc.kill()
+        sock.close()
+    assert messages[0] == "READY=1"
+    assert messages.count("WATCHDOG=1") >= 5  # every 0.2 s over about 4 s
+    assert messages[-1] == "STOPPING=1"
