@@ -1,0 +1,1 @@
+"""kobot-experiments: the paper's simulation experiments, figures and comparison report."""

@@ -1,0 +1,104 @@
+"""One simulation, run in a worker: returns a small JSON-able result, never simulator objects.
+
+The result carries what any figure or the report needs: the summary, the NAS
+series in 500 s windows (the paper's smoothing), and for RLA the epsilon and reward
+statistics around the cue move, one robot's epsilon trace and the Q-table averaged
+over robots (the policy figure).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from tools.experiments.grids import Run
+
+#: bump when the shape or meaning of a result changes: it is part of the cache key
+RESULT_VERSION = 1
+WINDOW_S = 500.0
+MAX_TRACE_POINTS = 2000
+
+
+def simulate(run: Run) -> dict[str, Any]:
+    """Run one seeded simulation and reduce it to a result dict."""
+    from sim_hal.scenario import load_scenario
+    from sim_hal.swarm import Swarm
+
+    scenario = load_scenario(run.scenario, [*run.overrides, ("duration", run.duration)])
+    start = time.monotonic()
+    swarm = Swarm(scenario, run.seed, trace=True)
+    swarm.run(scenario.duration)
+    summary = swarm.summary()
+    summary["wall_seconds"] = time.monotonic() - start
+    change = swarm.change_time
+    t, v = _windows(swarm.samples, WINDOW_S)
+    out: dict[str, Any] = {
+        "summary": summary,
+        "change_time": change,
+        "nas": {"t": t, "v": v},
+        "world": swarm.world_description(),
+    }
+    if scenario.controller.method == "rla":
+        out["rla"] = _rla_result(swarm, change, scenario.duration)
+    return out
+
+
+def _windows(samples: list[tuple[float, float]], width: float) -> tuple[list[float], list[float | None]]:
+    """Means of ``samples`` in consecutive windows [k w, (k + 1) w); window start times."""
+    sums: dict[int, list[float]] = {}
+    for t, v in samples:
+        acc = sums.setdefault(int(t // width), [0.0, 0.0])
+        acc[0] += v
+        acc[1] += 1
+    keys = sorted(sums)
+    return [k * width for k in keys], [sums[k][0] / sums[k][1] for k in keys]
+
+
+def _rla_result(swarm: Any, change: float | None, duration: float) -> dict[str, Any]:
+    methods = [c.method for c in swarm.controllers]
+    split = change if change is not None else math.inf
+    eps = {"before": [], "after": []}
+    rew = {"before": [], "after": []}
+    bins: dict[int, list[float]] = {}
+    for m in methods:
+        for t, _epoch, _row, _action, e, _outcome, r in m.trace or ():
+            half = "before" if t < split else "after"
+            eps[half].append(e)
+            if not math.isnan(r):
+                rew[half].append(r)
+                acc = bins.setdefault(int(t // WINDOW_S), [0.0, 0.0])
+                acc[0] += r
+                acc[1] += 1
+    n_windows = math.ceil(duration / WINDOW_S)
+    reward_t = [k * WINDOW_S for k in range(n_windows)]
+    reward_v = [bins[k][0] / bins[k][1] if k in bins else None for k in range(n_windows)]
+    trace0 = methods[0].trace or []
+    step = max(1, math.ceil(len(trace0) / MAX_TRACE_POINTS))
+    picked = trace0[::step]
+    states = [m.state for m in methods]
+    rows, cols = len(states[0].q), len(states[0].actions)
+    q_mean = [[sum(s.q[i][j] for s in states) / len(states) for j in range(cols)] for i in range(rows)]
+    return {
+        "eps_before": _mean(eps["before"]),
+        "eps_after": _mean(eps["after"]),
+        "reward_before": _mean(rew["before"]),
+        "reward_after": _mean(rew["after"]),
+        "reward": {
+            "t": reward_t,
+            "v": reward_v,
+            "n": [int(bins[k][1]) if k in bins else 0 for k in range(n_windows)],
+        },
+        "robot0_eps": {
+            "t": [p[0] for p in picked],
+            "row": [p[2] for p in picked],
+            "eps": [p[4] for p in picked],
+        },
+        "q_mean": q_mean,
+        "actions": [list(a) for a in states[0].actions],
+        "landmark_ids": list(states[0].landmark_ids),
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
