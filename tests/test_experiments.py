@@ -1,0 +1,246 @@
+"""kobot-experiments: grids, cache, executors, report and figures."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sim_hal.scenario import load_scenario
+from tools.experiments import claims, cli, figures, grids, report
+from tools.experiments.grids import Run
+from tools.experiments.runner import Cache, code_version, execute, run_key
+from tools.experiments.simulate import simulate
+
+# ---------------------------------------------------------------- grids (SPEC §7)
+
+
+def test_grids_match_spec_section_7():
+    g = grids.build()
+    assert set(g) == {"environment", "noise", "sensitivity", "period", "traces", "policy", "real"}
+    assert all(e.trials == 5 for e in g.values())
+    noise = g["noise"]
+    assert {c.tag("noise") for c in noise.conditions} == {0, 5, 15, 30, 45, 60, 90, 135, 180}
+    assert {c.tag("method") for c in noise.conditions} == {"beeclust", "lba", "rla-cyclical", "rla-vdbe"}
+    assert len(noise.conditions) == 36
+    assert {(c.scenario, c.duration) for c in noise.conditions} == {("paper-static", 50000.0)}
+    env = g["environment"]
+    assert {c.tag("noise") for c in env.conditions} == {0, 15}
+    assert {(c.scenario, c.duration) for c in env.conditions} == {("paper-dynamic", 100000.0)}
+    sens = g["sensitivity"]
+    cyc = sens.select(method="rla-cyclical")
+    assert sorted(c.tag("period") for c in cyc if c.tag("amp") == 1.0 and c.tag("period") != 100) == [
+        0.01, 0.1, 1, 10, 50, 150, 200, 500,
+    ]  # fmt: skip
+    assert sorted(c.tag("amp") for c in cyc if c.tag("period") == 100) == [
+        0.12, 0.25, 0.37, 0.5, 0.62, 0.75, 0.87, 1.0, 1.0,  # AMP = 1 is also p = 100
+    ]  # fmt: skip
+    assert [c.tag("sigma") for c in sens.select(method="rla-vdbe")] == [0.01, 0.05, 0.1, 0.5, 1, 5, 10, 50]
+    assert {(c.scenario, c.duration) for c in sens.conditions} == {("paper-dynamic", 100000.0)}
+    real = g["real"]
+    assert {(c.tag("scenario"), c.tag("method")) for c in real.conditions} == {
+        (s, m) for s in ("real-4", "real-6") for m in ("beeclust", "lba", "rla-cyclical")
+    }
+    assert {c.duration for c in real.conditions} == {7200.0}
+    traces = g["traces"].conditions
+    assert [(c.tag("method"), dict(c.tags).get("period"), dict(c.tags).get("sigma")) for c in traces] == [
+        ("rla-cyclical", 100.0, None),
+        ("rla-vdbe", None, 50.0),
+    ]
+
+
+def test_conditions_load_the_parameters_they_name():
+    g = grids.build()
+    vdbe = g["sensitivity"].select(method="rla-vdbe", sigma=50.0)[0]
+    sc = load_scenario(vdbe.scenario, vdbe.overrides)
+    assert (sc.controller.method, sc.controller.rla.schedule, sc.controller.rla.sigma) == (
+        "rla",
+        "vdbe",
+        50.0,
+    )
+    lba = g["environment"].select(method="lba", noise=15.0)[0]
+    sc = load_scenario(lba.scenario, lba.overrides)
+    assert (sc.controller.method, sc.controller.lba.tau_e, sc.noise.sigma_deg) == ("lba", 4, 15.0)
+    assert sc.cue.move_to is not None
+
+
+def test_shared_conditions_are_one_run():
+    g = grids.build()
+    env = g["environment"].select(method="rla-cyclical", noise=0.0)[0].runs(5)
+    sens = g["sensitivity"].select(method="rla-cyclical", period=100.0, amp=1.0)[0].runs(5)
+    assert env == sens
+    assert len(grids.unique_runs(list(g.values()))) < sum(len(e.runs()) for e in g.values())
+
+
+def test_quick_grid_is_shorter_and_smaller():
+    q = grids.build(quick=True)
+    assert all(e.trials == 2 for e in q.values())
+    assert max(c.duration for e in q.values() for c in e.conditions) <= 10000
+    assert len(q["noise"].conditions) == 36
+
+
+# ---------------------------------------------------------------- cache keys
+
+BASE = Run("real-4", (("controller.method", "rla"), ("noise.sigma_deg", 30.0)), 0, 7200.0)
+
+
+@pytest.mark.parametrize(
+    "other",
+    [
+        Run("real-6", BASE.overrides, 0, 7200.0),
+        Run("real-4", (("controller.method", "lba"), ("noise.sigma_deg", 30.0)), 0, 7200.0),
+        Run("real-4", (("controller.method", "rla"), ("noise.sigma_deg", 15.0)), 0, 7200.0),
+        Run("real-4", (*BASE.overrides, ("controller.rla.amp", 0.5)), 0, 7200.0),
+        Run("real-4", BASE.overrides, 1, 7200.0),
+        Run("real-4", BASE.overrides, 0, 7000.0),
+    ],
+)
+def test_cache_key_changes_with_every_parameter(other):
+    assert run_key(other, "v1") != run_key(BASE, "v1")
+
+
+def test_cache_key_changes_with_code_version(tmp_path):
+    assert run_key(BASE, "v1") == run_key(Run(*vars(BASE).values()), "v1")
+    assert run_key(BASE, "v1") != run_key(BASE, "v2")
+    for pkg in ("kobot_agent", "hal", "sim_hal"):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "a.py").write_text("x = 1\n")
+    before = code_version.__wrapped__(tmp_path)
+    (tmp_path / "sim_hal" / "a.py").write_text("x = 2\n")
+    assert code_version.__wrapped__(tmp_path) != before
+    assert len(code_version()) == 16
+
+
+# ---------------------------------------------------------------- sweeps
+
+TINY = [
+    Run("real-4", (("controller.method", m),), seed, 60.0) for m in ("beeclust", "rla") for seed in (0, 1)
+]
+
+
+def _forbidden(run):
+    raise AssertionError(f"simulated {run} although it was cached")
+
+
+def _strip(result):
+    return {k: v for k, v in result["summary"].items() if k != "wall_seconds"}, result["nas"]
+
+
+def test_sweep_then_repeat_is_served_from_cache(tmp_path):
+    cache = Cache(tmp_path, "test")
+    results, stats = execute(TINY, cache, workers=2)
+    assert (stats.total, stats.computed, stats.cached) == (4, 4, 0)
+    assert set(results) == set(TINY)
+    assert results[TINY[2]]["summary"]["method"] == "rla" and "q_mean" in results[TINY[2]]["rla"]
+    again, stats = execute(TINY, cache, workers=2, fn=_forbidden)
+    assert (stats.computed, stats.cached) == (0, 4)
+    assert {r: _strip(v) for r, v in again.items()} == {r: _strip(v) for r, v in results.items()}
+    _, stats = execute(TINY, Cache(tmp_path, "other-code"), workers=1)
+    assert stats.computed == 4
+
+
+def test_interrupted_sweep_resumes(tmp_path):
+    cache = Cache(tmp_path, "test")
+    execute(TINY[:2], cache, workers=1)
+    ran = []
+
+    def counting(run):
+        ran.append(run)
+        return simulate(run)
+
+    results, stats = execute(TINY, cache, workers=1, fn=counting)
+    assert ran == TINY[2:] and stats.computed == 2 and len(results) == 4
+
+
+def test_dask_executor_matches_local_pool():
+    distributed = pytest.importorskip("distributed")
+    local, _ = execute(TINY, None, workers=2)
+    with distributed.LocalCluster(
+        processes=False, n_workers=2, threads_per_worker=1, dashboard_address=None
+    ) as cluster:
+        remote, stats = execute(TINY, None, executor="dask", scheduler=cluster.scheduler_address)
+    assert stats.computed == 4
+    assert {r: _strip(v) for r, v in remote.items()} == {r: _strip(v) for r, v in local.items()}
+
+
+def test_cli_quick_real_writes_outputs_and_reuses_cache(tmp_path, capsys):
+    assert cli.main(["real", "--quick", "--out", str(tmp_path), "--workers", "2"]) == 0
+    for name in ("results.csv", "series.csv", "fig14_real.png", "REPORT.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 12
+    capsys.readouterr()
+    assert cli.main(["real", "--quick", "--out", str(tmp_path)]) == 0
+    assert "0 computed, 12 cached" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- report and figures
+
+
+def _fake(run: Run, nas: float, change: bool) -> dict:
+    """A result with a constant NAS series, just what the report and figures read."""
+    dur = run.duration
+    t = [k * 500.0 for k in range(int(dur // 500))]
+    world = {
+        "arena": {"width": 2.82, "height": 5.65},
+        "cue_start": {"x": 1.41, "y": 1.41, "radius": 1.0},
+        "cue_now": {"x": 1.41, "y": 1.41, "radius": 1.0},
+        "landmarks": [{"marker_id": 0, "x": 0.0, "y": 1.41, "nx": 1.0, "ny": 0.0}],
+    }
+    actions = [[1.25, 90.0], [1.25, 0.0]]
+    return {
+        "summary": {"nas_steady": nas, "nas_steady_before_change": nas, "nas_steady_after_change": nas,
+                    "sim_seconds": dur},
+        "change_time": dur / 2 if change else None,
+        "nas": {"t": t, "v": [nas] * len(t)},
+        "world": world,
+        "rla": {"eps_before": 0.5, "eps_after": 0.1, "reward_before": 10.0, "reward_after": 5.0,
+                "reward": {"t": t, "v": [5.0] * len(t), "n": [3] * len(t)},
+                "robot0_eps": {"t": [0.0, 100.0], "row": [0, 0], "eps": [1.0, 0.9]},
+                "q_mean": [[10.0, -1.0]], "actions": actions, "landmark_ids": [0]},
+    }  # fmt: skip
+
+
+def _synthetic(exps, nas_of):
+    results = {}
+    for e in exps:
+        for c in e.conditions:
+            for r in c.runs(e.trials):
+                results[r] = _fake(r, nas_of(c), c.scenario == "paper-dynamic")
+    return results
+
+
+def _noise_claim(exp, results):
+    _, cl = claims.noise(exp, results)
+    return next(c for c in cl if c.text.startswith("LBA falls faster"))
+
+
+def test_report_marks_a_violated_claim_as_not_holding(tmp_path):
+    noise = grids.build(quick=True)["noise"]
+
+    def paperlike(c):  # LBA falls steeply, RLA slowly
+        base = {"beeclust": 0.37, "lba": 0.7, "rla-cyclical": 0.7, "rla-vdbe": 0.6}[c.tag("method")]
+        slope = {"lba": 0.004, "rla-cyclical": 0.001}.get(c.tag("method"), 0.0)
+        return max(0.37, base - slope * c.tag("noise"))
+
+    assert _noise_claim(noise, _synthetic([noise], paperlike)).holds is True
+    flat = _synthetic([noise], lambda c: 0.6 if c.tag("method") == "lba" else paperlike(c))
+    claim = _noise_claim(noise, flat)
+    assert claim.holds is False and "LBA" in claim.why_not
+    text = report.render([noise], flat, {"command": "test"})
+    row = next(line for line in text.splitlines() if line.startswith("| LBA falls faster"))
+    assert row.endswith("| **no** |")
+    assert "- Does not hold: LBA's drop is not larger" in text
+
+
+def test_figures_are_png_files(tmp_path):
+    exps = list(grids.build(quick=True).values())
+    results = _synthetic(exps, lambda c: 0.5)
+    written = figures.draw_all(tmp_path, exps, results)
+    assert len(written) == 8
+    for path in written:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    text = report.render(exps, results, {"command": "test"}, written)
+    assert text.count("![fig") == 8 and "## Learned actions" in text
+    assert not any(math.isnan(v) for v in figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0))
+    assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0) == pytest.approx((1.0, 0.0))
+    assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 0.0) == pytest.approx((0.0, -1.0))
