@@ -57,6 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import sim_hal.swarm  # noqa: F401
 
     version = args.code_version or code_version()
+    git = "n/a (code version pinned)" if args.code_version else _git_head()
     experiments = grids.build(quick=args.quick, trials=args.trials)
     chosen = [experiments[n] for n in (NAMES if args.experiment == "all" else (args.experiment,))]
     runs = grids.unique_runs(chosen)
@@ -92,6 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "workers": args.workers,
         "quick": args.quick,
         "load": os.getloadavg(),
+        "git": git,
     }
     report.write(out / "REPORT.md", chosen, results, meta, figures=written)
     print(
@@ -100,6 +102,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _git_head() -> str:
+    """HEAD's short hash, with ``+dirty`` when the simulator's sources differ from it (best effort)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "kobot_agent", "hal", "sim_hal"],
+            cwd=root, capture_output=True, text=True,
+        )  # fmt: skip
+    except OSError:
+        return "?"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else "?"
 
 
 if __name__ == "__main__":

@@ -22,6 +22,11 @@ def _fmt(q: tuple[float, float, float] | str) -> str:
     return f"{q[1]:.3f} [{q[0]:.3f}, {q[2]:.3f}]"
 
 
+def _load(meta: dict[str, Any]) -> str:
+    load = meta.get("load")
+    return "/".join(f"{x:.2f}" for x in load) + " (1/5/15 min) at the end" if load else "?"
+
+
 def _beeclust_after(experiments: Sequence[Experiment], results: Results) -> float | None:
     for e in experiments:
         if e.name == "environment":
@@ -59,7 +64,8 @@ def render(
         f"({meta.get('computed', '?')} computed, {meta.get('cached', '?')} from the cache) on "
         f"{meta.get('workers', '?')} workers; "
         f"simulation wall time {meta.get('sim_wall_s', math.nan) / 60:.1f} min; "
-        f"code version `{meta.get('code_version', '?')}`"
+        f"code version `{meta.get('code_version', '?')}` (git {meta.get('git', '?')}); "
+        f"load average {_load(meta)}"
         + ("; **quick mode: shortened runs, the numbers are a smoke test only**" if meta.get("quick") else "")
         + ".",
         "",
