@@ -74,8 +74,8 @@ class Senses:
             intensity = 0.0
         else:
             o = self.floor_offset
-            c = o * math.cos(th)
-            s = o * math.sin(th)
+            c = o * w.ux[i]
+            s = o * w.uy[i]
             f = cue.intensity
             floor = (f(x + c, y + s), f(x - c, y - s), f(x - s, y + c), f(x + s, y - c))
             intensity = (floor[0] + floor[1] + floor[2] + floor[3]) * 0.25
@@ -88,10 +88,8 @@ class Senses:
         xs = w.xs
         ys = w.ys
         reach2 = self.robot_reach2
-        c0 = w.cell_of[i]
-        cells = w.cells
-        for d in w.block:
-            for j in cells[c0 + d]:
+        for cell in w.blocks[w.cell_of[i]]:
+            for j in cell:
                 if j == i:
                     continue
                 ddx = xs[j] - x

@@ -48,7 +48,8 @@ class Swarm:
         self.external = frozenset(external)
         n = scenario.robots
         self.commands: list[MotionCommand] = [STOP] * n
-        self._hold = [-math.inf] * n
+        # external robots are never stepped here: their hold lasts forever
+        self._hold = [math.inf if i in self.external else -math.inf for i in range(n)]
         self.ticks = 0
         self.change_time = scenario.change_time
         self.cue_moved = False
@@ -84,17 +85,16 @@ class Swarm:
         frame = self.senses.frame
         controllers = self.controllers
         rngs = self.rngs
-        outside = self.external
-        for i in range(len(commands)):
-            if i in outside:
-                commands[i] = external.get(i, STOP) if external else STOP
-            elif hold[i] <= t:
+        for i, until in enumerate(hold):
+            if until <= t:
                 cmd = controllers[i].step(frame(i, t), t, rngs[i])
                 commands[i] = cmd
                 hold[i] = cmd.hold_until
+        for i in self.external:
+            commands[i] = external.get(i, STOP) if external else STOP
         apply = self.world.apply
         for i, cmd in enumerate(commands):
-            if cmd.v != 0.0 or cmd.omega != 0.0:
+            if cmd.v or cmd.omega:
                 apply(i, cmd)
         self.ticks += 1
 

@@ -93,6 +93,11 @@ class World:
         self.cells: list[list[int]] = [[] for _ in range(nx * self._ny)]
         ny = self._ny
         self.block = [dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+        #: per cell, the (shared, live) lists of the 3 x 3 block around it
+        self.blocks = [
+            [self.cells[c + d] for d in self.block] if 0 < c % ny < ny - 1 and ny <= c < len(self.cells) - ny else []
+            for c in range(len(self.cells))
+        ]
         self.xs: list[float] = []
         self.ys: list[float] = []
         self.ths: list[float] = []
@@ -164,8 +169,7 @@ class World:
 
     def neighbours(self, i: int) -> list[int]:
         """Bodies in robot i's 3 x 3 grid block (candidates for contact and sensing)."""
-        c = self.cell_of[i]
-        return [j for d in self.block for j in self.cells[c + d] if j != i]
+        return [j for cell in self.blocks[self.cell_of[i]] for j in cell if j != i]
 
     # -- kinematics -----------------------------------------------------------------
 
@@ -254,10 +258,8 @@ class World:
         r = self.radius
         d2 = 4.0 * r * r
         reach = s + 2.0 * r
-        cells = self.cells
-        c0 = self.cell_of[i]
-        for d in self.block:
-            for j in cells[c0 + d]:
+        for cell in self.blocks[self.cell_of[i]]:
+            for j in cell:
                 if j == i:
                     continue
                 wx = xs[j] - x
