@@ -6,7 +6,7 @@ them 0.2-0.5 m away across the field of view, a quarter of the frames empty), th
 everything the camera thread spends per frame.  The Pi 3B+ is several times slower than a
 desktop core; 320x240 should stay well under 10 ms here.
 
-    python tools/bench_aruco.py [--frames 400] [--seed 1]
+    python benchmarks/bench_aruco.py [--frames 400] [--seed 1]
 """
 
 from __future__ import annotations
