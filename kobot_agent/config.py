@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import yaml
 
-from hal.config import ConfigError, apply_overrides, build, require
+from hal.config import apply_overrides, build, read_yaml_file, require
 from hal.robot import RobotSpec
 from kobot_agent.params import ControllerParams
 
@@ -111,18 +111,7 @@ class AgentConfig:
 
 def load_config(path: str | Path | None, overrides: Iterable[tuple[str, Any]] = ()) -> AgentConfig:
     """The config file at ``path`` (None: defaults only) with dotted overrides applied."""
-    data: Any = {}
-    if path is not None:
-        try:
-            data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
-        except OSError as exc:
-            raise ConfigError(f"config file {str(path)!r}: {exc.strerror}") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(
-                f"config file {str(path)!r}: not valid YAML ({' '.join(str(exc).split())})"
-            ) from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"config file {str(path)!r}: expected a mapping at the top")
+    data = read_yaml_file(path, "config file") if path is not None else {}
     return build(AgentConfig, apply_overrides(data, overrides))
 
 

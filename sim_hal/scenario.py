@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import yaml
 
-from hal.config import ConfigError, apply_overrides, build, require
+from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require
 from hal.robot import RobotSpec
 from kobot_agent.params import ControllerParams
 
@@ -158,13 +158,7 @@ def load_scenario(name_or_path: str, overrides: Iterable[tuple[str, Any]] = ()) 
     if name_or_path in PRESETS:
         data = preset_data(name_or_path)
     elif name_or_path.endswith((".yaml", ".yml")):
-        try:
-            with open(name_or_path, encoding="utf-8") as fh:
-                data = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ConfigError(f"scenario file {name_or_path!r}: {exc.strerror}") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"scenario file {name_or_path!r}: not valid YAML ({exc})") from None
+        data = read_yaml_file(name_or_path, "scenario file")
     else:
         raise ConfigError(f"unknown scenario {name_or_path!r} (known: {', '.join(PRESETS)})")
     return build(Scenario, apply_overrides(data, overrides))

@@ -14,8 +14,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import yaml
-
+from hal.config import ConfigError, read_yaml_file
 from kobot_agent.link import DEFAULT_PORT
 
 ID_RE = re.compile(r"[A-Za-z0-9._-]{1,64}")
@@ -51,14 +50,9 @@ class Robot:
 def load_inventory(path: str | os.PathLike[str]) -> list[Robot]:
     """Read and validate ``FLEET.yaml``."""
     try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except OSError as exc:
-        raise InventoryError(f"inventory {path}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark else ""
-        raise InventoryError(f"inventory {path}:{where} not valid YAML") from None
+        data = read_yaml_file(path, "inventory")
+    except ConfigError as exc:
+        raise InventoryError(str(exc)) from None
     return parse_inventory(data, str(path))
 
 
