@@ -85,26 +85,27 @@ class Senses:
         readings = None
         if x < wr or y < wr or x > w.width - wr or y > w.height - wr:
             readings = self._walls(x, y, th)
-        xs = w.xs
-        ys = w.ys
-        reach2 = self.robot_reach2
-        for cell in w.blocks[w.cell_of[i]]:
-            for j in cell:
-                if j == i:
-                    continue
-                ddx = xs[j] - x
-                ddy = ys[j] - y
-                d2 = ddx * ddx + ddy * ddy
-                if d2 > reach2:
-                    continue
-                if readings is None:
-                    readings = list(CLEAR)
-                k = int(((math.atan2(ddy, ddx) - th) % TAU + 0.5 * _SECTOR) // _SECTOR) % 8
-                gap = math.sqrt(d2) - 2.0 * w.radius
-                if gap < 0.0:
-                    gap = 0.0
-                if gap < readings[k].range_m:
-                    readings[k] = ProximityReading(Kind.ROBOT, gap)
+        if w.crowd[w.cell_of[i]] > 1:
+            xs = w.xs
+            ys = w.ys
+            reach2 = self.robot_reach2
+            for cell in w.blocks[w.cell_of[i]]:
+                for j in cell:
+                    if j == i:
+                        continue
+                    ddx = xs[j] - x
+                    ddy = ys[j] - y
+                    d2 = ddx * ddx + ddy * ddy
+                    if d2 > reach2:
+                        continue
+                    if readings is None:
+                        readings = list(CLEAR)
+                    k = int(((math.atan2(ddy, ddx) - th) % TAU + 0.5 * _SECTOR) // _SECTOR) % 8
+                    gap = math.sqrt(d2) - 2.0 * w.radius
+                    if gap < 0.0:
+                        gap = 0.0
+                    if gap < readings[k].range_m:
+                        readings[k] = ProximityReading(Kind.ROBOT, gap)
         if readings is not None:
             prox = tuple(readings)
         # camera: landmarks in range, in the field of view, robot in front of the marker

@@ -94,10 +94,13 @@ class World:
         ny = self._ny
         self.block = [dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
         #: per cell, the (shared, live) lists of the 3 x 3 block around it
+        inner = range(ny, len(self.cells) - ny)
         self.blocks = [
-            [self.cells[c + d] for d in self.block] if 0 < c % ny < ny - 1 and ny <= c < len(self.cells) - ny else []
+            [self.cells[c + d] for d in self.block] if c in inner and 0 < c % ny < ny - 1 else []
             for c in range(len(self.cells))
         ]
+        #: per cell, how many bodies its 3 x 3 block holds (1: only the asking robot itself)
+        self.crowd = [0] * len(self.cells)
         self.xs: list[float] = []
         self.ys: list[float] = []
         self.ths: list[float] = []
@@ -140,8 +143,8 @@ class World:
             self.xs.append(x)
             self.ys.append(y)
             self.ths.append(float(self.rng.uniform(-math.pi, math.pi)))
-            self.cell_of.append(c)
-            self.cells[c].append(len(self.xs) - 1)
+            self.cell_of.append(-1)
+            self._enter(len(self.xs) - 1, c)
 
     def put(self, i: int, x: float, y: float, theta: float) -> None:
         """Place robot i at a true pose (set-up and tests; odometry is not told)."""
@@ -149,9 +152,20 @@ class World:
         self.ux[i], self.uy[i] = math.cos(theta), math.sin(theta)
         c = self.cell_index(x, y)
         if c != self.cell_of[i]:
-            self.cells[self.cell_of[i]].remove(i)
-            self.cells[c].append(i)
-            self.cell_of[i] = c
+            self._enter(i, c)
+
+    def _enter(self, i: int, c: int) -> None:
+        """Move robot i's grid entry to cell c, keeping the block counts."""
+        old = self.cell_of[i]
+        crowd = self.crowd
+        if old >= 0:
+            self.cells[old].remove(i)
+            for d in self.block:
+                crowd[old + d] -= 1
+        self.cells[c].append(i)
+        for d in self.block:
+            crowd[c + d] += 1
+        self.cell_of[i] = c
 
     def move_cue(self, x: float, y: float) -> None:
         self.cue.x, self.cue.y = x, y
@@ -216,7 +230,7 @@ class World:
         m = r + s
         if not (m < x < self.width - m and m < y < self.height - m):
             s = self._wall_limit(x, y, ux, uy, s)
-        if s > 0.0:
+        if s > 0.0 and self.crowd[self.cell_of[i]] > 1:
             s = self._contact_limit(i, x, y, ux, uy, s)
         if s == 0.0:
             return
@@ -226,9 +240,7 @@ class World:
         self.ys[i] = ny
         c = self.cell_index(nx, ny)
         if c != self.cell_of[i]:
-            self.cells[self.cell_of[i]].remove(i)
-            self.cells[c].append(i)
-            self.cell_of[i] = c
+            self._enter(i, c)
         if v < 0.0:
             s = -s
         o = self.odometry[i]

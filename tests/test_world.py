@@ -31,9 +31,12 @@ def test_no_overlap_after_ten_thousand_random_ticks():
         for i in range(world.n):
             world.apply(i, MotionCommand(float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-7, 7))))
     _assert_no_overlap(world)
-    # the grid still knows where everyone is
+    # the grid still knows where everyone is, and how crowded each block is
     for i in range(world.n):
         assert i in world.cells[world.cell_index(world.xs[i], world.ys[i])]
+    cells = world.cells
+    for c in range(len(cells)):
+        assert world.crowd[c] == sum(len(cells[c + d]) for d in world.block if 0 <= c + d < len(cells))
 
 
 def test_move_is_cut_short_at_contact():
