@@ -94,6 +94,16 @@ class World:
         ny = self._ny
         self.block = [dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
         #: per cell, the (shared, live) lists of the 3 x 3 block around it
+        # a step to a neighbouring cell changes the block counts of only 3 or 5 cells
+        offsets = set(self.block)
+        self._shift = {
+            step: (
+                [d for d in self.block if d - step not in offsets],
+                [d for d in self.block if d + step not in offsets],
+            )
+            for step in self.block
+            if step
+        }
         inner = range(ny, len(self.cells) - ny)
         self.blocks = [
             [self.cells[c + d] for d in self.block] if c in inner and 0 < c % ny < ny - 1 else []
@@ -158,14 +168,24 @@ class World:
         """Move robot i's grid entry to cell c, keeping the block counts."""
         old = self.cell_of[i]
         crowd = self.crowd
-        if old >= 0:
-            self.cells[old].remove(i)
+        self.cells[c].append(i)
+        self.cell_of[i] = c
+        if old < 0:
+            for d in self.block:
+                crowd[c + d] += 1
+            return
+        self.cells[old].remove(i)
+        shift = self._shift.get(c - old)
+        if shift is None:
             for d in self.block:
                 crowd[old + d] -= 1
-        self.cells[c].append(i)
-        for d in self.block:
+                crowd[c + d] += 1
+            return
+        gone, new = shift
+        for d in gone:
+            crowd[old + d] -= 1
+        for d in new:
             crowd[c + d] += 1
-        self.cell_of[i] = c
 
     def move_cue(self, x: float, y: float) -> None:
         self.cue.x, self.cue.y = x, y
