@@ -1,9 +1,10 @@
 """The fleet inventory (``FLEET.yaml``, ``docs/inventory.md``), shared by kobot-fleet and the deploy tool.
 
 A top-level ``robots:`` list of entries (``id``, ``host``, ``ssh_port``, ``ssh_user``,
-``link_port``, ``config``, ``service_manager``) and an optional ``defaults:`` mapping
-applied under every entry.  Every problem raises :class:`InventoryError` naming the
-entry and the key, so a typo never silently falls back to a default.
+``link_port``, ``config``, ``service_manager``, and for the deploy tool ``ssh_options`` and
+``install_env``) and an optional ``defaults:`` mapping applied under every entry.  Every
+problem raises :class:`InventoryError` naming the entry and the key, so a typo never
+silently falls back to a default.
 """
 
 from __future__ import annotations
@@ -25,7 +26,13 @@ DEFAULTS: dict[str, Any] = {
     "link_port": DEFAULT_PORT,
     "config": {},
     "service_manager": "systemd",
+    "ssh_options": [],
+    "install_env": {},
 }
+#: keys whose mapping is merged key by key with the one in ``defaults:`` (the entry's keys win)
+MERGED = ("config", "install_env")
+ENV_RE = re.compile(r"[A-Z_][A-Z0-9_]*")
+SSH_OPTION_RE = re.compile(r"[A-Za-z][A-Za-z0-9]*[= ]\S.*")
 ENTRY_KEYS = ("id", "host", *DEFAULTS)
 
 
@@ -45,6 +52,10 @@ class Robot:
     config: Mapping[str, Any] = field(default_factory=dict)
     #: "systemd", or a mapping of action -> shell command for machines without systemd
     service_manager: str | Mapping[str, str] = "systemd"
+    #: ssh ``-o`` options for the deploy tool, e.g. ``IdentityFile=~/.ssh/fleet``
+    ssh_options: tuple[str, ...] = ()
+    #: environment for deploy/install.sh on the robot (KOBOT_PREFIX, KOBOT_ETC, ...)
+    install_env: Mapping[str, str] = field(default_factory=dict)
 
 
 def load_inventory(path: str | os.PathLike[str]) -> list[Robot]:
@@ -108,7 +119,9 @@ def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
     if not isinstance(host, str) or not host or any(c.isspace() for c in host):
         raise InventoryError(f"{where}: host: got {host!r}, expected a host name or address")
     values = {k: _check(where, k, entry[k]) if k in entry else v for k, v in base.items()}
-    config = {**base["config"], **(values["config"] if "config" in entry else {})}
+    for key in MERGED:
+        values[key] = {**base[key], **(values[key] if key in entry else {})}
+    config = values["config"]
     robot_id = config.setdefault("robot.id", rid)
     if robot_id != rid:
         raise InventoryError(f"{where}: config.robot.id: got {robot_id!r}, expected the entry's id {rid!r}")
@@ -129,6 +142,23 @@ def _check(where: str, key: str, value: Any) -> Any:
             if not isinstance(k, str) or not DOTTED_RE.fullmatch(k):
                 raise InventoryError(f"{where}: config: key {k!r} is not a dotted key like agent.tick_s")
         return dict(value)
+    elif key == "ssh_options":
+        if not isinstance(value, list) or not all(
+            isinstance(o, str) and SSH_OPTION_RE.fullmatch(o) for o in value
+        ):
+            raise InventoryError(
+                f"{where}: ssh_options: got {value!r}, expected a list of ssh -o options like Name=value"
+            )
+        return tuple(value)
+    elif key == "install_env":
+        if not isinstance(value, Mapping):
+            raise InventoryError(f"{where}: install_env: got {value!r}, expected a mapping NAME: value")
+        for name, v in value.items():
+            if not isinstance(name, str) or not ENV_RE.fullmatch(name):
+                raise InventoryError(f"{where}: install_env: {name!r} is not a name like KOBOT_PREFIX")
+            if not isinstance(v, str | int) or isinstance(v, bool):
+                raise InventoryError(f"{where}: install_env.{name}: got {v!r}, expected a string or integer")
+        return {name: str(v) for name, v in value.items()}
     elif key == "service_manager":
         if isinstance(value, Mapping):
             for action, command in value.items():
