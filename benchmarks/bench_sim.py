@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import statistics
 import time
@@ -21,12 +22,13 @@ from sim_hal.scenario import load_scenario
 from sim_hal.swarm import Swarm
 
 
-def timed_run(overrides: list[tuple[str, object]], seed: int) -> tuple[float, int]:
+def timed_run(overrides: list[tuple[str, object]], seed: int) -> tuple[float, float, int]:
+    """(wall s, CPU s of this process, robot-ticks) of one run."""
     scenario = load_scenario("paper-static", overrides)
     swarm = Swarm(scenario, seed)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     swarm.run(scenario.duration)
-    return time.perf_counter() - start, swarm.ticks * scenario.robots
+    return time.perf_counter() - start, time.process_time() - cpu, swarm.ticks * scenario.robots
 
 
 def scaled(n: int, duration: float) -> list[tuple[str, object]]:
@@ -48,26 +50,34 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=100000.0)
     ap.add_argument("--scaling-duration", type=float, default=1000.0)
     args = ap.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    load = os.getloadavg()[0]
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"load average {load:.2f} at start (CPU time is less disturbed by other load than wall time)"
+    )
+    medians = {}
     for method in ("beeclust", "rla"):
-        walls = [
-            timed_run([("duration", args.duration), ("controller.method", method)], s)[0]
+        runs = [
+            timed_run([("duration", args.duration), ("controller.method", method)], s)
             for s in range(1, args.repeats + 1)
         ]
-        w = statistics.median(walls)
+        wall = statistics.median(r[0] for r in runs)
+        cpu = medians[method] = statistics.median(r[1] for r in runs)
+        each = ", ".join(f"{r[1]:.2f}" for r in runs)
         print(
-            f"paper-static {method:8s} N=10 {args.duration:.0f} s: median {w:6.2f} s wall "
-            f"({args.duration / w:8.0f} x real time; runs {', '.join(f'{x:.2f}' for x in walls)})"
+            f"paper-static {method:8s} N=10 {args.duration:.0f} s: median {wall:6.2f} s wall, "
+            f"{cpu:6.2f} s CPU ({args.duration / cpu:6.0f} x real time by CPU; CPU per run {each})"
         )
+    print(f"RLA / BEECLUST cost: {medians['rla'] / medians['beeclust']:.2f}")
     costs = {}
     for n in (10, 100, 1000):
-        reps = max(1, args.repeats if n < 1000 else 3)
+        reps = args.repeats if n < 1000 else min(3, args.repeats)
         per = []
         for s in range(1, reps + 1):
-            wall, robot_ticks = timed_run(scaled(n, args.scaling_duration * (10 if n == 10 else 1)), s)
-            per.append(wall / robot_ticks * 1e6)
+            _, cpu, robot_ticks = timed_run(scaled(n, args.scaling_duration * (10 if n == 10 else 1)), s)
+            per.append(cpu / robot_ticks * 1e6)
         costs[n] = statistics.median(per)
-        print(f"N={n:5d}: {costs[n]:6.2f} us per robot-tick (median of {reps})")
+        print(f"N={n:5d}: {costs[n]:6.2f} us CPU per robot-tick (median of {reps})")
     print(f"ratio N=1000 / N=10: {costs[1000] / costs[10]:.2f}")
 
 
