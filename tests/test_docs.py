@@ -1,0 +1,32 @@
+"""The reference docs keep up with the code they describe."""
+
+from pathlib import Path
+
+from hal.config import keys
+from kobot_agent.config import AgentConfig, default_config_yaml
+from sim_hal.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_scenario_key_is_in_the_scenario_reference():
+    text = (ROOT / "docs" / "scenarios.md").read_text()
+    missing = [k for k in keys(Scenario) if f"`{k}`" not in text]
+    assert not missing
+
+
+def test_the_default_config_names_every_agent_key():
+    text = default_config_yaml()
+    leaves = {k.rsplit(".", 1)[-1] for k in keys(AgentConfig)}
+    assert all(f"{leaf}:" in text for leaf in leaves)
+
+
+def test_readme_quick_start_is_two_one_line_shell_commands():
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    blocks = section.split("```sh\n")[1:]
+    commands = [b.split("```", 1)[0].strip() for b in blocks]
+    assert len(commands) == 2 and all("\n" not in c for c in commands)
+    assert "kobot-agent --hal sim" in commands[0]
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
+    assert ci == commands[1]  # CI runs exactly the README's test command
