@@ -11,8 +11,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from hal.commands import STOP, MotionCommand
-from hal.config import ConfigError
+from hal.commands import MotionCommand
+from hal.config import ConfigError, to_dict
 from hal.frames import SensorFrame
 from kobot_agent.params import ControllerParams
 from sim_hal.scenario import load_scenario
@@ -64,8 +64,6 @@ def open_backend(
     if tick_s is not None:
         overrides.append(("dt", tick_s))
     if controller is not None:
-        from hal.config import to_dict
-
         overrides.append(("controller", to_dict(controller)))
     scenario = load_scenario(str(merged["scenario"]), overrides)
     seed = merged["seed"]
@@ -73,5 +71,3 @@ def open_backend(
         raise ConfigError(f"hal.sim.seed: got {seed!r}, expected an integer")
     return SimBackend(Swarm(scenario, seed, external=(SimBackend.ROBOT,)))
 
-
-__all__ = ["STOP", "SimBackend", "open_backend"]
