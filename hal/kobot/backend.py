@@ -1,0 +1,379 @@
+"""Backend ``kobot``: the real robot behind the HAL (docs/kobot-backend.md).
+
+One microcontroller over a serial port (:class:`~hal.kobot.mcu.McuLink`: floor IR, encoders,
+range-and-bearing ring, wheels) and the Pi camera with ArUco landmarks
+(:class:`~hal.kobot.camera.LandmarkCamera`).  ``read`` turns the newest sensor report and the
+newest fresh sightings into a :class:`~hal.frames.SensorFrame`; stale or missing sensor data is
+a :class:`~hal.backend.BackendFault`, after the motors have been told to stop, so the runtime
+exits non-zero and systemd restarts the agent.  cv2, pyserial and picamera2 are imported only
+when the backend is opened.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import yaml
+
+from hal.backend import BackendFault
+from hal.commands import MotionCommand
+from hal.config import ConfigError, build, require
+from hal.frames import NO_LANDMARKS, SensorFrame
+from hal.kobot.aruco import CameraMount
+from hal.kobot.calibration import FloorCalibration, intensity, rab_to_proximity
+from hal.kobot.drive import DiffDrive
+from hal.kobot.mcu import McuLink, McuLinkConfig
+from hal.kobot.odometry import DEFAULT_AXLE_M, DEFAULT_WHEEL_RADIUS_M, Odometry
+
+if TYPE_CHECKING:
+    from hal.kobot.camera import FrameSource, LandmarkCamera
+
+log = logging.getLogger(__name__)
+
+PREFIX = "hal.kobot."
+PI_CAMERA_V2_HFOV_DEG = 62.2
+_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)  # the lengths OpenCV accepts for distortion coefficients
+
+Row3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """The microcontroller's port (use a stable /dev/serial/by-id path) and data freshness."""
+
+    port: str = "/dev/ttyACM0"
+    baud: int = 115200
+    #: sensor data older than this (s) is a fault
+    max_age_s: float = 0.3
+    #: how long opening the backend waits for the handshake and a first report (s)
+    start_timeout_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        require(bool(self.port.strip()), "port", self.port, "a device path")
+        require(self.baud > 0, "baud", self.baud, "> 0")
+        require(0 < self.max_age_s <= 5, "max_age_s", self.max_age_s, "in (0, 5] s")
+        require(self.start_timeout_s > 0, "start_timeout_s", self.start_timeout_s, "> 0")
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """Where frames come from and the camera model (intrinsics and mount)."""
+
+    enabled: bool = True
+    #: auto, picamera2, a device index, /dev/videoN, a GStreamer pipeline, an image folder or video
+    source: str | int = "auto"
+    size: tuple[int, int] = (320, 240)
+    fps: float = 30.0
+    #: 3x3 camera matrix at ``size``; or ``calibration``; neither: nominal Pi camera v2 (hfov_deg)
+    matrix: tuple[Row3, Row3, Row3] | None = None
+    distortion: tuple[float, ...] = ()
+    #: intrinsics YAML written by kobot-calibrate camera (rescaled to ``size`` if needed)
+    calibration: str | None = None
+    hfov_deg: float = PI_CAMERA_V2_HFOV_DEG
+    mount: CameraMount = field(default_factory=CameraMount)
+    #: sightings from frames older than this (s) are not used
+    max_age_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        require(min(self.size) > 0, "size", self.size, "positive width and height")
+        require(self.fps > 0, "fps", self.fps, "> 0")
+        require(self.matrix is None or self.calibration is None, "calibration", self.calibration, "not both")
+        n = len(self.distortion)
+        require(n in _DIST_LENGTHS, "distortion", self.distortion, "4, 5, 8, 12 or 14 coefficients")
+        require(0 < self.hfov_deg < 180, "hfov_deg", self.hfov_deg, "in (0, 180)")
+        require(self.max_age_s > 0, "max_age_s", self.max_age_s, "> 0")
+
+
+@dataclass(frozen=True)
+class LandmarkSettings:
+    """The ArUco markers that are landmarks."""
+
+    marker_length_m: float = 0.05
+    dictionary: str = "DICT_4X4_50"
+    #: marker ids that are landmarks (null: the controller's landmark_ids)
+    ids: tuple[int, ...] | None = None
+    #: markers farther than this from the robot centre are ignored (SPEC §8)
+    max_range_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        require(self.marker_length_m > 0, "marker_length_m", self.marker_length_m, "> 0")
+        ok = self.dictionary.startswith("DICT_")
+        require(ok, "dictionary", self.dictionary, "an ArUco dictionary name like DICT_4X4_50")
+        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
+
+
+@dataclass(frozen=True)
+class OdometrySettings:
+    """Wheel geometry and the encoders' resolution."""
+
+    #: encoder ticks per wheel revolution (required: it depends on encoder and gearbox)
+    ticks_per_rev: float | None = None
+    axle_m: float = DEFAULT_AXLE_M
+    wheel_radius_m: float = DEFAULT_WHEEL_RADIUS_M
+
+    def __post_init__(self) -> None:
+        tpr = self.ticks_per_rev
+        require(tpr is not None and tpr > 0, "ticks_per_rev", tpr, "> 0 (required)")
+        require(self.axle_m > 0, "axle_m", self.axle_m, "> 0")
+        require(self.wheel_radius_m > 0, "wheel_radius_m", self.wheel_radius_m, "> 0")
+
+
+@dataclass(frozen=True)
+class FloorSettings:
+    """Floor IR calibration (kobot-calibrate ir): raw values per sensor, front, back, left, right."""
+
+    #: raw readings on the plain floor (-> 0)
+    floor: tuple[float, float, float, float] | None = None
+    #: raw readings at the brightest spot of the cue (-> 255)
+    bright: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        require(self.floor is not None, "floor", self.floor, "4 raw values (required)")
+        require(self.bright is not None, "bright", self.bright, "4 raw values (required)")
+        differ = all(f != b for f, b in zip(self.floor, self.bright, strict=True))  # type: ignore[arg-type]
+        require(differ, "bright", self.bright, "a value different from floor for every sensor")
+
+
+@dataclass(frozen=True)
+class RabSettings:
+    """The range-and-bearing ring: readings beyond ``max_range_m`` count as nothing (r_col)."""
+
+    max_range_m: float = 0.06
+
+    def __post_init__(self) -> None:
+        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
+
+
+@dataclass(frozen=True)
+class DriveSettings:
+    """Wheel speed limit (mm/s); commands are scaled down to it, curvature kept."""
+
+    max_wheel_mm_s: float = 140.0
+
+    def __post_init__(self) -> None:
+        ok = 0 < self.max_wheel_mm_s <= 500
+        require(ok, "max_wheel_mm_s", self.max_wheel_mm_s, "in (0, 500] (the link's limit)")
+
+
+@dataclass(frozen=True)
+class KobotSettings:
+    """The ``hal.kobot`` section of the agent's config."""
+
+    serial: SerialSettings = field(default_factory=SerialSettings)
+    camera: CameraSettings = field(default_factory=CameraSettings)
+    landmarks: LandmarkSettings = field(default_factory=LandmarkSettings)
+    odometry: OdometrySettings = field(default_factory=OdometrySettings)
+    floor: FloorSettings = field(default_factory=FloorSettings)
+    rab: RabSettings = field(default_factory=RabSettings)
+    drive: DriveSettings = field(default_factory=DriveSettings)
+
+
+def parse_settings(settings: Mapping[str, Any] | None) -> KobotSettings:
+    """Validated settings; any problem is a ConfigError naming ``hal.kobot.<key>``."""
+    if settings is not None and not isinstance(settings, Mapping):
+        raise ConfigError(f"{PREFIX[:-1]}: expected a mapping, got {settings!r}")
+    # every section built on its own, so that a missing required key is named with its section
+    sections = {f.name: {} for f in dataclasses.fields(KobotSettings)}
+    return build(KobotSettings, {**sections, **(settings or {})}, PREFIX)
+
+
+def nominal_matrix(size: tuple[int, int], hfov_deg: float = PI_CAMERA_V2_HFOV_DEG) -> np.ndarray:
+    """A distortion-free pinhole with square pixels and horizontal field of view ``hfov_deg``."""
+    w, h = size
+    f = 0.5 * w / math.tan(math.radians(hfov_deg) / 2)
+    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def load_intrinsics(path: str | Path, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Camera matrix and distortion from a kobot-calibrate YAML, scaled to ``size``.
+
+    Scaling is right when the calibration images came from the same sensor mode (same field of
+    view) at another resolution; a different aspect ratio is refused.
+    """
+    key = f"{PREFIX}camera.calibration"
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        k = np.asarray(data["camera_matrix"], dtype=np.float64).reshape(3, 3)
+        dist = np.asarray(data.get("dist_coeffs") or [], dtype=np.float64).ravel()
+        cw, ch = (int(v) for v in data["image_size"])
+    except OSError as exc:
+        raise ConfigError(f"{key}: {str(path)!r}: {exc.strerror}") from None
+    except (yaml.YAMLError, TypeError, KeyError, ValueError) as exc:
+        raise ConfigError(f"{key}: {str(path)!r} is not an intrinsics file ({exc!r})") from None
+    if len(dist) not in _DIST_LENGTHS or cw <= 0 or ch <= 0:
+        raise ConfigError(f"{key}: {str(path)!r}: bad dist_coeffs or image_size")
+    sx, sy = size[0] / cw, size[1] / ch
+    if abs(sx / sy - 1.0) > 0.01:
+        raise ConfigError(f"{key}: calibrated at {cw}x{ch}, which does not scale to {size[0]}x{size[1]}")
+    k = k.copy()
+    k[0, :] *= sx
+    k[1, :] *= sy
+    # pixel centres: (c + 0.5) * s - 0.5 keeps the optical centre on the same scene point
+    k[0, 2] += 0.5 * (sx - 1.0)
+    k[1, 2] += 0.5 * (sy - 1.0)
+    return k, dist
+
+
+def intrinsics(cam: CameraSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The camera model the settings describe (matrix, calibration file or nominal)."""
+    if cam.calibration is not None:
+        return load_intrinsics(cam.calibration, cam.size)
+    if cam.matrix is not None:
+        return np.array(cam.matrix, dtype=np.float64), np.array(cam.distortion, dtype=np.float64)
+    log.warning("no camera calibration configured: nominal %.1f deg pinhole", cam.hfov_deg)
+    return nominal_matrix(cam.size, cam.hfov_deg), np.array(cam.distortion, dtype=np.float64)
+
+
+class KobotBackend:
+    """The robot: ``read`` sensors, ``drive`` wheels, ``stop``, ``close``.
+
+    ``clock`` stamps the frames (``time.monotonic`` on the robot; a HIL run passes simulated
+    time); the freshness checks of link and camera always use the monotonic clock.
+    """
+
+    def __init__(
+        self,
+        settings: KobotSettings,
+        link: McuLink,
+        camera: LandmarkCamera | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.settings = settings
+        self.link = link
+        self.camera = camera
+        self.clock = clock
+        f, o = settings.floor, settings.odometry
+        self.floor = FloorCalibration(f.floor, f.bright)  # type: ignore[arg-type]
+        self.odometry = Odometry(o.ticks_per_rev, o.axle_m, o.wheel_radius_m)  # type: ignore[arg-type]
+        self.kinematics = DiffDrive(o.axle_m, settings.drive.max_wheel_mm_s)
+        self.rab_range_m = settings.rab.max_range_m
+        #: the wheel speeds (mm/s) last commanded
+        self.wheels = (0, 0)
+        self._reconnects = link.stats().reconnects
+        self._closed = False
+
+    def read(self) -> SensorFrame:
+        """The newest sensors as a frame; BackendFault (motors stopped) when they are stale."""
+        try:
+            timed = self.link.fresh_report()
+        except BackendFault:
+            self.stop()
+            raise
+        t = self.clock()
+        report = timed.report
+        reconnects = self.link.stats().reconnects
+        if reconnects != self._reconnects:  # a new session: the MCU may have reset its counts
+            self._reconnects = reconnects
+            self.odometry.rebase()
+        pose = self.odometry.update(report.encoder_left, report.encoder_right)
+        floor = self.floor.calibrate(report.floor)
+        proximity = rab_to_proximity(report.rab, self.rab_range_m)
+        landmarks = self.camera.sightings() if self.camera is not None else NO_LANDMARKS
+        return SensorFrame(t, floor, intensity(floor), proximity, landmarks or NO_LANDMARKS, pose)
+
+    def drive(self, command: MotionCommand) -> None:
+        """Command the wheel speeds for ``command`` (the link repeats them every 100 ms)."""
+        self.wheels = self.kinematics.wheel_speeds(command)
+        self.link.set_wheels(*self.wheels)
+
+    def stop(self) -> None:
+        """Zero wheel speeds, sent at once."""
+        self.wheels = (0, 0)
+        self.link.stop_motors()
+
+    def close(self) -> None:
+        """Stop the motors, then release camera and serial port; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.stop()
+        finally:
+            if self.camera is not None:
+                self.camera.stop()
+            self.link.close()
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Link and camera counters for the runtime's status lines."""
+        s = self.link.stats()
+        out: dict[str, Any] = {"mcu_rx": s.frames_rx, "mcu_crc": s.crc_errors, "mcu_lost": s.frames_lost}
+        if self.camera is not None:
+            out.update(cam_frames=self.camera.frames, cam_detections=self.camera.detections)
+        return out
+
+
+def open_backend(
+    settings: Mapping[str, Any] | None,
+    controller: Any = None,
+    tick_s: float | None = None,
+    *,
+    source: FrameSource | None = None,
+    clock: Callable[[], float] | None = None,
+) -> KobotBackend:
+    """Open the robot from the ``hal.kobot`` settings.
+
+    ``controller`` (ControllerParams) supplies the landmark ids when the settings give none;
+    ``tick_s`` is accepted for the registry's interface.  ``source`` replaces the configured
+    camera (tests, hardware-in-the-loop), ``clock`` the frames' clock.  Bad settings raise
+    ConfigError; an unreachable microcontroller or camera raises BackendFault.
+    """
+    del tick_s
+    cfg = parse_settings(settings)
+    ids = cfg.landmarks.ids
+    if ids is None and controller is not None:
+        ids = tuple(controller.landmark_ids)
+    detector = None
+    if cfg.camera.enabled:
+        detector = _detector(cfg, ids)
+    try:
+        import serial  # noqa: F401  # the link imports it on its own thread, where failing is silent
+    except ImportError as exc:
+        raise ConfigError(f"{PREFIX}serial: pyserial is not installed ({exc})") from None
+    s = cfg.serial
+    link = McuLink(McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s))
+    reply = link.start(timeout=s.start_timeout_s)
+    log.info("kobot backend: MCU firmware %s on %s", ".".join(map(str, reply.firmware_version)), s.port)
+    camera = None
+    if detector is not None:
+        try:
+            camera = _camera(cfg.camera, detector, source)
+        except BaseException:
+            link.close()
+            raise
+    return KobotBackend(cfg, link, camera, clock or time.monotonic)
+
+
+def _detector(cfg: KobotSettings, ids: tuple[int, ...] | None) -> Any:
+    try:
+        from hal.kobot.aruco import LandmarkDetector
+
+        k, dist = intrinsics(cfg.camera)
+        lm = cfg.landmarks
+        return LandmarkDetector(
+            k, dist, lm.marker_length_m, lm.dictionary, lm.max_range_m, ids, cfg.camera.mount
+        )
+    except ImportError as exc:
+        raise ConfigError(f"{PREFIX}camera: OpenCV is not installed ({exc})") from None
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{PREFIX}landmarks.dictionary: {exc}") from None
+
+
+def _camera(cam: CameraSettings, detector: Any, source: FrameSource | None) -> LandmarkCamera:
+    from hal.kobot.camera import LandmarkCamera, open_source
+
+    if source is None:
+        try:
+            source = open_source(cam.source, cam.size, cam.fps)
+        except (OSError, ImportError, RuntimeError) as exc:
+            raise BackendFault(f"camera {cam.source!r}: {exc}") from None
+    return LandmarkCamera(source, detector, max_age_s=cam.max_age_s).start()
