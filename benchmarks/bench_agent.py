@@ -105,6 +105,8 @@ def memory_over_a_day() -> tuple[int, int, float]:
             except (OSError, KeyError, ValueError):
                 pass
             time.sleep(0.05)
+        if proc.returncode != 0:
+            raise SystemExit(f"the agent exited {proc.returncode}: {' '.join(cmd)}")
         return peak, rss, time.perf_counter() - start
 
 

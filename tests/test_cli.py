@@ -43,6 +43,12 @@ def test_bad_input_is_one_line_exit_2(args, needle):
     assert needle in lines[0]
 
 
+def test_exponent_numbers_are_numbers():
+    p = sim("--duration", "10", "--set", "cue.radius=5e-1", "--set", "dt=512e-3", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1])["sim_seconds"] == 10.24
+
+
 def test_json_summary_on_the_last_line_and_outputs(tmp_path):
     snap = tmp_path / "end.png"
     p = sim(
