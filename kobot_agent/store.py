@@ -22,6 +22,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from kobot_agent.files import fsync_dir
+
 log = logging.getLogger(__name__)
 
 FORMAT = "kobot-agent-state-file"
@@ -116,14 +118,6 @@ def read_file(path: Path) -> Generation:
     return decode(Path(path).read_bytes(), Path(path))
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _write_synced(path: Path, data: bytes) -> None:
     """Create ``path`` afresh (never writing through an old name or link) and fsync it."""
     path.unlink(missing_ok=True)
@@ -151,7 +145,7 @@ class StateStore:
             _write_synced(tmp, data)
             self._rotate()
             os.replace(tmp, self.current)
-            _fsync_dir(self.directory)
+            fsync_dir(self.directory)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
@@ -176,7 +170,7 @@ class StateStore:
                 raise
             _write_synced(tmp, old)
         os.replace(tmp, self.previous)
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
 
     def _move_aside(self, path: Path, why: Exception) -> Path:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -186,7 +180,7 @@ class StateStore:
             n += 1
             target = path.with_name(f"{path.name}{_CORRUPT_MARK}{stamp}-{n}")
         os.replace(path, target)
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
         log.error("LEARNING STATE FILE CORRUPT: %s; moved aside to %s", why, target.name)
         return target
 

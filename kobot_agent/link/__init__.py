@@ -1,0 +1,60 @@
+"""The authenticated UDP command link: START, STOP, STATUS, RESET-LEARNING.
+
+Every datagram, both ways, is one frame signed with HMAC-SHA256 under the shared fleet
+key (wire format, counter and replay rules: ``docs/link-protocol.md``)::
+
+    "KL" | 0x01 | kind "Q"/"R" | n | sender (n bytes) | counter (u64 BE) | JSON body | tag (32 bytes)
+
+A request's counter must exceed the last one accepted from its sender; the server
+persists those counters atomically, so a captured datagram stays dead after a restart.
+A reply echoes the request's sender and counter, which is how the client matches it.
+
+:class:`LinkServer` sits in the tick loop: a non-blocking socket and a bounded
+:meth:`LinkServer.poll`.  Whatever arrives is dropped and counted by reason, never
+raised.  :class:`LinkClient` is the tools' side.
+"""
+
+from kobot_agent.link.client import LinkClient
+from kobot_agent.link.server import Handler, LinkServer
+from kobot_agent.link.wire import (
+    COMMANDS,
+    DEFAULT_PORT,
+    KIND_REPLY,
+    KIND_REQUEST,
+    MAX_DATAGRAM,
+    REJECT_REASONS,
+    SENDER_RE,
+    Frame,
+    FrameError,
+    KeyFileError,
+    LinkError,
+    LinkStateError,
+    LinkTimeout,
+    Target,
+    decode_frame,
+    encode_frame,
+    load_key,
+)
+
+__all__ = [
+    "COMMANDS",
+    "DEFAULT_PORT",
+    "KIND_REPLY",
+    "KIND_REQUEST",
+    "MAX_DATAGRAM",
+    "REJECT_REASONS",
+    "SENDER_RE",
+    "Frame",
+    "FrameError",
+    "Handler",
+    "KeyFileError",
+    "LinkClient",
+    "LinkError",
+    "LinkServer",
+    "LinkStateError",
+    "LinkTimeout",
+    "Target",
+    "decode_frame",
+    "encode_frame",
+    "load_key",
+]
