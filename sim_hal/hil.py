@@ -229,6 +229,8 @@ class HilRun:
         self.sync_timeouts = 0
         self.busy_s = 0.0
         self.last_frame: SensorFrame | None = None
+        self._matched = 0  # detections the sim also reports, and their summed errors
+        self._range_err = self._bearing_err = 0.0
 
     def tick(self) -> SensorFrame:
         """One controller tick on the kobot path, and one world tick; the frame it acted on."""
@@ -236,6 +238,7 @@ class HilRun:
         self._wait(self._sensors_current)
         self._wait(self._camera_current)
         frame = self.backend.read()
+        self._compare(frame)
         self.backend.drive(self.controller.step(frame, frame.t, self.rng))
         expected = self.backend.wheels
         self._wait(lambda: self.robot.wheels == expected)
@@ -271,8 +274,23 @@ class HilRun:
             hil_ticks=self.ticks,
             hil_tick_ms=round(1000.0 * self.busy_s / self.ticks, 3) if self.ticks else 0.0,
             sync_timeouts=self.sync_timeouts,
+            landmark_matched=self._matched,
+            landmark_range_err_m=round(self._range_err / self._matched, 5) if self._matched else None,
+            landmark_bearing_err_deg=round(math.degrees(self._bearing_err / self._matched), 3)
+            if self._matched
+            else None,
         )
         return out
+
+    def _compare(self, frame: SensorFrame) -> None:
+        """Detections against the sim's own sightings of the same state (by marker id)."""
+        truth = {s.marker_id: s for s in self.robot.frame.landmarks}
+        for s in frame.landmarks:
+            t = truth.get(s.marker_id)
+            if t is not None:
+                self._matched += 1
+                self._range_err += abs(s.range_m - t.range_m)
+                self._bearing_err += abs(math.remainder(s.bearing_rad - t.bearing_rad, math.tau))
 
     def close(self) -> None:
         """Stop the backend (motors, camera, link), then the emulator."""

@@ -28,19 +28,22 @@ class FloorCalibration:
             raise ValueError("each sensor's bright value must differ from its floor value")
         self.floor = tuple(float(v) for v in floor)
         self.bright = tuple(float(v) for v in bright)
-        self._gain = tuple(FULL_SCALE / (b - f) for f, b in zip(self.floor, self.bright, strict=True))
+        self._span = tuple(b - f for f, b in zip(self.floor, self.bright, strict=True))
 
     def calibrate(self, raw: Sequence[float]) -> tuple[float, float, float, float]:
         """The four raw readings (front, back, left, right) as 0..255."""
         out = []
-        for r, f, g in zip(raw, self.floor, self._gain, strict=True):
-            v = (r - f) * g
+        for r, f, span in zip(raw, self.floor, self._span, strict=True):
+            v = (r - f) / span * FULL_SCALE  # exact at both ends
             out.append(0.0 if v < 0.0 else FULL_SCALE if v > FULL_SCALE else v)
         return out[0], out[1], out[2], out[3]
 
     def raw_for(self, values: Sequence[float]) -> tuple[int, int, int, int]:
         """Raw readings (rounded) that calibrate to ``values`` (0..255): for emulators and tests."""
-        out = [round(f + v / g) for v, f, g in zip(values, self.floor, self._gain, strict=True)]
+        out = [
+            round(f + v / FULL_SCALE * span)
+            for v, f, span in zip(values, self.floor, self._span, strict=True)
+        ]
         return out[0], out[1], out[2], out[3]
 
 

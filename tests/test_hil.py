@@ -1,0 +1,65 @@
+"""Hardware-in-the-loop: the real kobot backend against a simulated robot over a pty."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("cv2")
+pytest.importorskip("serial")
+
+from hal.geometry import rotate, wrap_angle
+from sim_hal.hil import HilRun
+from sim_hal.scenario import load_scenario
+
+
+def test_kobot_hil_runs_end_to_end_and_reports_its_counters() -> None:
+    cmd = [sys.executable, "-m", "sim_hal.hil", "--scenario", "real-4", "--robots", "3"]
+    cmd += ["--duration", "60", "--seed", "2", "--json", "--quiet"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["scenario"] == "real-4" and summary["robots"] == 3 and "nas_steady" in summary
+    assert summary["hil_ticks"] == math.ceil(60 / 0.512) <= summary["camera_frames"]  # one per tick
+    assert summary["landmark_detections"] > 0 and summary["serial_frames_rx"] > 0
+    assert summary["serial_crc_errors"] == 0 and summary["serial_frames_lost"] == 0
+    assert summary["sync_timeouts"] == 0
+    # what the detector measured on rendered frames agrees with the sim's own sightings
+    assert summary["landmark_matched"] > 0
+    assert summary["landmark_range_err_m"] < 0.01 and summary["landmark_bearing_err_deg"] < 1.0
+
+
+def relative_truth(run: HilRun, start: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Robot 0's true motion since ``start``, in the frame it started in."""
+    x0, y0, th0 = start
+    x, y, th = run.swarm.world.pose(0)
+    dx, dy = rotate(x - x0, y - y0, -th0)
+    return dx, dy, th - th0
+
+
+@pytest.mark.parametrize("noise_deg", [0.0, 30.0])
+def test_kobot_odometry_reproduces_the_world(noise_deg: float) -> None:
+    overrides = [("robots", 3), ("controller.method", "rla"), ("noise.sigma_deg", noise_deg)]
+    with HilRun(load_scenario("paper-static", overrides), seed=3) as run:
+        world = run.swarm.world
+        start = world.pose(0)
+        worst_true = worst_odo = 0.0
+        moved = 0.0
+        for _ in range(150):
+            truth, sim_odo = relative_truth(run, start), world.odometry[0]
+            pose = run.tick().odometry  # the kobot path's dead reckoning from encoder counts
+            moved = max(moved, math.hypot(*truth[:2]))
+            worst_true = max(worst_true, math.hypot(pose.x - truth[0], pose.y - truth[1]))
+            worst_odo = max(worst_odo, math.hypot(pose.x - sim_odo.x, pose.y - sim_odo.y))
+            assert abs(wrap_angle(pose.theta - sim_odo.theta)) < math.radians(0.2)
+        assert run.sync_timeouts == 0 and run.backend.odometry.rebases == 0
+        assert moved > 1.0  # it drove, and turned (the heading checks above)
+    assert worst_odo < 0.002  # the encoders carry the sim's odometry, noise included
+    if noise_deg == 0.0:
+        assert worst_true < 0.002  # ... which without noise is the true motion
+    else:
+        assert worst_true > 0.05  # with noise, dead reckoning drifts from the truth
