@@ -1,0 +1,243 @@
+"""``kobot-calibrate``: camera intrinsics and floor IR calibration for the kobot backend.
+
+    kobot-calibrate camera IMAGES_DIR [--board chessboard|charuco] [--cols 9 --rows 6]
+                    [--square-mm 25] [--marker-mm 18 --dictionary DICT_4X4_50] [--k3]
+                    [--out intrinsics.yaml]
+    kobot-calibrate ir [--port /dev/ttyACM0] [--baud 115200] [--floor-samples 50]
+                    [--bright-samples 50] [--settle-s 0.3] [--non-interactive]
+
+``camera``: ``--cols``/``--rows`` count the chessboard's inner corners, or the ChArUco board's
+squares.  Take the images with the robot's camera at the resolution the agent uses (or one of
+the same field of view: the backend rescales).  The YAML it writes (``image_size``,
+``camera_matrix``, ``dist_coeffs``) is what ``hal.kobot.camera.calibration`` points to.
+
+``ir``: talks to the microcontroller over protocol v1, asks for the robot to be put on the
+plain floor and then with its sensors on the brightest spot of the cue, averages the raw
+readings of each floor sensor, and prints the ``hal.kobot.floor`` config snippet.  With
+``--non-interactive`` it does not wait for Enter (it waits ``--settle-s`` after each
+instruction), for scripts and tests.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hal.cliutil import Parser, fail
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
+MIN_IMAGES = 3
+
+
+# -- camera -----------------------------------------------------------------------------------
+
+
+def board_points(cv2, gray: np.ndarray, args: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(object points in m, image points in px) of the board in one image, or None."""
+    if args.board == "chessboard":
+        pattern = (args.cols, args.rows)
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
+        if not found:
+            return None
+        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
+        grid = np.mgrid[0 : args.cols, 0 : args.rows].T.reshape(-1, 2)
+        obj = np.hstack([grid * args.square_mm * 1e-3, np.zeros((len(grid), 1))]).astype(np.float32)
+        return obj, corners.reshape(-1, 2).astype(np.float32)
+    board = charuco_board(cv2, args)
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(gray)
+    if ids is None or len(ids) < 6:
+        return None
+    obj, img = board.matchImagePoints(corners, ids)
+    return obj.reshape(-1, 3).astype(np.float32), img.reshape(-1, 2).astype(np.float32)
+
+
+def charuco_board(cv2, args: Any) -> Any:
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, args.dictionary))
+    return cv2.aruco.CharucoBoard(
+        (args.cols, args.rows), args.square_mm * 1e-3, args.marker_mm * 1e-3, dictionary
+    )
+
+
+def calibrate_camera(args: Any) -> int:
+    import cv2
+
+    folder = Path(args.images)
+    files = (
+        sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES) if folder.is_dir() else []
+    )
+    if not files:
+        fail(f"{folder}: no images", "kobot-calibrate")
+    objs, imgs, size, used = [], [], None, []
+    for path in files:
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            print(f"  {path.name}: unreadable, skipped", file=sys.stderr)
+            continue
+        if size is None:
+            size = (gray.shape[1], gray.shape[0])
+        elif size != (gray.shape[1], gray.shape[0]):
+            fail(
+                f"{path.name} is {gray.shape[1]}x{gray.shape[0]}, the others {size[0]}x{size[1]}",
+                "kobot-calibrate",
+            )
+        points = board_points(cv2, gray, args)
+        print(f"  {path.name}: {'board found' if points else 'no board'}", file=sys.stderr)
+        if points is not None:
+            objs.append(points[0])
+            imgs.append(points[1])
+            used.append(path.name)
+    if len(objs) < MIN_IMAGES:
+        fail(
+            f"the board was found in {len(objs)} images, need at least {MIN_IMAGES}",
+            "kobot-calibrate",
+            code=1,
+        )
+    flags = 0 if args.k3 else cv2.CALIB_FIX_K3
+    rms, k, dist, _, _ = cv2.calibrateCamera(objs, imgs, size, None, None, flags=flags)
+    dist = dist.ravel()[:5]
+    hfov = math.degrees(2.0 * math.atan(0.5 * size[0] / k[0, 0]))
+    out = Path(args.out)
+    out.write_text(intrinsics_yaml(size, k, dist, rms, used, args.board), encoding="utf-8")
+    print(
+        f"kobot-calibrate: {len(used)}/{len(files)} images, rms {rms:.3f} px, "
+        f"fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f} (hfov {hfov:.1f} deg) -> {out}"
+    )
+    print(f"set hal.kobot.camera.calibration: {out.resolve()}")
+    return 0
+
+
+def intrinsics_yaml(
+    size: tuple[int, int], k: np.ndarray, dist: np.ndarray, rms: float, used: list[str], board: str
+) -> str:
+    """The intrinsics file the backend reads (plain YAML, numbers only)."""
+    rows = ", ".join("[" + ", ".join(f"{v:.6f}" for v in row) + "]" for row in k)
+    return (
+        f"# camera intrinsics by kobot-calibrate camera ({board}, {len(used)} images, rms {rms:.4f} px)\n"
+        f"image_size: [{size[0]}, {size[1]}]\n"
+        f"camera_matrix: [{rows}]\n"
+        f"dist_coeffs: [{', '.join(f'{v:.8f}' for v in dist)}]\n"
+        f"rms_px: {rms:.6f}\n"
+        f"images: [{', '.join(used)}]\n"
+    )
+
+
+# -- floor IR ---------------------------------------------------------------------------------
+
+
+def sample_floor(link: Any, count: int, settle_s: float, timeout_s: float) -> np.ndarray:
+    """``count`` distinct sensor reports received after ``settle_s``: their floor values (count x 4)."""
+    start = time.monotonic() + settle_s
+    deadline = start + timeout_s
+    seen, values = -1, []
+    while len(values) < count:
+        now = time.monotonic()
+        if now > deadline:
+            raise TimeoutError(f"only {len(values)} of {count} sensor reports within {timeout_s:.1f} s")
+        latest = link.fresh_report()
+        if latest.rx_time >= start and latest.seq != seen:
+            seen = latest.seq
+            values.append(latest.report.floor)
+        time.sleep(0.002)
+    return np.asarray(values, dtype=np.float64)
+
+
+def record_ir(link: Any, args: Any, prompt: Callable[[str], object]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean raw floor and bright values per sensor, prompting before each phase."""
+    timeout = 5.0 + 0.1 * max(args.floor_samples, args.bright_samples)
+    prompt("Put the robot on the plain floor, away from the cue, then press Enter: ")
+    floor = sample_floor(link, args.floor_samples, args.settle_s, timeout)
+    prompt("Put the robot with its floor sensors on the brightest spot of the cue, then press Enter: ")
+    bright = sample_floor(link, args.bright_samples, args.settle_s, timeout)
+    for name, v in (("floor", floor), ("bright", bright)):
+        spread = " ".join(f"{s:.1f}" for s in v.std(axis=0))
+        print(f"  {name}: mean {' '.join(f'{m:.1f}' for m in v.mean(axis=0))}, std {spread}", file=sys.stderr)
+    return floor.mean(axis=0), bright.mean(axis=0)
+
+
+def ir_snippet(floor: np.ndarray, bright: np.ndarray) -> str:
+    """The ``hal.kobot.floor`` config block (front, back, left, right)."""
+    f = ", ".join(f"{v:.1f}" for v in floor)
+    b = ", ".join(f"{v:.1f}" for v in bright)
+    return (
+        f"hal:\n  kobot:\n    floor:\n      floor: [{f}]   # front, back, left, right\n      bright: [{b}]\n"
+    )
+
+
+def calibrate_ir(args: Any) -> int:
+    from hal.backend import BackendFault
+    from hal.kobot.mcu import McuLink, McuLinkConfig
+
+    link = McuLink(McuLinkConfig(port=args.port, baud=args.baud))
+    if args.non_interactive:
+
+        def prompt(message: str) -> None:
+            print(message.replace(", then press Enter: ", "."), file=sys.stderr)
+
+    else:
+        prompt = input
+    try:
+        link.start(timeout=3.0)
+        floor, bright = record_ir(link, args, prompt)
+    except (BackendFault, TimeoutError) as exc:
+        fail(str(exc), "kobot-calibrate", code=1)
+    except (EOFError, KeyboardInterrupt):
+        fail("aborted", "kobot-calibrate", code=1)
+    finally:
+        link.close()
+    print(ir_snippet(floor, bright), end="")
+    weak = [i for i in range(4) if abs(bright[i] - floor[i]) < args.min_contrast]
+    if weak:
+        names = ", ".join(("front", "back", "left", "right")[i] for i in weak)
+        print(
+            f"kobot-calibrate: too little contrast on {names} (< {args.min_contrast:g} counts)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="kobot-calibrate", description="Calibrate the kobot camera or floor IR sensors.")
+    sub = p.add_subparsers(dest="what", required=True)
+    cam = sub.add_parser("camera", help="intrinsics from chessboard or ChArUco images")
+    cam.add_argument("images", help="folder of calibration images")
+    cam.add_argument("--board", choices=("chessboard", "charuco"), default="chessboard")
+    cam.add_argument("--cols", type=int, default=9, help="inner corners (chessboard) or squares (ChArUco)")
+    cam.add_argument("--rows", type=int, default=6)
+    cam.add_argument("--square-mm", dest="square_mm", type=float, default=25.0)
+    cam.add_argument("--marker-mm", dest="marker_mm", type=float, default=18.0, help="ChArUco marker edge")
+    cam.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco marker dictionary")
+    cam.add_argument("--k3", action="store_true", help="also fit the third radial coefficient")
+    cam.add_argument("--out", default="intrinsics.yaml")
+    ir = sub.add_parser("ir", help="raw floor and brightest values of the floor IR sensors")
+    ir.add_argument("--port", default="/dev/ttyACM0")
+    ir.add_argument("--baud", type=int, default=115200)
+    ir.add_argument("--floor-samples", dest="floor_samples", type=int, default=50)
+    ir.add_argument("--bright-samples", dest="bright_samples", type=int, default=50)
+    ir.add_argument("--settle-s", dest="settle_s", type=float, default=0.3, help="ignore reports this long")
+    ir.add_argument("--min-contrast", dest="min_contrast", type=float, default=20.0)
+    ir.add_argument("--non-interactive", dest="non_interactive", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.what == "camera":
+        if min(args.cols, args.rows) < 2 or args.square_mm <= 0:
+            fail("--cols and --rows >= 2 and --square-mm > 0", "kobot-calibrate")
+        return calibrate_camera(args)
+    if min(args.floor_samples, args.bright_samples) < 1 or args.settle_s < 0:
+        fail("--floor-samples and --bright-samples >= 1, --settle-s >= 0", "kobot-calibrate")
+    return calibrate_ir(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,212 @@
+"""``kobot-markers``: a printable sheet of the landmark markers at their exact physical size.
+
+    kobot-markers [--config FILE] [--ids 0 1 2 ...] [--size-mm 50] [--dictionary DICT_4X4_50]
+                  [--dpi 300] [--paper a4|letter] [--out markers]
+
+Writes ``OUT.png`` (with its dpi in the file, pHYs) and ``OUT.pdf`` (the same raster placed at
+the page's physical size), one page per six 5 cm markers on A4; further pages go to
+``OUT-2.png`` and so on, and into the one PDF.  ``--size-mm`` is the edge of the black square,
+as the detector's ``marker_length_m``.  Each marker has a white quiet zone of 1.5 modules, cut
+marks at the corners of its card, and its id, dictionary and size printed under it; every page
+has a 100 mm scale bar.  Print at 100 % ("actual size"), then measure the bar.
+
+Ids, size and dictionary default to the agent's config (``--config``): ``controller.landmark_ids``
+and ``hal.kobot.landmarks``.  No dependency beyond OpenCV and zlib: the PDF is written by hand.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import sys
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from hal.cliutil import Parser, fail
+from hal.config import ConfigError, build
+
+PAPERS_MM = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
+MARGIN_MM = 8.0
+GUTTER_MM = 5.0
+QUIET_MODULES = 1.5
+CUT_MARK_MM = 5.0
+
+
+def mm_to_px(mm: float, dpi: float) -> int:
+    """Whole pixels for a length in mm at ``dpi``."""
+    return round(mm / 25.4 * dpi)
+
+
+def render_pages(
+    ids: list[int], size_mm: float, dictionary: str, dpi: float = 300.0, paper: str = "a4"
+) -> list[np.ndarray]:
+    """The sheet's pages as white uint8 grayscale images of the paper's size at ``dpi``."""
+    import cv2
+
+    aruco = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    modules = int(aruco.markerSize) + 2
+    pw, ph = (mm_to_px(v, dpi) for v in PAPERS_MM[paper])
+    edge = mm_to_px(size_mm, dpi)
+    quiet = math.ceil(QUIET_MODULES * edge / modules)
+    label_h = mm_to_px(6.0, dpi)
+    card_w, card_h = edge + 2 * quiet, edge + 2 * quiet + label_h
+    margin, gutter = mm_to_px(MARGIN_MM, dpi), mm_to_px(GUTTER_MM, dpi)
+    usable_h = ph - 2 * margin - mm_to_px(14.0, dpi)  # room for the scale bar
+    cols = max(1, (pw - 2 * margin + gutter) // (card_w + gutter))
+    rows = max(1, (usable_h + gutter) // (card_h + gutter))
+    if card_w > pw - 2 * margin or card_h > usable_h:
+        raise ValueError(f"a {size_mm} mm marker does not fit on {paper}")
+    per_page = cols * rows
+    pages = []
+    for start in range(0, len(ids), per_page):
+        page = np.full((ph, pw), 255, dtype=np.uint8)
+        x0 = (pw - (cols * card_w + (cols - 1) * gutter)) // 2
+        for k, marker_id in enumerate(ids[start : start + per_page]):
+            r, c = divmod(k, cols)
+            x, y = x0 + c * (card_w + gutter), margin + r * (card_h + gutter)
+            marker = cv2.aruco.generateImageMarker(aruco, marker_id, edge, borderBits=1)
+            page[y + quiet : y + quiet + edge, x + quiet : x + quiet + edge] = marker
+            _cut_marks(cv2, page, x, y, card_w, card_h, mm_to_px(CUT_MARK_MM, dpi))
+            text = f"id {marker_id}  {dictionary}  {size_mm:g} mm"
+            _text(cv2, page, text, x + quiet, y + 2 * quiet + edge, edge, label_h)
+        _scale_bar(cv2, page, dpi, margin)
+        pages.append(page)
+    return pages
+
+
+def _cut_marks(cv2, page: np.ndarray, x: int, y: int, w: int, h: int, length: int) -> None:
+    """Thin L-shaped marks just outside each corner of the card, never on it."""
+    gap = max(2, length // 5)
+    for cx, sx in ((x, -1), (x + w, 1)):
+        for cy, sy in ((y, -1), (y + h, 1)):
+            cv2.line(page, (cx + sx * gap, cy), (cx + sx * (gap + length), cy), 0, 1)
+            cv2.line(page, (cx, cy + sy * gap), (cx, cy + sy * (gap + length)), 0, 1)
+
+
+def _text(cv2, page: np.ndarray, text: str, x: int, y: int, width: int, height: int) -> None:
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (tw, th), _ = cv2.getTextSize(text, font, 1.0, 2)
+    scale = min(0.5 * height / th, width / tw)
+    thick = max(1, round(2 * scale))
+    (_, th), _ = cv2.getTextSize(text, font, scale, thick)
+    cv2.putText(page, text, (x, y + (height + th) // 2), font, scale, 0, thick, cv2.LINE_AA)
+
+
+def _scale_bar(cv2, page: np.ndarray, dpi: float, margin: int) -> None:
+    """A 100 mm bar with cm ticks along the bottom margin, to check the print scale."""
+    ph, pw = page.shape
+    y, x = ph - margin - mm_to_px(8.0, dpi), margin
+    length, tick = mm_to_px(100.0, dpi), mm_to_px(2.0, dpi)
+    page[y : y + max(2, tick // 4), x : x + length] = 0
+    for k in range(11):
+        xi = x + mm_to_px(10.0 * k, dpi)
+        page[y - tick : y, max(0, xi - 1) : xi + 1] = 0
+    label = "100 mm: print at 100 % (actual size) and check this bar"
+    _text(cv2, page, label, x, y + tick, pw - 2 * margin, mm_to_px(6.0, dpi))
+
+
+def write_png(path: Path, gray: np.ndarray, dpi: float) -> None:
+    """An 8-bit grayscale PNG that records its resolution (pHYs), so viewers print it to size."""
+    h, w = gray.shape
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    ppm = round(dpi / 0.0254)
+    raw = np.hstack([np.zeros((h, 1), np.uint8), gray]).tobytes()  # filter type 0 per row
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+    png += chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1))
+    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    path.write_bytes(png)
+
+
+def write_pdf(path: Path, pages: list[np.ndarray], paper_mm: tuple[float, float]) -> None:
+    """A PDF with each page image filling a page of ``paper_mm`` (grayscale, Flate)."""
+    wpt, hpt = (v / 25.4 * 72.0 for v in paper_mm)
+    n = len(pages)
+    objects: list[bytes] = [
+        b"<< /Type /Catalog /Pages 2 0 R >>",
+        b"<< /Type /Pages /Kids [%s] /Count %d >>"
+        % (" ".join(f"{3 + 3 * i} 0 R" for i in range(n)).encode(), n),
+    ]
+    for i, img in enumerate(pages):
+        image_no, content_no = 4 + 3 * i, 5 + 3 * i  # the page itself is object 3 + 3 * i
+        box = b"/MediaBox [0 0 %.3f %.3f]" % (wpt, hpt)
+        res = b"/Resources << /XObject << /Im0 %d 0 R >> >>" % image_no
+        objects.append(b"<< /Type /Page /Parent 2 0 R %s %s /Contents %d 0 R >>" % (box, res, content_no))
+        data = zlib.compress(np.ascontiguousarray(img).tobytes(), 6)
+        h, w = img.shape
+        objects.append(
+            b"<< /Type /XObject /Subtype /Image /Width %d /Height %d /ColorSpace /DeviceGray "
+            b"/BitsPerComponent 8 /Filter /FlateDecode /Length %d >>\nstream\n"
+            % (w, h, len(data))
+            + data
+            + b"\nendstream"
+        )
+        content = b"q %.3f 0 0 %.3f 0 0 cm /Im0 Do Q" % (wpt, hpt)
+        objects.append(b"<< /Length %d >>\nstream\n" % len(content) + content + b"\nendstream")
+    out = bytearray(b"%PDF-1.4\n%\xe2\xe3\xcf\xd3\n")
+    offsets = []
+    for k, body in enumerate(objects, start=1):
+        offsets.append(len(out))
+        out += b"%d 0 obj\n" % k + body + b"\nendobj\n"
+    xref = len(out)
+    out += b"xref\n0 %d\n0000000000 65535 f \n" % (len(objects) + 1)
+    out += b"".join(b"%010d 00000 n \n" % o for o in offsets)
+    out += b"trailer\n<< /Size %d /Root 1 0 R >>\nstartxref\n%d\n%%%%EOF\n" % (len(objects) + 1, xref)
+    path.write_bytes(bytes(out))
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="kobot-markers", description="Write a printable sheet of the landmark markers.")
+    p.add_argument("--config", type=Path, help="agent config to take ids, size and dictionary from")
+    p.add_argument("--ids", type=int, nargs="+", help="marker ids (default: controller.landmark_ids)")
+    p.add_argument("--size-mm", type=float, help="edge of the black square in mm (default 50)")
+    p.add_argument("--dictionary", help="ArUco dictionary (default DICT_4X4_50)")
+    p.add_argument("--dpi", type=float, default=300.0)
+    p.add_argument("--paper", choices=sorted(PAPERS_MM), default="a4")
+    p.add_argument("--out", type=Path, default=Path("markers"), help="output path without suffix")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from hal.kobot.backend import LandmarkSettings
+    from kobot_agent.config import load_config
+
+    try:
+        cfg = load_config(args.config)
+        lm = build(LandmarkSettings, cfg.hal.kobot.get("landmarks"), "hal.kobot.landmarks.")
+    except ConfigError as exc:
+        fail(str(exc), "kobot-markers")
+    ids = args.ids if args.ids is not None else list(lm.ids or cfg.controller.landmark_ids)
+    size_mm = args.size_mm if args.size_mm is not None else lm.marker_length_m * 1000.0
+    dictionary = args.dictionary or lm.dictionary
+    if not ids or len(set(ids)) != len(ids) or size_mm <= 0 or args.dpi < 72:
+        fail("need distinct ids, a positive --size-mm and --dpi >= 72", "kobot-markers")
+    try:
+        pages = render_pages(ids, size_mm, dictionary, args.dpi, args.paper)
+    except (AttributeError, ValueError) as exc:  # unknown dictionary, id out of range, too big
+        fail(f"{dictionary}, ids {ids}, {size_mm} mm: {exc}", "kobot-markers")
+    except Exception as exc:  # cv2.error: an id the dictionary does not have
+        fail(f"{dictionary}, ids {ids}: {' '.join(str(exc).split())[:200]}", "kobot-markers")
+    out = args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    names = [out.with_suffix(".png") if i == 0 else Path(f"{out}-{i + 1}.png") for i in range(len(pages))]
+    for name, page in zip(names, pages, strict=True):
+        write_png(name, page, args.dpi)
+    write_pdf(out.with_suffix(".pdf"), pages, PAPERS_MM[args.paper])
+    edge_px = mm_to_px(size_mm, args.dpi)
+    print(
+        f"kobot-markers: {len(ids)} markers ({dictionary}, {size_mm:g} mm = {edge_px} px "
+        f"at {args.dpi:g} dpi) on {len(pages)} page(s): "
+        + ", ".join(map(str, [*names, out.with_suffix(".pdf")])),
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
