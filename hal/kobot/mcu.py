@@ -257,7 +257,8 @@ class McuLink:
             if time.monotonic() >= next_hello:
                 sent.add(self._send(ser, self._hello))
                 next_hello = time.monotonic() + _HELLO_RETRY
-            for frame in self._decoder.feed(ser.read(ser.in_waiting or 1)):
+            frames = self._decoder.feed(ser.read(ser.in_waiting or 1))
+            for k, frame in enumerate(frames):
                 reply = frame.msg
                 if isinstance(reply, HelloReply) and reply.echo_seq in sent:
                     if reply.protocol_version != PROTOCOL_VERSION:
@@ -269,6 +270,9 @@ class McuLink:
                     self._sessions += 1
                     self._connected = True
                     log.info("mcu link up on %s: firmware %s", self.config.port, reply.firmware_version)
+                    now = time.monotonic()
+                    for rest in frames[k + 1 :]:  # e.g. the first SENSOR report, read in the same chunk
+                        self._handle(rest, now)
                     return
         raise _LinkDown(f"no HELLO_REPLY within {self.config.handshake_timeout:.2f} s")
 
