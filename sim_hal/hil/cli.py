@@ -1,0 +1,74 @@
+"""``kobot-hil``: run a swarm whose robot 0 goes through the real kobot backend (docs/hil.md)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from hal.cliutil import Parser, fail
+from hal.config import ConfigError, parse_override
+from sim_hal.hil.run import HilRun
+from sim_hal.scenario import PRESETS, load_scenario
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="kobot-hil", description="Run a swarm whose robot 0 goes through the real kobot backend.")
+    p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
+    p.add_argument("--robots", type=int, help="swarm size N (robot 0 on the kobot path)")
+    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds (default 300)")
+    p.add_argument("--seed", type=int, default=1, help="random seed")
+    p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
+    p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
+    p.add_argument(
+        "--exact-tolerances",
+        action="store_true",
+        help="keep the controller's 1e-6 turn/drive tolerances (robot 0 then stalls after a turn)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    flags = {"robots": args.robots, "duration": args.duration, "controller.method": args.method}
+    flags["noise.sigma_deg"] = args.noise_deg
+    overrides = [(k, v) for k, v in flags.items() if v is not None]
+    try:
+        overrides += [parse_override(text) for text in args.overrides]
+        scenario = load_scenario(args.scenario, overrides)
+        w, _, h = args.camera_size.partition("x")
+        size = (int(w), int(h))
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc), "kobot-hil")
+    start = time.perf_counter()
+    try:
+        run = HilRun(scenario, args.seed, size, exact_tolerances=args.exact_tolerances)
+    except Exception as exc:
+        fail(f"cannot start the kobot path: {exc}", "kobot-hil", code=1)
+
+    def progress(t: float) -> None:
+        if not args.quiet:
+            print(
+                f"kobot-hil: t {t:7.0f} / {scenario.duration:.0f} s  NAS {run.swarm.world.nas():.2f}",
+                file=sys.stderr,
+            )
+
+    try:
+        with run:
+            run.run(scenario.duration, progress)
+            summary = run.summary()
+    except KeyboardInterrupt:
+        fail("interrupted", "kobot-hil", code=130)
+    except Exception as exc:  # a BackendFault mid-run: the kobot path failed
+        fail(f"tick {run.ticks}: {exc}", "kobot-hil", code=1)
+    summary["wall_seconds"] = round(time.perf_counter() - start, 3)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:>26}: {value}")
+    return 0
