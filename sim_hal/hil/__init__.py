@@ -23,7 +23,7 @@ driver waits until the link holds a report of the current world state and the ca
 has detected a frame rendered from the current pose; after each drive it waits until the
 emulator applies the new wheel speeds.  Meanwhile the emulator keeps streaming the current
 state every ``report_period`` and the link keeps its 100 ms keepalive, so nothing goes stale
-however long a tick takes; wall time per tick is a few tens of milliseconds.
+however long a tick takes; a tick costs about 8 ms of wall time on a 2-core machine.
 """
 
 from sim_hal.hil.cli import main
