@@ -139,7 +139,7 @@ class HilRun:
             hil_tick_ms=round(1000.0 * self.busy_s / self.ticks, 3) if self.ticks else 0.0,
             sync_timeouts=self.sync_timeouts,
             landmark_matched=self._matched,
-            landmark_range_err_m=round(self._range_err / self._matched, 5) if self._matched else None,
+            landmark_range_err_m=round(self._range_err / self._matched, 6) if self._matched else None,
             landmark_bearing_err_deg=round(math.degrees(self._bearing_err / self._matched), 3)
             if self._matched
             else None,
