@@ -128,7 +128,12 @@ install_release() { # the venv releases/$VERSION with the wheel in it, unless al
     rm -rf "$dir"
     mkdir -p "$PREFIX/releases"
     say "creating release $VERSION in $dir"
-    "$PYTHON" -m venv --system-site-packages "$dir" >&2
+    # No pip of its own when the system has one (python3-pip): quicker, and one copy less on
+    # the SD card; the system pip installs into whichever venv runs it.
+    "$PYTHON" -m venv --system-site-packages --without-pip "$dir" >&2
+    if ! "$dir/bin/python" -m pip --version >/dev/null 2>&1; then
+        "$dir/bin/python" -m ensurepip --default-pip >&2
+    fi
     # shellcheck disable=SC2086  # KOBOT_PIP_ARGS is a list of words
     "$dir/bin/python" -m pip install --disable-pip-version-check --no-input -q $PIP_ARGS "$WHEEL" >&2
     printf '%s\n' "$id" >"$dir/.kobot-release.tmp"

@@ -1,0 +1,727 @@
+"""deploy/install.sh and deploy/fleet, the fleet side against real OpenSSH servers on 127.0.0.1.
+
+Two ``sshd -D`` instances on free loopback ports are the "robots" (keys generated in a
+temporary folder; the ssh user is the current user).  Each robot has its own install
+prefix, etc dir, state dir and link port, and, as CI has no systemd, a ``service_manager``
+from the inventory: a small script that runs ``<prefix>/current/bin/kobot-agent`` in the
+background with a pid file, on the sim backend with the link enabled.  A third inventory
+entry points at a port where nothing listens.
+
+Test shortcut (docs/deploy.md): the wheels are installed with ``--no-deps --no-index`` into
+venvs made with ``--system-site-packages``, and the agents get numpy and PyYAML from this
+interpreter's site through a PYTHONPATH folder that links only those two (the project's own
+installed copy must not shadow the deployed release).  A real robot installs deps normally.
+
+The ssh tests share one rig and run in file order: each one starts from where the previous
+one left the robots (robot-a and robot-b on 9.0.1 after the first, and so on).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import getpass
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy
+import pytest
+import yaml
+
+from tools.fleet import main as kobot_fleet
+
+ROOT = Path(__file__).resolve().parents[1]
+FLEET = ROOT / "deploy" / "fleet"
+INSTALL = ROOT / "deploy" / "install.sh"
+SSHD = Path("/usr/sbin/sshd")
+V1, V2 = "9.0.1", "9.0.2"
+BUILD_IGNORE = shutil.ignore_patterns(
+    ".git", ".venv", "build", "dist", "collected", "*.egg-info", "__pycache__", ".*cache", ".hypothesis"
+)
+
+needs_ssh = pytest.mark.skipif(
+    not (SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
+    reason="needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+)
+needs_root = pytest.mark.skipif(
+    os.geteuid() != 0, reason="deploy/fleet runs install.sh with sudo for non-root logins"
+)
+
+
+# --- wheels -------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def trees(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Copies of this checkout whose kobot_agent.__version__ is 9.0.1 and 9.0.2."""
+    out = {}
+    for version in (V1, V2):
+        tree = tmp_path_factory.mktemp(f"src-{version}") / "kobot-agent"
+        shutil.copytree(ROOT, tree, ignore=BUILD_IGNORE)
+        init = tree / "kobot_agent" / "__init__.py"
+        text, n = re.subn(r'__version__ = "[^"]*"', f'__version__ = "{version}"', init.read_text())
+        assert n == 1
+        init.write_text(text)
+        out[version] = tree
+    return out
+
+
+@pytest.fixture(scope="module")
+def wheels(trees: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Both versions built at once with ``pip wheel --no-deps`` (as deploy/fleet builds)."""
+    out_dir = tmp_path_factory.mktemp("wheels")
+    builds = [
+        subprocess.Popen(
+            [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out_dir / v), str(tree)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        for v, tree in trees.items()
+    ]
+    for proc in builds:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err.decode()
+    return {v: next((out_dir / v).glob(f"kobot_agent-{v}-*.whl")) for v in trees}
+
+
+# --- install.sh on this machine (no ssh) --------------------------------------------------------
+
+
+def install_env(root: Path) -> dict[str, str]:
+    recorder = root / "systemctl"
+    recorder.write_text(  # records its calls; "enabled" once enable ran
+        '#!/bin/sh\nd=$(dirname "$0")\necho "$@" >>"$d/systemctl.log"\n'
+        'case $1 in is-enabled) [ -f "$d/enabled" ] ;; enable) touch "$d/enabled" ;; esac\n'
+    )
+    recorder.chmod(0o755)
+    return {
+        **os.environ,
+        "KOBOT_PREFIX": str(root / "opt"),
+        "KOBOT_ETC": str(root / "etc"),
+        "KOBOT_UNIT_DIR": str(root / "unit"),
+        "KOBOT_SKIP_USER": "1",
+        "KOBOT_SYSTEMCTL": str(recorder),
+        "KOBOT_PYTHON": sys.executable,
+        "KOBOT_PIP_ARGS": "--no-deps --no-index",
+    }
+
+
+def install_sh(env: dict[str, str], *args: str | Path, ok: bool = True) -> dict[str, str]:
+    proc = subprocess.run(
+        ["bash", str(INSTALL), *map(str, args)], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert (proc.returncode == 0) == ok, proc.stderr
+    return {**dict(line.split("=", 1) for line in proc.stdout.splitlines()), "stderr": proc.stderr}
+
+
+def snapshot(*roots: Path) -> dict[str, tuple[Any, ...]]:
+    """Every path under ``roots``: type, mode, mtime, symlink target or content hash."""
+    out: dict[str, tuple[Any, ...]] = {}
+    for root in roots:
+        for path in sorted(root.rglob("*")):
+            st = path.lstat()
+            if stat.S_ISLNK(st.st_mode):
+                out[str(path)] = ("link", os.readlink(path), st.st_mtime_ns)
+            elif stat.S_ISREG(st.st_mode):
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+                out[str(path)] = ("file", st.st_mode, st.st_mtime_ns, digest)
+            else:
+                out[str(path)] = ("dir", st.st_mode, st.st_mtime_ns)
+    return out
+
+
+def installed_version(release: Path) -> str:
+    """The kobot-agent version importlib.metadata sees in a release venv."""
+    code = "import importlib.metadata as m; print(m.version('kobot-agent'))"
+    argv = [release / "bin" / "python", "-I", "-c", code]  # -I: not this checkout's egg-info
+    return subprocess.check_output(argv, text=True, timeout=30).strip()
+
+
+def test_install_sh_is_idempotent_keeps_the_config_and_the_previous_release(
+    tmp_path: Path, wheels: dict[str, Path]
+) -> None:
+    env = install_env(tmp_path)
+    opt, etc = tmp_path / "opt", tmp_path / "etc"
+    etc.mkdir()
+    (etc / "config.yaml").write_text("robot: {id: hand-edited}\n")
+    new_config = tmp_path / "new-config.yaml"
+    new_config.write_text("robot: {id: from-the-fleet}\n")
+    unit = ROOT / "deploy" / "kobot-agent.service"
+
+    first = install_sh(env, "install", "--wheel", wheels[V1], "--config", new_config, "--unit", unit)
+    assert (first["installed"], first["switched_from"], first["config"], first["unit"]) == (
+        "yes",
+        "none",
+        "kept",
+        "installed",
+    )
+    assert os.readlink(opt / "current") == f"releases/{V1}"
+    assert installed_version(opt / "current") == V1
+    assert (etc / "config.yaml").read_text() == "robot: {id: hand-edited}\n"  # never overwritten
+    assert (etc / "config.yaml.new").read_text() == new_config.read_text()
+    exec_start = re.search(r"^ExecStart=.*$", (tmp_path / "unit" / "kobot-agent.service").read_text(), re.M)
+    assert (
+        exec_start and exec_start[0] == f"ExecStart={opt}/current/bin/kobot-agent --config {etc}/config.yaml"
+    )
+    calls = (tmp_path / "systemctl.log").read_text().splitlines()
+    assert calls == [
+        "daemon-reload",
+        "is-enabled --quiet kobot-agent.service",
+        "enable --quiet kobot-agent.service",
+    ]
+
+    before = snapshot(opt, etc, tmp_path / "unit")
+    again = install_sh(env, "install", "--wheel", wheels[V1], "--config", new_config, "--unit", unit)
+    assert (again["installed"], again["config"], again["unit"]) == ("no", "kept", "unchanged")
+    assert "switched_from" not in again
+    assert snapshot(opt, etc, tmp_path / "unit") == before
+    assert "daemon-reload" not in (tmp_path / "systemctl.log").read_text().splitlines()[3:]
+
+    stale = opt / "releases" / "0.0.1"  # an old release, neither current nor previous
+    stale.mkdir()
+    (stale / ".kobot-release").write_text("old\n")
+    second = install_sh(env, "install", "--wheel", wheels[V2], "--unit", unit)
+    assert second["switched_from"] == V1 and second["installed"] == "yes"
+    assert (os.readlink(opt / "current"), os.readlink(opt / "previous")) == (
+        f"releases/{V2}",
+        f"releases/{V1}",
+    )
+    assert sorted(p.name for p in (opt / "releases").iterdir()) == [V1, V2]
+    assert installed_version(opt / "current") == V2
+
+    back = install_sh(env, "rollback")
+    assert (back["release"], back["switched_from"]) == (V1, V2)
+    assert (os.readlink(opt / "current"), os.readlink(opt / "previous")) == (
+        f"releases/{V1}",
+        f"releases/{V2}",
+    )
+    status = install_sh(env, "status")
+    assert (status["current"], status["previous"], status["releases"], status["config"]) == (
+        V1,
+        V2,
+        f"{V1},{V2}",
+        "present",
+    )
+    assert int(status["free_kb"]) > 0
+
+    # Same version, other content, while it is current: refused instead of changing a live release.
+    forged = tmp_path / "forged" / wheels[V1].name
+    forged.parent.mkdir()
+    with zipfile.ZipFile(wheels[V1]) as src, zipfile.ZipFile(forged, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            dst.writestr(item, data + b"x,,\n" if item.filename.endswith("RECORD") else data)
+    refused = install_sh(env, "install", "--wheel", forged, "--unit", unit, ok=False)
+    assert "bump the version" in refused["stderr"]
+    assert installed_version(opt / "current") == V1
+
+    replaced = install_sh(env, "install", "--wheel", wheels[V1], "--config", new_config, "--replace-config")
+    assert replaced["config"] == "replaced"
+    assert (etc / "config.yaml").read_text() == new_config.read_text()
+    assert (etc / "config.yaml.prev").read_text() == "robot: {id: hand-edited}\n"
+    assert install_sh(env, "restore-config")["config"] == "restored"
+    assert (etc / "config.yaml").read_text() == "robot: {id: hand-edited}\n"
+
+
+# --- deploy/fleet --dry-run ---------------------------------------------------------------------
+
+
+def test_dry_run_prints_the_plan_and_connects_to_nothing(tmp_path: Path) -> None:
+    fake_bin = tmp_path / "bin"
+    fake_bin.mkdir()
+    calls = tmp_path / "calls.log"
+    for tool in ("ssh", "scp", "rsync"):
+        script = fake_bin / tool
+        script.write_text(f'#!/bin/sh\necho "{tool} $*" >>{calls}\nexit 255\n')
+        script.chmod(0o755)
+    key = tmp_path / "fleet.key"
+    key.write_bytes(os.urandom(32).hex().encode())
+    key.chmod(0o600)
+    inventory = tmp_path / "FLEET.yaml"
+    inventory.write_text(
+        yaml.safe_dump(
+            {
+                "defaults": {"ssh_options": ["ConnectTimeout=1"], "config": {"controller.method": "rla"}},
+                "robots": [
+                    {"id": "kobot-01", "host": "192.0.2.1"},  # TEST-NET-1: never routed
+                    {"id": "kobot-02", "host": "192.0.2.2", "ssh_port": 2222, "link_port": 47801},
+                    {"id": "kobot-03", "host": "127.0.0.1", "ssh_port": free_port("tcp")},
+                ],
+            }
+        )
+    )
+    env = {**os.environ, "PATH": f"{fake_bin}{os.pathsep}{os.environ['PATH']}"}
+    dest = tmp_path / "collected"
+    source = tmp_path / "src"
+    shutil.copytree(ROOT, source, ignore=BUILD_IGNORE)
+    runs = {
+        "deploy": ["--key-file", str(key), "--source", str(source)],
+        "status": ["--key-file", str(key)],
+        "restart": [],
+        "collect": ["--dest", str(dest)],
+        "rollback": ["--limit", "kobot-02"],
+    }
+    outputs = {}
+    for command, extra in runs.items():
+        proc = subprocess.run(
+            [sys.executable, str(FLEET), "--inventory", str(inventory), command, "--dry-run", *extra],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert proc.returncode == 0, proc.stderr
+        outputs[command] = proc.stdout
+    plan = outputs["deploy"]
+    assert f"wheel: built from {source}" in plan
+    assert all(f"kobot-0{i}" in plan for i in (1, 2, 3))
+    assert "ssh -p 2222 -o BatchMode=yes -o ConnectTimeout=10 -o ConnectTimeout=1" in plan
+    for step in ("pre-check", "copy", "install", "restart: sudo -n systemctl restart", "health", "rollback"):
+        assert step in plan
+    assert "kobot-01" not in outputs["rollback"] and "kobot-02" in outputs["rollback"]
+    assert f"-> {dest}/kobot-01/state" in outputs["collect"]
+    assert not calls.exists(), calls.read_text()  # ssh, scp and rsync were never run
+    assert not dest.exists()
+    assert not (source / "build").exists() and not list(source.glob("*.egg-info"))
+
+
+# --- the rig: sshd "robots" on 127.0.0.1 --------------------------------------------------------
+
+
+def free_port(kind: str) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+SERVICE_SCRIPT = """#!/bin/sh
+# Stands in for systemd (CI has none): one agent in the background, a pid file.
+run={run}
+pid_file=$run/agent.pid
+alive() {{
+    [ -f "$pid_file" ] || return 1
+    state=$(sed -n 's/^State:[[:space:]]*//p' "/proc/$(cat "$pid_file")/status" 2>/dev/null)
+    [ -n "$state" ] && [ "${{state%% *}}" != Z ]  # a zombie is dead
+}}
+case $1 in
+start)
+    cd "$run"
+    PYTHONPATH={deps} nohup {prefix}/current/bin/kobot-agent --config {etc}/config.yaml \\
+        >>"$run/agent.log" 2>&1 </dev/null &
+    echo $! >"$pid_file"
+    echo $! >>"$run/all.pids"
+    ;;
+stop)
+    if alive; then
+        pid=$(cat "$pid_file")
+        kill "$pid"
+        i=0
+        while alive && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
+        if alive; then kill -9 "$pid"; fi
+    fi
+    rm -f "$pid_file"
+    ;;
+restart) sh "$0" stop; sh "$0" start ;;
+is-active) alive ;;
+logs) cat "$run/agent.log" ;;
+*) exit 2 ;;
+esac
+"""
+
+
+@dataclass
+class RigRobot:
+    """One sshd "robot": its ports and its own folders (prefix, etc, state, run)."""
+
+    id: str
+    ssh_port: int
+    link_port: int
+    root: Path
+
+    @property
+    def prefix(self) -> Path:
+        return self.root / "opt"
+
+    @property
+    def etc(self) -> Path:
+        return self.root / "etc"
+
+    @property
+    def state(self) -> Path:
+        return self.root / "state"
+
+    @property
+    def run(self) -> Path:
+        return self.root / "run"
+
+    def current(self) -> tuple[str, str | None]:
+        previous = self.prefix / "previous"
+        return (
+            os.readlink(self.prefix / "current"),
+            os.readlink(previous) if previous.is_symlink() else None,
+        )
+
+
+@dataclass
+class Rig:
+    tmp: Path
+    key_file: Path
+    identity: Path
+    deps: Path
+    robots: dict[str, RigRobot] = field(default_factory=dict)
+    unreachable_port: int = 0
+
+    def inventory(self, ids: list[str], config: dict[str, dict[str, Any]] | None = None) -> Path:
+        """A FLEET.yaml for these robots (``robot-c`` is the one where no sshd listens)."""
+        entries = []
+        for rid in ids:
+            if rid == "robot-c":
+                entries.append({"id": rid, "host": "127.0.0.1", "ssh_port": self.unreachable_port})
+                continue
+            r = self.robots[rid]
+            svc = f"sh {r.run}/service.sh"
+            entries.append(
+                {
+                    "id": rid,
+                    "host": "127.0.0.1",
+                    "ssh_port": r.ssh_port,
+                    "link_port": r.link_port,
+                    "install_env": {
+                        "KOBOT_PREFIX": str(r.prefix),
+                        "KOBOT_ETC": str(r.etc),
+                        "KOBOT_UNIT_DIR": str(r.root / "unit"),
+                    },
+                    "config": {"state.dir": str(r.state), **(config or {}).get(rid, {})},
+                    "service_manager": {
+                        a: f"{svc} {a}" for a in ("start", "stop", "restart", "is-active", "logs")
+                    },
+                }
+            )
+        data = {
+            "defaults": {
+                "ssh_user": getpass.getuser(),
+                "ssh_options": [
+                    f"IdentityFile={self.identity}",
+                    "IdentitiesOnly=yes",
+                    "StrictHostKeyChecking=no",
+                    "UserKnownHostsFile=/dev/null",
+                    "LogLevel=ERROR",
+                ],
+                "install_env": {
+                    "KOBOT_SKIP_USER": 1,
+                    "KOBOT_SYSTEMCTL": "true",
+                    "KOBOT_PYTHON": sys.executable,
+                    "KOBOT_PIP_ARGS": "--no-deps --no-index",
+                },
+                "config": {
+                    "agent.autostart": False,
+                    "controller.method": "rla",
+                    "link.bind": "127.0.0.1",
+                    "state.save_every_s": 1.0,
+                },
+            },
+            "robots": entries,
+        }
+        path = self.tmp / f"FLEET-{len(list(self.tmp.glob('FLEET-*')))}.yaml"
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        return path
+
+    def fleet(self, inventory: Path, *args: str | Path) -> tuple[int, list[dict[str, Any]], str]:
+        """Run deploy/fleet with --json: (exit status, summary rows, stdout + stderr)."""
+        proc = subprocess.run(
+            [sys.executable, str(FLEET), "--inventory", str(inventory), *map(str, args), "--json"],
+            env={**os.environ, "XDG_STATE_HOME": str(self.tmp / "xdg")},
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+        lines = proc.stdout.strip().splitlines()
+        rows = json.loads(lines[-1]) if lines and lines[-1].startswith("[") else []
+        return proc.returncode, rows, proc.stdout + proc.stderr
+
+    def link_status(self, capsys: pytest.CaptureFixture[str], *ids: str) -> dict[str, dict[str, Any]]:
+        """kobot-fleet --json status for these robots, by robot id."""
+        capsys.readouterr()
+        args = ["--key-file", str(self.key_file), "--sender", "pytest@rig", "--timeout", "3", "--json"]
+        args += ["--counter-file", str(self.tmp / "pytest.counter.json")]
+        for rid in ids:
+            args += ["--robot", f"127.0.0.1:{self.robots[rid].link_port}"]
+        kobot_fleet([*args, "status"])
+        rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        return {row.get("robot_id") or row["port"]: row for row in rows}
+
+
+def _subreaper(on: bool) -> None:
+    """Adopt orphaned agents (PID 1 here never reaps them), so teardown can reap them."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(36, int(on), 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+
+
+def _start_sshd(tmp: Path, robot: RigRobot, authorized: Path, host_key: Path) -> subprocess.Popen:
+    config = tmp / f"sshd-{robot.id}.conf"
+    config.write_text(
+        "\n".join(
+            [
+                f"Port {robot.ssh_port}",
+                "ListenAddress 127.0.0.1",
+                f"HostKey {host_key}",
+                f"PidFile {tmp}/sshd-{robot.id}.pid",
+                f"AuthorizedKeysFile {authorized}",
+                "StrictModes no",
+                "UsePAM no",
+                "PubkeyAuthentication yes",
+                "PasswordAuthentication no",
+                "KbdInteractiveAuthentication no",
+                "PermitRootLogin prohibit-password",
+                "Subsystem sftp internal-sftp",
+                "LogLevel ERROR",
+                "",
+            ]
+        )
+    )
+    log = open(tmp / f"sshd-{robot.id}.log", "wb")  # noqa: SIM115  (closed with the process)
+    proc = subprocess.Popen([str(SSHD), "-D", "-e", "-f", str(config)], stdout=log, stderr=log)
+    log.close()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        with socket.socket() as s, contextlib.suppress(OSError):
+            s.connect(("127.0.0.1", robot.ssh_port))
+            return proc
+        assert proc.poll() is None, (tmp / f"sshd-{robot.id}.log").read_text()
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError(f"sshd for {robot.id} did not listen within 10 s")
+
+
+def _stop_agents(robot: RigRobot) -> None:
+    pids = robot.run / "all.pids"
+    for pid in map(int, pids.read_text().split()) if pids.exists() else []:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, 0)  # adopted through the subreaper: reap it
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    if os.geteuid() == 0:
+        Path("/run/sshd").mkdir(mode=0o755, exist_ok=True)  # sshd's privilege-separation directory
+    tmp = tmp_path_factory.mktemp("rig")
+    for name in ("host", "user"):
+        subprocess.run(
+            [
+                "ssh-keygen",
+                "-q",
+                "-t",
+                "ed25519",
+                "-N",
+                "",
+                "-C",
+                f"kobot-test-{name}",
+                "-f",
+                str(tmp / name),
+            ],
+            check=True,
+            timeout=30,
+        )
+    authorized = tmp / "authorized_keys"
+    shutil.copy(tmp / "user.pub", authorized)
+    key_file = tmp / "fleet.key"
+    key_file.write_text(os.urandom(32).hex())
+    key_file.chmod(0o600)
+    rig = Rig(tmp, key_file, tmp / "user", _deps_dir(tmp / "deps"), unreachable_port=free_port("tcp"))
+    sshds = []
+    _subreaper(True)
+    try:
+        for rid in ("robot-a", "robot-b"):
+            robot = RigRobot(rid, free_port("tcp"), free_port("udp"), tmp / rid)
+            robot.run.mkdir(parents=True)
+            (robot.run / "service.sh").write_text(
+                SERVICE_SCRIPT.format(run=robot.run, deps=rig.deps, prefix=robot.prefix, etc=robot.etc)
+            )
+            rig.robots[rid] = robot
+            sshds.append(_start_sshd(tmp, robot, authorized, tmp / "host"))
+        yield rig
+    finally:
+        for robot in rig.robots.values():
+            _stop_agents(robot)
+        for proc in sshds:
+            proc.terminate()
+        for proc in sshds:
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        _subreaper(False)
+
+
+def _deps_dir(path: Path) -> Path:
+    """numpy and PyYAML from this interpreter's site, and nothing else (see the module docstring)."""
+    path.mkdir()
+    for module in (numpy, yaml):
+        site = Path(module.__file__).resolve().parents[1]
+        for entry in site.iterdir():
+            top = entry.name.split("-")[0].split(".")[0].lower()
+            if top in {"numpy", "yaml", "_yaml", "pyyaml"} and not (path / entry.name).exists():
+                (path / entry.name).symlink_to(entry)
+    return path
+
+
+def by_robot(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {row["robot"]: row for row in rows}
+
+
+# --- deploy/fleet against the rig (in file order) ----------------------------------------------
+
+
+@needs_ssh
+@needs_root
+def test_deploy_two_robots_and_both_answer_status(
+    rig: Rig, trees: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    inventory = rig.inventory(["robot-a", "robot-b"])
+    code, rows, out = rig.fleet(
+        inventory, "deploy", "--key-file", rig.key_file, "--source", trees[V1], "--health-timeout", 20
+    )
+    assert code == 0, out
+    assert re.search(r"^ROBOT\s+HOST\s+RESULT\s+VERSION\s+SECONDS\s+MESSAGE$", out, re.M)
+    assert [(r["robot"], r["result"], r["version"]) for r in rows] == [
+        ("robot-a", "ok", V1),
+        ("robot-b", "ok", V1),
+    ]
+    for rid, robot in rig.robots.items():
+        assert robot.current() == (f"releases/{V1}", None)
+        config = yaml.safe_load((robot.etc / "config.yaml").read_text())
+        assert (config["robot"]["id"], config["link"]["port"]) == (rid, robot.link_port)
+        assert stat.S_IMODE((robot.etc / "fleet.key").stat().st_mode) == 0o600
+    answers = rig.link_status(capsys, "robot-a", "robot-b")
+    assert {rid: (a["ok"], a["version"], a["state"]) for rid, a in answers.items()} == {
+        "robot-a": (True, V1, "IDLE"),
+        "robot-b": (True, V1, "IDLE"),
+    }
+    code, rows, out = rig.fleet(inventory, "status", "--key-file", rig.key_file)
+    assert code == 0, out
+    assert [(r["current"], r["previous"], r["service"], r["agent"].split()[:2]) for r in rows] == [
+        (V1, "none", "active", ["IDLE", V1]),
+        (V1, "none", "active", ["IDLE", V1]),
+    ]
+
+
+@needs_ssh
+@needs_root
+def test_new_version_switches_keeps_previous_and_an_unreachable_robot_is_reported(
+    rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    inventory = rig.inventory(["robot-a", "robot-b", "robot-c"])
+    code, rows, out = rig.fleet(
+        inventory, "deploy", "--key-file", rig.key_file, "--wheel", wheels[V2], "--limit", "robot-a,robot-c"
+    )
+    assert code == 1, out
+    rows_by = by_robot(rows)
+    assert set(rows_by) == {"robot-a", "robot-c"}  # --limit: robot-b is left alone
+    assert (rows_by["robot-a"]["result"], rows_by["robot-a"]["version"]) == ("ok", V2)
+    assert rows_by["robot-c"]["result"] == "unreachable" and "ssh" in rows_by["robot-c"]["message"]
+    assert rig.robots["robot-a"].current() == (f"releases/{V2}", f"releases/{V1}")
+    assert (rig.robots["robot-a"].prefix / "releases" / V1 / ".kobot-release").exists()
+    assert rig.robots["robot-b"].current() == (f"releases/{V1}", None)
+    answers = rig.link_status(capsys, "robot-a", "robot-b")
+    assert (answers["robot-a"]["version"], answers["robot-b"]["version"]) == (V2, V1)
+
+
+@needs_ssh
+@needs_root
+def test_failed_health_check_rolls_that_robot_back_while_the_other_succeeds(
+    rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    # robot-b's new config names a key file that does not exist: its agent exits at start.
+    inventory = rig.inventory(
+        ["robot-a", "robot-b"], {"robot-b": {"link.key_file": "/nonexistent/fleet.key"}}
+    )
+    args = ["--key-file", rig.key_file, "--wheel", wheels[V2], "--replace-config", "--transfer", "scp"]
+    code, rows, out = rig.fleet(inventory, "deploy", *args, "--health-timeout", 15, "--parallel", 2)
+    assert code == 1, out
+    a, b = by_robot(rows)["robot-a"], by_robot(rows)["robot-b"]
+    assert (a["result"], a["version"]) == ("ok", V2)
+    assert b["result"] == "rolled-back", b
+    assert "health check" in b["message"]
+    assert f"rolled back to {V1}, config restored, healthy again" in b["message"]
+    robot_b = rig.robots["robot-b"]
+    assert robot_b.current() == (f"releases/{V1}", f"releases/{V2}")
+    assert "/nonexistent" not in (robot_b.etc / "config.yaml").read_text()
+    assert "/nonexistent" in (robot_b.run / "agent.log").read_text()  # it did start, and failed
+    answers = rig.link_status(capsys, "robot-a", "robot-b")
+    assert (answers["robot-a"]["version"], answers["robot-b"]["version"]) == (V2, V1)
+
+
+@needs_ssh
+@needs_root
+def test_a_running_agent_blocks_the_deploy_unless_forced(
+    rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = rig.robots["robot-a"].link_port
+    counter = ["--counter-file", str(rig.tmp / "pytest.counter.json")]
+    kobot_fleet(
+        [
+            "--key-file",
+            str(rig.key_file),
+            "--sender",
+            "pytest@rig",
+            *counter,
+            "--robot",
+            f"127.0.0.1:{port}",
+            "start",
+        ]
+    )
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["state"] == "RUNNING"
+    inventory = rig.inventory(["robot-a"])
+    code, rows, out = rig.fleet(inventory, "deploy", "--key-file", rig.key_file, "--wheel", wheels[V2])
+    assert code == 1 and rows[0]["result"] == "refused" and "RUNNING" in rows[0]["message"], out
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["state"] == "RUNNING"  # untouched
+    code, rows, out = rig.fleet(
+        inventory, "deploy", "--key-file", rig.key_file, "--wheel", wheels[V2], "--force"
+    )
+    assert code == 0 and rows[0]["result"] == "ok", out
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["state"] == "IDLE"  # restarted, autostart off
+
+
+@needs_ssh
+@needs_root
+def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> None:
+    inventory = rig.inventory(["robot-a", "robot-b"])
+    code, rows, out = rig.fleet(inventory, "restart", "--key-file", rig.key_file)
+    assert code == 0 and [r["version"] for r in rows] == [V2, V1], out
+    dest = tmp_path / "collected"
+    code, rows, out = rig.fleet(inventory, "collect", "--dest", dest)
+    assert code == 0, out
+    for rid in ("robot-a", "robot-b"):
+        state = dest / rid / "state"
+        learning = json.loads((state / "state.json").read_text())
+        assert learning["format"] == "kobot-agent-state-file"
+        counters = json.loads((state / "link-counters.json").read_text())
+        assert counters["format"] == "kobot-link-counters" and counters["senders"]
+        assert f"robot={rid}" in (dest / rid / "agent.log").read_text()
+
+
+@needs_ssh
+@needs_root
+def test_rollback_switches_back_to_the_previous_release(rig: Rig, capsys: pytest.CaptureFixture[str]) -> None:
+    inventory = rig.inventory(["robot-a"])
+    code, rows, out = rig.fleet(inventory, "rollback", "--key-file", rig.key_file)
+    assert code == 0 and (rows[0]["result"], rows[0]["version"]) == ("ok", V1), out
+    assert rig.robots["robot-a"].current() == (f"releases/{V1}", f"releases/{V2}")
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["version"] == V1
