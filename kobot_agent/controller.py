@@ -19,7 +19,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hal.commands import MotionCommand
+from hal.commands import SILENT_CAMERA, SILENT_PROXIMITY, MotionCommand
 from hal.frames import CLEAR, PROXIMITY_BEARINGS_DEG, Kind, SensorFrame
 from hal.geometry import wrap_angle
 from hal.robot import RobotSpec
@@ -64,7 +64,9 @@ class Controller:
         # sensors at 0 and +-45 deg; the side sensors face across the direction of travel
         half = math.radians(params.beeclust.ahead_half_angle_deg) - 1e-9
         self._ahead = [abs(b) < half for b in _BEARING]
-        self._cruise = MotionCommand(robot.max_speed, 0.0)
+        # walking holds while nothing is ahead to react to (and, for LBA/RLA, no landmark in view)
+        silent = SILENT_PROXIMITY | (SILENT_CAMERA if self.method.uses_landmarks else 0)
+        self._cruise = MotionCommand(robot.max_speed, 0.0, 0.0, silent)
         self.reset()
 
     def reset(self) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+from hal.commands import SILENT_CAMERA, SILENT_PROXIMITY
 from hal.frames import (
     CLEAR,
     DARK_FLOOR,
@@ -57,6 +58,20 @@ class Senses:
             if dx * dx + dy * dy <= self.lm_range2:
                 out.append(lm)
         return tuple(out)
+
+    def silent(self, i: int, sensors: int) -> bool:
+        """True when robot i's ``sensors`` would surely report nothing now (a cheap, safe test)."""
+        w = self.world
+        c = w.cell_of[i]
+        if sensors & SILENT_PROXIMITY:
+            x, y, wr = w.xs[i], w.ys[i], self.wall_reach
+            if w.crowd[c] > 1 or x < wr or y < wr or x > w.width - wr or y > w.height - wr:
+                return False
+        if sensors & SILENT_CAMERA:
+            x, y = w.xs[i], w.ys[i]
+            if self._lm_cells[int(x / self._lm_cell) * self._lm_ny + int(y / self._lm_cell)]:
+                return False
+        return True
 
     def frame(self, i: int, t: float) -> SensorFrame:
         """Robot i's sensor frame at time t."""

@@ -83,10 +83,14 @@ class Swarm:
         commands = self.commands
         hold = self._hold
         frame = self.senses.frame
+        silent = self.senses.silent
         controllers = self.controllers
         rngs = self.rngs
         for i, until in enumerate(hold):
             if until <= t:
+                sensors = commands[i].while_silent
+                if sensors and silent(i, sensors):
+                    continue  # the controller promised this same command again
                 cmd = controllers[i].step(frame(i, t), t, rngs[i])
                 commands[i] = cmd
                 hold[i] = cmd.hold_until

@@ -88,6 +88,7 @@ class World:
         # grid: a cell holds every body that can touch or sense a body in its 3 x 3 block
         reach = 2.0 * self.radius + max(scenario.sensing.r_col, self.max_speed * self.dt)
         self.cell = reach * 1.0001
+        self._per_cell = 1.0 / self.cell
         self._ny = int(self.height / self.cell) + 3
         nx = int(self.width / self.cell) + 3
         self.cells: list[list[int]] = [[] for _ in range(nx * self._ny)]
@@ -121,12 +122,16 @@ class World:
         self.uy = [math.sin(t) for t in self.ths]
         #: each robot's odometry pose, in its own odometry frame (starts at the origin)
         self.odometry = [Pose(0.0, 0.0, 0.0)] * self.n
+        self._odo_cos = [1.0] * self.n
+        self._odo_sin = [0.0] * self.n
         self._turning = [False] * self.n
 
     # -- set-up -----------------------------------------------------------------
 
     def cell_index(self, x: float, y: float) -> int:
-        return (int(x / self.cell) + 1) * self._ny + int(y / self.cell) + 1
+        """The grid cell holding point (x, y)."""
+        k = self._per_cell
+        return (int(x * k) + 1) * self._ny + int(y * k) + 1
 
     def _place(self) -> None:
         """Uniform random, non-overlapping positions and headings (SPEC §2)."""
@@ -229,7 +234,10 @@ class World:
             self._turning[i] = True
             self._set_heading(i, self.ths[i] + true_turn)
             o = self.odometry[i]
-            self.odometry[i] = Pose(o.x, o.y, o.theta + turn)
+            theta = o.theta + turn
+            self.odometry[i] = Pose(o.x, o.y, theta)
+            self._odo_cos[i] = math.cos(theta)
+            self._odo_sin[i] = math.sin(theta)
 
     def _set_heading(self, i: int, theta: float) -> None:
         theta = (theta + math.pi) % (2 * math.pi) - math.pi
@@ -254,18 +262,18 @@ class World:
             s = self._contact_limit(i, x, y, ux, uy, s)
         if s == 0.0:
             return
-        nx = x + s * ux
-        ny = y + s * uy
-        self.xs[i] = nx
-        self.ys[i] = ny
-        c = self.cell_index(nx, ny)
+        px = x + s * ux
+        py = y + s * uy
+        self.xs[i] = px
+        self.ys[i] = py
+        k = self._per_cell
+        c = (int(px * k) + 1) * self._ny + int(py * k) + 1  # cell_index, inlined
         if c != self.cell_of[i]:
             self._enter(i, c)
         if v < 0.0:
             s = -s
         o = self.odometry[i]
-        oth = o.theta
-        self.odometry[i] = Pose(o.x + s * math.cos(oth), o.y + s * math.sin(oth), oth)
+        self.odometry[i] = Pose(o.x + s * self._odo_cos[i], o.y + s * self._odo_sin[i], o.theta)
         noise = self.noise
         if noise.drift_active:
             self._set_heading(i, self.ths[i] + noise.slip(i, s))
