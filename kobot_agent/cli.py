@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hal.backend import BackendFault
 from hal.cliutil import Parser, fail
 from hal.config import ConfigError, parse_override
 from hal.registry import UnknownBackend, open_backend
@@ -150,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
         backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
-    except StartupError as exc:
+    except (StartupError, BackendFault) as exc:
         fail(str(exc), "kobot-agent", code=1)
     except (ConfigError, UnknownBackend, ValueError) as exc:
         fail(str(exc), "kobot-agent")

@@ -27,11 +27,6 @@ from kobot_agent.learning import LearningState
 from kobot_agent.methods.base import Method, Outcome, RandomTurn, Target
 from kobot_agent.params import ControllerParams
 
-#: a turn is done when odometry's heading is this close to the target (rad)
-TURN_TOLERANCE = 1e-6
-#: a drive is done when this little of it is left (m)
-DRIVE_TOLERANCE = 1e-6
-
 _COS = [math.cos(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
 _SIN = [math.sin(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
 _BEARING = [wrap_angle(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
@@ -64,6 +59,8 @@ class Controller:
         # sensors at 0 and +-45 deg; the side sensors face across the direction of travel
         half = math.radians(params.beeclust.ahead_half_angle_deg) - 1e-9
         self._ahead = [abs(b) < half for b in _BEARING]
+        self._turn_tolerance = math.radians(params.turn_tolerance_deg)
+        self._drive_tolerance = params.drive_tolerance_m
         # walking holds while nothing is ahead to react to (and, for LBA/RLA, no landmark in view)
         silent = SILENT_PROXIMITY | (SILENT_CAMERA if self.method.uses_landmarks else 0)
         self._cruise = MotionCommand(robot.max_speed, 0.0, 0.0, silent)
@@ -105,7 +102,7 @@ class Controller:
             return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
         if state is State.TURN:
             left = wrap_angle(self._heading_goal - frame.odometry.theta)
-            if abs(left) > TURN_TOLERANCE:
+            if abs(left) > self._turn_tolerance:
                 return self._turn_command(left)
             self.state = self._after_turn
             if self.state is State.DRIVE:
@@ -120,7 +117,7 @@ class Controller:
             ox, oy = frame.odometry.x, frame.odometry.y
             fx, fy = self._drive_from
             left = self._drive_length - math.hypot(ox - fx, oy - fy)
-            if left <= DRIVE_TOLERANCE:
+            if left <= self._drive_tolerance:
                 self._end_action(Outcome.REACHED, frame, now)
         if frame.proximity is not CLEAR:
             command = self._react(frame, now, rng)

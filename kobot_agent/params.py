@@ -105,6 +105,11 @@ class ControllerParams:
     method: Literal["beeclust", "lba", "rla"] = "beeclust"
     #: the marker ids that are landmarks (RLA's states), in Q-table row order
     landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+    #: a turn is done when odometry's heading is this close to its goal (deg); a real
+    #: drive cannot finish a turn exactly (whole mm/s wheel speeds leave up to 0.3 deg)
+    turn_tolerance_deg: float = 0.5
+    #: a drive is done when this little of it is left (m)
+    drive_tolerance_m: float = 0.002
     beeclust: BeeclustParams = field(default_factory=BeeclustParams)
     rla: RlaParams = field(default_factory=RlaParams)
     lba: LbaParams = field(default_factory=LbaParams)
@@ -112,3 +117,6 @@ class ControllerParams:
     def __post_init__(self) -> None:
         ids = self.landmark_ids
         require(len(set(ids)) == len(ids), "landmark_ids", ids, "distinct ids")
+        turn, drive = self.turn_tolerance_deg, self.drive_tolerance_m
+        require(0 < turn <= 10, "turn_tolerance_deg", turn, "0 < deg <= 10")
+        require(0 < drive <= 0.1, "drive_tolerance_m", drive, "0 < m <= 0.1")

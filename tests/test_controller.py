@@ -91,6 +91,17 @@ def test_obstacle_turns_into_the_half_plane_away_from_it():
     assert max(offsets) > 1.3 and min(offsets) < -1.3  # the whole half plane is used
 
 
+def test_a_turn_that_ends_within_the_tolerance_is_done():
+    """A real drive leaves a few mrad of every turn (whole mm/s wheel speeds): that is done."""
+    c = make()
+    rng = np.random.default_rng(0)
+    cmd = c.step(frame(wall_at=0), 0.0, rng)
+    goal = cmd.omega * DT
+    short = goal - math.radians(0.3) * (1 if goal > 0 else -1)
+    walk = c.step(frame(theta=short), 0.5, rng)
+    assert c.state is State.WALK and walk.v == 0.14
+
+
 def test_turn_takes_more_ticks_when_the_rate_limit_needs_it():
     c = Controller(ControllerParams(), RobotSpec(max_turn_rate=1.0), DT)
     cmd = c.step(frame(wall_at=0), 0.0, np.random.default_rng(0))

@@ -5,14 +5,15 @@ from pathlib import Path
 from hal.config import keys
 from kobot_agent.config import AgentConfig, default_config_yaml
 from sim_hal.scenario import Scenario
+from tools.docgen import render
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_every_scenario_key_is_in_the_scenario_reference():
+def test_the_scenario_reference_lists_every_key_with_its_default():
     text = (ROOT / "docs" / "scenarios.md").read_text()
-    missing = [k for k in keys(Scenario) if f"`{k}`" not in text]
-    assert not missing
+    assert render(text) == text, "run python tools/docgen.py"
+    assert all(f"`{k}`" in text for k in keys(Scenario))
 
 
 def test_the_default_config_names_every_agent_key():

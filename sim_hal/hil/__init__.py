@@ -28,6 +28,6 @@ however long a tick takes; a tick costs about 8 ms of wall time on a 2-core mach
 
 from sim_hal.hil.cli import main
 from sim_hal.hil.devices import SimCamera, SimRobot, kobot_settings
-from sim_hal.hil.run import HARDWARE_TOLERANCES, HilRun
+from sim_hal.hil.run import HilRun
 
-__all__ = ["HARDWARE_TOLERANCES", "HilRun", "SimCamera", "SimRobot", "kobot_settings", "main"]
+__all__ = ["HilRun", "SimCamera", "SimRobot", "kobot_settings", "main"]

@@ -22,11 +22,6 @@ def build_parser() -> Parser:
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
-    p.add_argument(
-        "--exact-tolerances",
-        action="store_true",
-        help="keep the controller's 1e-6 turn/drive tolerances (robot 0 then stalls after a turn)",
-    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     return p
@@ -46,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-hil")
     start = time.perf_counter()
     try:
-        run = HilRun(scenario, args.seed, size, exact_tolerances=args.exact_tolerances)
+        run = HilRun(scenario, args.seed, size)
     except Exception as exc:
         fail(f"cannot start the kobot path: {exc}", "kobot-hil", code=1)
 

@@ -31,21 +31,6 @@ from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
 
 SYNC_TIMEOUT_S = 2.0
-#: Turn and drive completion tolerances a real drive can meet.  The controller's own (1e-6 rad
-#: and 1e-6 m) assume the sim's exact actuation: with whole mm/s wheel speeds a turn's last
-#: tick leaves up to 0.5 / 55 * 0.512 = 0.0047 rad, which rounds to 0 mm/s, so the robot would
-#: stay in TURN for ever.  Applied for the run's duration unless ``exact_tolerances``.
-HARDWARE_TOLERANCES = {"TURN_TOLERANCE": 0.01, "DRIVE_TOLERANCE": 0.002}
-
-
-def _set_tolerances(values: dict[str, float]) -> dict[str, float]:
-    """Set the controller module's completion tolerances; the previous values."""
-    from kobot_agent import controller
-
-    previous = {name: getattr(controller, name) for name in values}
-    for name, value in values.items():
-        setattr(controller, name, value)
-    return previous
 
 
 class HilRun:
@@ -57,7 +42,6 @@ class HilRun:
         seed: int,
         camera_size: tuple[int, int] = (320, 240),
         report_period: float = 0.01,
-        exact_tolerances: bool = False,
     ) -> None:
         self.swarm = Swarm(scenario, seed, external=(ROBOT,))
         self.dt = scenario.dt
@@ -85,7 +69,6 @@ class HilRun:
         except BaseException:
             self.emulator.close()
             raise
-        self._saved_tolerances = {} if exact_tolerances else _set_tolerances(HARDWARE_TOLERANCES)
         self.controller = self.swarm.controllers[ROBOT]
         self.rng = self.swarm.rngs[ROBOT]
         self.camera.show(self.swarm.world.pose(ROBOT))
@@ -162,8 +145,6 @@ class HilRun:
             self.backend.close()
         finally:
             self.emulator.close()
-            _set_tolerances(self._saved_tolerances)
-            self._saved_tolerances = {}
 
     def __enter__(self) -> HilRun:
         return self
