@@ -107,12 +107,17 @@ def main(argv: list[str] | None = None) -> int:
         from sim_hal.snapshot import render, write_png
 
         write_png(args.snapshot, render(swarm.world))
-    if args.json:
+    print_summary(summary, args.json)
+    return 0
+
+
+def print_summary(summary: dict[str, Any], as_json: bool) -> None:
+    """One JSON object on one line, or one ``key: value`` line per figure."""
+    if as_json:
         print(json.dumps(summary))
     else:
         for key, value in summary.items():
             print(f"{key:>26}: {value}")
-    return 0
 
 
 def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 
 from hal.cliutil import Parser, fail
 from hal.config import ConfigError, parse_override
+from sim_hal.cli import print_summary
 from sim_hal.hil.run import HilRun
 from sim_hal.scenario import PRESETS, load_scenario
 
@@ -61,9 +61,5 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a BackendFault mid-run: the kobot path failed
         fail(f"tick {run.ticks}: {exc}", "kobot-hil", code=1)
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for key, value in summary.items():
-            print(f"{key:>26}: {value}")
+    print_summary(summary, args.json)
     return 0
