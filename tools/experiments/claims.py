@@ -211,6 +211,11 @@ def noise(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
     return values, out
 
 
+def _distinct(conds: Any) -> list:
+    """Conditions with distinct runs, in order."""
+    return list({(c.scenario, c.overrides, c.duration): c for c in conds}.values())
+
+
 def _flat(exp: Experiment, results: Results, field: str, conds: list) -> tuple[float, list[float]]:
     meds = [scalar(exp, c, results, summary_field(field))[1] for c in conds]
     return (max(meds) - min(meds) if _ok(*meds) else math.nan), meds
@@ -220,8 +225,9 @@ def sensitivity(
     exp: Experiment, results: Results, beeclust_after: float | None = None
 ) -> tuple[list[Value], list[Claim]]:
     cyc = exp.select(method="rla-cyclical")
-    p_conds = [c for c in cyc if c.tag("amp") == 1.0]
-    a_conds = [c for c in cyc if c.tag("period") == 100.0]
+    # the AMP = 1 point of the AMP sweep is the p = 100 point of the period sweep: count it once
+    p_conds = _distinct(c for c in cyc if c.tag("amp") == 1.0)
+    a_conds = _distinct(c for c in cyc if c.tag("period") == 100.0)
     v_conds = exp.select(method="rla-vdbe")
     values = []
     for name, conds, key in (
@@ -280,7 +286,7 @@ def sensitivity(
         )
     )
     diffs = []
-    for c in big_p + big_a:
+    for c in _distinct(big_p + big_a):
         b = scalar(exp, c, results, summary_field("nas_steady_before_change"))[1]
         a = scalar(exp, c, results, summary_field("nas_steady_after_change"))[1]
         diffs.append(abs(b - a))
@@ -288,9 +294,9 @@ def sensitivity(
     out.append(
         _claim(
             "Cyclical (p >= 10, AMP >= 0.37): the same before and after the move "
-            f"(mean |difference| <= {NEAR})",
+            f"(mean absolute difference <= {NEAR})",
             "same before and after",
-            f"mean |before - after| = {md:.2f}, largest {max(diffs):.2f}",
+            f"mean absolute difference {md:.2f}, largest {max(diffs):.2f}",
             md <= NEAR,
             _ok(md),
             f"the steady NAS differs by {md:.2f} on average between the halves.",
@@ -446,8 +452,10 @@ def real(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
         out.append(
             _claim(
                 f"{s}: BEECLUST < LBA < RLA (medians)",
-                "BEECLUST 0.45 < LBA 0.58 < RLA 0.62 (N = 4, real robots)",
-                f"{b:.2f} < {lba:.2f} < {rla:.2f}",
+                "BEECLUST 0.45 < LBA 0.58 < RLA 0.62 (N = 4, real robots)"
+                if s == "real-4"
+                else "the same ordering as N = 4",
+                f"BEECLUST {b:.2f}, LBA {lba:.2f}, RLA {rla:.2f}",
                 b < lba < rla,
                 _ok(b, lba, rla),
                 f"the simulated ordering is BEECLUST {b:.2f}, LBA {lba:.2f}, RLA {rla:.2f}.",

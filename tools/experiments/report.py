@@ -22,6 +22,10 @@ def _fmt(q: tuple[float, float, float] | str) -> str:
     return f"{q[1]:.3f} [{q[0]:.3f}, {q[2]:.3f}]"
 
 
+def _cpu_minutes(results: Results) -> float:
+    return sum(r["summary"].get("wall_seconds", 0.0) for r in results.values()) / 60
+
+
 def _load(meta: dict[str, Any]) -> str:
     load = meta.get("load")
     return "/".join(f"{x:.2f}" for x in load) + " (1/5/15 min) at the end" if load else "?"
@@ -63,7 +67,8 @@ def render(
         f"`{meta.get('command', 'kobot-experiments')}`: {meta.get('runs', '?')} runs "
         f"({meta.get('computed', '?')} computed, {meta.get('cached', '?')} from the cache) on "
         f"{meta.get('workers', '?')} workers; "
-        f"simulation wall time {meta.get('sim_wall_s', math.nan) / 60:.1f} min; "
+        f"simulation wall time of this invocation {meta.get('sim_wall_s', math.nan) / 60:.1f} min, "
+        f"simulation time summed over the runs {_cpu_minutes(results):.1f} min; "
         f"code version `{meta.get('code_version', '?')}` (git {meta.get('git', '?')}); "
         f"load average {_load(meta)}"
         + ("; **quick mode: shortened runs, the numbers are a smoke test only**" if meta.get("quick") else "")
