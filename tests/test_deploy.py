@@ -508,12 +508,19 @@ def _start_sshd(tmp: Path, robot: RigRobot, authorized: Path, host_key: Path) ->
 
 
 def _stop_agents(robot: RigRobot) -> None:
+    """Kill every agent this robot started (checked by command line: pids get reused), reap it."""
     pids = robot.run / "all.pids"
     for pid in map(int, pids.read_text().split()) if pids.exists() else []:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.kill(pid, signal.SIGKILL)
-        with contextlib.suppress(ChildProcessError):
-            os.waitpid(pid, 0)  # adopted through the subreaper: reap it
+        with contextlib.suppress(OSError):
+            if str(robot.prefix).encode() in Path(f"/proc/{pid}/cmdline").read_bytes():
+                os.kill(pid, signal.SIGKILL)
+        for _ in range(100):  # adopted through the subreaper, so ours to reap
+            try:
+                if os.waitpid(pid, os.WNOHANG)[0]:
+                    break
+            except ChildProcessError:
+                break
+            time.sleep(0.02)
 
 
 @pytest.fixture(scope="module")
