@@ -244,3 +244,14 @@ def test_figures_are_png_files(tmp_path):
     assert not any(math.isnan(v) for v in figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0))
     assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0) == pytest.approx((1.0, 0.0))
     assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 0.0) == pytest.approx((0.0, -1.0))
+
+
+def test_a_tie_up_to_rounding_is_not_an_ordering():
+    real = grids.build(quick=True)["real"]
+    nas = {"beeclust": 0.1666666666666666, "lba": 0.16666666666666663, "rla-cyclical": 0.3}
+    results = _synthetic([real], lambda c: nas[c.tag("method")])
+    _, cl = claims.real(real, results)
+    assert [c.holds for c in cl] == [False, False]
+    nas["lba"] = 0.2
+    _, cl = claims.real(real, _synthetic([real], lambda c: nas[c.tag("method")]))
+    assert [c.holds for c in cl] == [True, True]

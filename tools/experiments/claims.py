@@ -21,6 +21,8 @@ from tools.experiments.stats import Results, quartiles, scalar, summary_field, t
 
 NEAR = 0.05
 FLAT = 0.10
+#: medians of NAS are often equal fractions (k / N); computed ones may differ by rounding only
+TIE = 1e-9
 PAPER_BEECLUST = 0.37
 
 
@@ -45,6 +47,11 @@ class Claim:
 def _med(exp: Experiment, results: Results, field: str, **tags: Any) -> float:
     conds = exp.select(**tags)
     return scalar(exp, conds[0], results, summary_field(field))[1] if conds else math.nan
+
+
+def _gt(a: float, b: float) -> bool:
+    """a > b, with values equal up to rounding counted as a tie (not greater)."""
+    return a > b + TIE
 
 
 def _ok(*values: float) -> bool:
@@ -85,7 +92,7 @@ def environment(exp: Experiment, results: Results) -> tuple[list[Value], list[Cl
             "No noise: every learning method aggregates better than BEECLUST before the move",
             "LBA ~ RLA ~ 0.7, BEECLUST 0.37",
             ", ".join(f"{m} {before[m, 0.0]:.2f}" for m in grids.METHODS),
-            all(v > bee for v in learners),
+            all(_gt(v, bee) for v in learners),
             _ok(bee, *learners),
             f"not every learning method's median is above BEECLUST's {bee:.2f}.",
         )
@@ -104,7 +111,7 @@ def environment(exp: Experiment, results: Results) -> tuple[list[Value], list[Cl
             "No noise: LBA adapts to the move faster than RLA (mean NAS over the tenth of the run after it)",
             "LBA faster",
             f"LBA {early['lba']:.2f}, RLA cyclical {early['rla-cyclical']:.2f}",
-            early["lba"] > early["rla-cyclical"],
+            _gt(early["lba"], early["rla-cyclical"]),
             _ok(*early.values()),
             "right after the move RLA's NAS is not below LBA's: LBA does not adapt faster here.",
         )
@@ -117,9 +124,9 @@ def environment(exp: Experiment, results: Results) -> tuple[list[Value], list[Cl
             "LBA 0.70 -> 0.55, RLA 0.70 -> 0.67",
             f"LBA {before['lba', 0.0]:.2f} -> {before['lba', 15.0]:.2f}, "
             f"RLA {before['rla-cyclical', 0.0]:.2f} -> {before['rla-cyclical', 15.0]:.2f}",
-            d_lba > d_rla,
+            _gt(d_lba, d_rla),
             _ok(d_lba, d_rla),
-            f"LBA drops by {d_lba:.2f}, RLA by {d_rla:.2f}.",
+            f"LBA changes by {-d_lba:+.2f}, RLA by {-d_rla:+.2f}.",
         )
     )
     out.append(
@@ -158,7 +165,7 @@ def noise(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
             "At 0 deg every learning method is above BEECLUST",
             "LBA ~0.7, BEECLUST ~0.37",
             ", ".join(f"{m} {med[m, 0.0]:.2f}" for m in grids.METHODS),
-            all(v > bee0 for v in learn0.values()),
+            all(_gt(v, bee0) for v in learn0.values()),
             _ok(bee0, *learn0.values()),
             f"not every learning method's median is above BEECLUST's {bee0:.2f}.",
         ),
@@ -166,7 +173,7 @@ def noise(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
             "At 0 deg LBA is the best method",
             "LBA best (~0.7)",
             ", ".join(f"{m} {v:.2f}" for m, v in learn0.items()),
-            learn0["lba"] >= max(learn0.values()) and learn0["lba"] > bee0,
+            learn0["lba"] >= max(learn0.values()) and _gt(learn0["lba"], bee0),
             _ok(*learn0.values()),
             f"LBA's {learn0['lba']:.2f} is below {max(learn0, key=learn0.get)}'s {max(learn0.values()):.2f}.",
         ),
@@ -176,8 +183,8 @@ def noise(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
         _claim(
             "LBA falls faster than RLA cyclical as noise grows (drop from 0 to 15 and to 45 deg)",
             "LBA falls steeply, RLA slowly",
-            ", ".join(f"{m} -{drops[m, z]:.2f} at {z:g}" for m, z in drops),
-            all(drops["lba", z] > drops["rla-cyclical", z] for z in (15.0, 45.0)),
+            ", ".join(f"{m} {-drops[m, z]:+.2f} at {z:g} deg" for m, z in drops),
+            all(_gt(drops["lba", z], drops["rla-cyclical", z]) for z in (15.0, 45.0)),
             _ok(*drops.values()),
             "LBA's drop is not larger than RLA's at both noise levels.",
         )
@@ -279,7 +286,7 @@ def sensitivity(
         _claim(
             "Cyclical: p <= 1 (epsilon stays 1) aggregates clearly worse than p >= 10 (by > 0.05)",
             "increases considerably at p >= 10",
-            f"mean of medians {ms:.2f} (p <= 1) vs {ml:.2f} (p >= 10)",
+            f"mean of medians {ms:.3f} (p <= 1) vs {ml:.3f} (p >= 10)",
             ml - ms > NEAR,
             _ok(ms, ml),
             f"the gain from p <= 1 to p >= 10 is only {ml - ms:.2f}.",
@@ -311,7 +318,7 @@ def sensitivity(
         _claim(
             f"VDBE sigma = 50 fails after the move: falls by > 0.1 and to {ref_name} ({ref:.2f}) or below",
             "~0.7 before, ~0.3 after",
-            f"{b50:.2f} before, {a50:.2f} after",
+            f"{b50:.3f} before, {a50:.3f} after (BEECLUST {ref:.3f})",
             (b50 - a50 > 0.1) and a50 <= ref,
             _ok(b50, a50),
             f"VDBE sigma = 50 goes from {b50:.2f} to {a50:.2f}: it recovers after the move.",
@@ -324,7 +331,7 @@ def sensitivity(
             "VDBE before the move: a large sigma does better than a small one (50 vs 0.01)",
             "higher sigma better before the move",
             f"sigma 0.01: {b001:.2f}, sigma 50: {b50:.2f}",
-            b50 > b001,
+            _gt(b50, b001),
             _ok(b001, b50),
             f"sigma = 50 reaches {b50:.2f}, sigma = 0.01 {b001:.2f}.",
         )
@@ -353,7 +360,7 @@ def period(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]
             f"Large periods oscillate: the NAS series swings more at p = {hi:g} than at p = {small:g}",
             "large p oscillates",
             f"std {osc[small]:.3f} (p = {small:g}) vs {osc[hi]:.3f} (p = {hi:g})",
-            osc[hi] > osc[small],
+            _gt(osc[hi], osc[small]),
             _ok(osc[hi], osc[small]),
             "the NAS series does not swing more with the large period.",
         )
@@ -374,7 +381,7 @@ def traces(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]
         _claim(
             "VDBE sigma = 50 keeps epsilon low after the move (mean < 0.25, half the cyclical mean)",
             "VDBE keeps epsilon low",
-            f"VDBE {m['vdbe.eps_after']:.2f}, cyclical {m['cyclical.eps_after']:.2f}",
+            f"VDBE {m['vdbe.eps_after']:.3f}, cyclical {m['cyclical.eps_after']:.3f}",
             m["vdbe.eps_after"] < 0.25,
             _ok(m["vdbe.eps_after"]),
             f"VDBE's epsilon after the move averages {m['vdbe.eps_after']:.2f}: it keeps exploring.",
@@ -383,7 +390,7 @@ def traces(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]
             "Before the move VDBE sigma = 50 earns more reward per action than cyclical",
             "VDBE higher before",
             f"VDBE {m['vdbe.reward_before']:.1f}, cyclical {m['cyclical.reward_before']:.1f}",
-            m["vdbe.reward_before"] > m["cyclical.reward_before"],
+            _gt(m["vdbe.reward_before"], m["cyclical.reward_before"]),
             _ok(m["vdbe.reward_before"], m["cyclical.reward_before"]),
             "VDBE's mean reward before the move is not above the cyclical schedule's.",
         ),
@@ -391,7 +398,7 @@ def traces(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]
             "After the move VDBE sigma = 50 earns less reward per action than cyclical (fails to adapt)",
             "VDBE fails to adapt",
             f"VDBE {m['vdbe.reward_after']:.1f}, cyclical {m['cyclical.reward_after']:.1f}",
-            m["vdbe.reward_after"] < m["cyclical.reward_after"],
+            _gt(m["cyclical.reward_after"], m["vdbe.reward_after"]),
             _ok(m["vdbe.reward_after"], m["cyclical.reward_after"]),
             "VDBE's mean reward after the move is not below the cyclical schedule's.",
         ),
@@ -455,8 +462,8 @@ def real(exp: Experiment, results: Results) -> tuple[list[Value], list[Claim]]:
                 "BEECLUST 0.45 < LBA 0.58 < RLA 0.62 (N = 4, real robots)"
                 if s == "real-4"
                 else "the same ordering as N = 4",
-                f"BEECLUST {b:.2f}, LBA {lba:.2f}, RLA {rla:.2f}",
-                b < lba < rla,
+                f"BEECLUST {b:.3f}, LBA {lba:.3f}, RLA {rla:.3f}",
+                _gt(lba, b) and _gt(rla, lba),
                 _ok(b, lba, rla),
                 f"the simulated ordering is BEECLUST {b:.2f}, LBA {lba:.2f}, RLA {rla:.2f}.",
             )
