@@ -229,7 +229,7 @@ def test_report_marks_a_violated_claim_as_not_holding(tmp_path):
     text = report.render([noise], flat, {"command": "test"})
     row = next(line for line in text.splitlines() if line.startswith("| LBA falls faster"))
     assert row.endswith("| **no** |")
-    assert "- Does not hold: LBA's drop is not larger" in text
+    assert "- Does not hold: LBA falls faster" in text
 
 
 def test_figures_are_png_files(tmp_path):

@@ -90,9 +90,7 @@ def render(
             lines += [f"![{fig}]({fig}.png)", ""]
         lines += ["| claim | paper | measured | holds |", "| --- | --- | --- | --- |"]
         lines += [f"| {c.text} | {c.paper} | {c.measured} | {MARK[c.holds]} |" for c in cl]
-        lines += [""] + [
-            f"- Does not hold: {c.why_not[0].upper()}{c.why_not[1:]}" for c in cl if c.holds is False
-        ]
+        lines += [""] + [f"- Does not hold: {c.text}: {c.why_not}" for c in cl if c.holds is False]
         if values:
             lines += ["", "| quantity | paper | measured median [q1, q3] |", "| --- | --- | --- |"]
             lines += [f"| {v.quantity} | {v.paper} | {_fmt(v.q)} |" for v in values]
