@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -46,12 +47,9 @@ def band(series: list[tuple[list[float], list[float | None]]]) -> tuple[np.ndarr
     n = min(len(t) for t, _ in series)
     t = np.asarray(series[0][0][:n], dtype=float)
     v = np.array([[np.nan if x is None else x for x in s[:n]] for _, s in series], dtype=float)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
+    with warnings.catch_warnings():  # a window without any value is NaN, not a warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
     return t, q1, med, q3
 
 
