@@ -9,11 +9,12 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from hal.backend import BackendFault
 from hal.commands import MotionCommand
@@ -26,15 +27,6 @@ from hal.kobot.protocol import NO_RAB, RabReading
 
 INT32_MAX = (1 << 31) - 1
 M_PER_REV = 2 * math.pi * 0.019
-
-
-def wait_until(condition: Callable[[], object], timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 # -- odometry -------------------------------------------------------------------------------

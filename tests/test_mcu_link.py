@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 serial = pytest.importorskip("serial")
+
+from helpers import wait_until  # noqa: E402
 
 from hal.backend import BackendFault  # noqa: E402
 from hal.frames import Kind  # noqa: E402
@@ -33,16 +35,6 @@ from hal.kobot.protocol import (  # noqa: E402
 )
 
 RAB = (RabReading(Kind.ROBOT, 80), RabReading(Kind.OBSTACLE, 150), *[RabReading(Kind.NONE, 0)] * 6)
-
-
-def wait_until(condition: Callable[[], object], timeout: float = 2.0) -> bool:
-    """Poll ``condition`` every 5 ms until it is truthy or ``timeout`` passes."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 class Motors:
