@@ -294,6 +294,15 @@ def test_dry_run_prints_the_plan_and_connects_to_nothing(tmp_path: Path) -> None
         assert step in plan
     assert "kobot-01" not in outputs["rollback"] and "kobot-02" in outputs["rollback"]
     assert f"-> {dest}/kobot-01/state" in outputs["collect"]
+    # the acceptance's exact form: no key file needed to look at the plan
+    bare = subprocess.run(
+        [sys.executable, str(FLEET), "--inventory", str(inventory), "deploy", "--dry-run"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bare.returncode == 0 and "fleet key: none given" in bare.stdout, bare.stderr
     assert not calls.exists(), calls.read_text()  # ssh, scp and rsync were never run
     assert not dest.exists()
     assert not (source / "build").exists() and not list(source.glob("*.egg-info"))
