@@ -70,4 +70,3 @@ def open_backend(
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ConfigError(f"hal.sim.seed: got {seed!r}, expected an integer")
     return SimBackend(Swarm(scenario, seed, external=(SimBackend.ROBOT,)))
-
