@@ -16,6 +16,13 @@ class Parser(argparse.ArgumentParser):
         fail(message, self.prog)
 
 
+def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
+    """The repeatable ``--set KEY=VALUE`` option every command line shares (into ``overrides``)."""
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help
+    )
+
+
 def fail(message: str, prog: str | None = None, code: int = EXIT_USAGE) -> NoReturn:
     """Print ``prog: error: message`` (one line) to stderr and exit with ``code``."""
     prog = prog or (sys.argv[0].rsplit("/", 1)[-1] if sys.argv else "kobot")

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from hal.backend import BackendFault
-from hal.cliutil import Parser, fail
+from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from hal.registry import UnknownBackend, open_backend
 from kobot_agent import __version__
@@ -43,14 +43,7 @@ def build_parser() -> Parser:
     )
     p.add_argument("--config", type=Path, help=f"config file (default {DEFAULT_CONFIG_PATH} if it exists)")
     p.add_argument("--hal", choices=("sim", "kobot"), help="backend (sets hal.backend)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value by dotted key",
-    )
+    add_set_option(p, "override a config value by dotted key")
     p.add_argument("--speed", default="1", help="times real time, or 'max' (default 1)")
     p.add_argument("--duration", type=float, help="stop after this many seconds of robot time")
     p.add_argument(

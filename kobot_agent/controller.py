@@ -79,11 +79,6 @@ class Controller:
         self._drive_length = 0.0
         self._max_intensity = 0.0
 
-    @property
-    def in_action(self) -> bool:
-        """True while a landmark action (its turn or its drive) is under way."""
-        return self._target is not None
-
     # -- the tick ---------------------------------------------------------------
 
     def step(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:

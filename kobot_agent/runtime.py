@@ -64,7 +64,6 @@ class Runtime:
         self.clock = clock
         self.ticks = 0
         self.overruns = 0
-        self.busy_s = 0.0
         self.started = clock()
         self._stop = False
         self._wake_r, self._wake_w = os.pipe()
@@ -134,7 +133,6 @@ class Runtime:
                     next_status += self.status_every_s
                     self._status(frame.t, frame.intensity)
                 self._feed_watchdog(begin)
-                self.busy_s += clock() - begin
                 deadline = self._wait(deadline)
         except Exception:
             with contextlib.suppress(Exception):

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, fail
+from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from kobot_agent.methods.base import Outcome
 from sim_hal.scenario import PRESETS, load_scenario
@@ -51,14 +51,7 @@ def build_parser() -> Parser:
     p.add_argument("--tau-e", dest="tau_e", type=int, help="LBA error threshold")
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
     p.add_argument("--noise-model", dest="noise_model", choices=("paper", "independent", "drift"))
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override any scenario or controller parameter by dotted key",
-    )
+    add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
     p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")

@@ -206,10 +206,6 @@ class World:
         """Robot i's true pose (simulation ground truth, never given to a controller)."""
         return Pose(self.xs[i], self.ys[i], self.ths[i])
 
-    def neighbours(self, i: int) -> list[int]:
-        """Bodies in robot i's 3 x 3 grid block (candidates for contact and sensing)."""
-        return [j for cell in self.blocks[self.cell_of[i]] for j in cell if j != i]
-
     # -- kinematics -----------------------------------------------------------------
 
     def apply(self, i: int, command: MotionCommand) -> None:

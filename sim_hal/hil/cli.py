@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-from hal.cliutil import Parser, fail
+from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from sim_hal.cli import print_summary
 from sim_hal.hil.run import HilRun
@@ -20,7 +20,7 @@ def build_parser() -> Parser:
     p.add_argument("--seed", type=int, default=1, help="random seed")
     p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
