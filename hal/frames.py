@@ -31,7 +31,7 @@ class ProximityReading(NamedTuple):
 
 
 class LandmarkSighting(NamedTuple):
-    """One landmark seen by the camera, in the robot frame (SPEC §1).
+    """One landmark seen by the camera, in the robot frame (docs/model.md §1).
 
     ``range_m`` and ``bearing_rad`` locate the marker centre; ``yaw_rad`` is the
     direction of the marker's inward normal (into the arena).

@@ -1,4 +1,4 @@
-"""The project's one geometry module: angles and the frames of SPEC §1.
+"""The project's one geometry module: angles and the frames of docs/model.md §1.
 
 Robot frame: x forward, y left, angles counter-clockwise, radians.  Landmark
 frame: origin at the marker centre, x along the wall, y the inward normal.
@@ -33,7 +33,7 @@ def rotate(x: float, y: float, angle: float) -> tuple[float, float]:
 def landmark_to_robot(sighting: LandmarkSighting, ax: float, ay: float) -> tuple[float, float]:
     """Point (ax, ay) given in the sighted landmark's frame, in the robot frame.
 
-    T = R + Rot(yaw - 90 deg) a  (SPEC §1; the paper's T = R + a of §3.1).
+    T = R + Rot(yaw - 90 deg) a  (docs/model.md §1; the paper's T = R + a of §3.1).
     """
     rx, ry = polar(sighting.range_m, sighting.bearing_rad)
     tx, ty = rotate(ax, ay, sighting.yaw_rad - HALF_PI)

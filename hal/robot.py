@@ -1,4 +1,4 @@
-"""The robot's body: the physical numbers every layer agrees on (Kobot, SPEC §2)."""
+"""The robot's body: the physical numbers every layer agrees on (Kobot, docs/model.md §2)."""
 
 from __future__ import annotations
 

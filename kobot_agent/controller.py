@@ -8,7 +8,7 @@ robot and in simulation (the ARGoS-style Init / ControlStep / Reset triple is
 
 States: WALK (forward at full speed), TURN (to a heading, by odometry), WAIT
 (BEECLUST's wait on the cue) and DRIVE (a landmark action's straight leg, by
-odometry).  SPEC §4 fixes BEECLUST; SPEC §5–6 the actions; docs/controller.md
+odometry).  docs/model.md §4 fixes BEECLUST; docs/model.md §5–6 the actions; docs/controller.md
 lists the choices made where both are silent.
 """
 
@@ -56,9 +56,15 @@ class Controller:
         self.tick_s = tick_s
         self.method = method if method is not None else Method()
         # "ahead" is strictly within the half angle: with the default 90 deg that is the
-        # sensors at 0 and +-45 deg; the side sensors face across the direction of travel
+        # sensors at 0 and +-45 deg.  The other sensors of the front half (the side ones at
+        # +-90) count only for a body that touches the robot: it may block the way, so the
+        # robot reacts to it as to one ahead (docs/model.md §4, the encounter model)
         half = math.radians(params.beeclust.ahead_half_angle_deg) - 1e-9
         self._ahead = [abs(b) < half for b in _BEARING]
+        self._flank = [
+            not a and abs(b) <= 0.5 * math.pi + 1e-9 for a, b in zip(self._ahead, _BEARING, strict=True)
+        ]
+        self._touch_m = params.beeclust.touch_m
         self._turn_tolerance = math.radians(params.turn_tolerance_deg)
         self._drive_tolerance = params.drive_tolerance_m
         # walking holds while nothing is ahead to react to (and, for LBA/RLA, no landmark in view)
@@ -132,11 +138,15 @@ class Controller:
         robot = obstacle = False
         for k, reading in enumerate(frame.proximity):
             kind = reading.kind
-            if kind is Kind.ROBOT and self._ahead[k]:
+            if kind is Kind.NONE or not (
+                self._ahead[k] or (self._flank[k] and reading.range_m < self._touch_m)
+            ):
+                continue
+            if kind is Kind.ROBOT:
                 robot = True
                 rx += _COS[k]
                 ry += _SIN[k]
-            elif kind is Kind.OBSTACLE and self._ahead[k]:
+            else:
                 obstacle = True
                 ox += _COS[k]
                 oy += _SIN[k]
@@ -150,7 +160,6 @@ class Controller:
                 self._wait_end = now + wait
                 self._hold = MotionCommand(0.0, 0.0, self._wait_end)
                 return self._hold
-            self._escape_until = now + self.params.beeclust.escape_s
             return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
         if obstacle or robot:
             if self._target is not None:

@@ -1,4 +1,4 @@
-"""Controller parameters: the one place each behaviour default is defined (SPEC §4–6).
+"""Controller parameters: the one place each behaviour default is defined (docs/model.md §4–6).
 
 Scenario presets and the robot's config file only override these.
 """
@@ -16,18 +16,23 @@ PAPER_ANGLES_DEG = tuple(float(a) for a in range(0, 181, 18))
 
 @dataclass(frozen=True)
 class BeeclustParams:
-    """BEECLUST (SPEC §4): wait w = w_max I^2 / (I^2 + c), then escape for escape_s."""
+    """BEECLUST (docs/model.md §4): wait w = w_max I^2 / (I^2 + c), then escape for escape_s."""
 
     w_max: float = 120.0
     c: float = 5000.0
     escape_s: float = 5.0
     #: a robot or obstacle seen strictly within this angle of the heading is "ahead" (deg)
     ahead_half_angle_deg: float = 90.0
+    #: a body closer than this (m) to a side sensor (+-90 deg) touches the robot and counts
+    #: as ahead: at a sector's edge (67.5 deg) a gap under 2 r (1 / sin 67.5 deg - 1) = 9.9 mm
+    #: blocks the way of a robot of radius r = 0.06 m (docs/model.md §4)
+    touch_m: float = 0.01
 
     def __post_init__(self) -> None:
         require(self.w_max >= 0, "w_max", self.w_max, ">= 0")
         require(self.c > 0, "c", self.c, "> 0")
         require(self.escape_s >= 0, "escape_s", self.escape_s, ">= 0")
+        require(0 <= self.touch_m <= 0.06, "touch_m", self.touch_m, "0..0.06 m")
         half = self.ahead_half_angle_deg
         require(0 < half <= 180, "ahead_half_angle_deg", half, "0 < angle <= 180")
 
@@ -62,7 +67,7 @@ class ActionSet:
 
 @dataclass(frozen=True)
 class RlaParams:
-    """RLA (SPEC §5): Q-learning per landmark, epsilon-greedy with a schedule."""
+    """RLA (docs/model.md §5): Q-learning per landmark, epsilon-greedy with a schedule."""
 
     #: learning rate of Eq. 2
     alpha: float = 0.1
@@ -88,7 +93,7 @@ class RlaParams:
 
 @dataclass(frozen=True)
 class LbaParams:
-    """LBA (SPEC §6): forget a learned vector after more than tau_e failures."""
+    """LBA (docs/model.md §6): forget a learned vector after more than tau_e failures."""
 
     #: error threshold: failures tolerated before a vector is forgotten
     tau_e: int = 4

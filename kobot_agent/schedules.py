@@ -1,4 +1,4 @@
-"""Epsilon schedules for RLA's epsilon-greedy policy (SPEC §5; paper Eq. 3–5)."""
+"""Epsilon schedules for RLA's epsilon-greedy policy (docs/model.md §5; paper Eq. 3–5)."""
 
 from __future__ import annotations
 

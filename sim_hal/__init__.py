@@ -1,1 +1,1 @@
-"""The simulated HAL backend: a kinematic world of disc robots (SPEC §2–3)."""
+"""The simulated HAL backend: a kinematic world of disc robots (docs/model.md §2–3)."""

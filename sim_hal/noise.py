@@ -1,4 +1,4 @@
-"""Odometry noise (SPEC §3): how a robot's true motion differs from what its odometry measures.
+"""Odometry noise (docs/model.md §3): how a robot's true motion differs from what its odometry measures.
 
 The controller never adds noise.  Odometry always measures the commanded turn
 and the distance actually driven; the noise model decides how far the robot's

@@ -1,7 +1,7 @@
 """Scenario configuration: the simulated world's parameters and the shipped presets.
 
 A scenario is one YAML document (``sim_hal/scenarios/NAME.yaml``) that overrides
-the defaults below (SPEC §2, Table 1) and the controller's (kobot_agent.params).
+the defaults below (docs/model.md §2, Table 1) and the controller's (kobot_agent.params).
 Every key can be overridden again with dotted ``--set KEY=VALUE``.
 """
 
@@ -68,7 +68,7 @@ class LandmarkConfig:
 
 @dataclass(frozen=True)
 class SensingConfig:
-    """What a robot can perceive (SPEC §2)."""
+    """What a robot can perceive (docs/model.md §2)."""
 
     r_col: float = 0.06
     landmark_range: float = 0.5
@@ -84,7 +84,7 @@ class SensingConfig:
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Odometry noise (SPEC §3): the model and its strength sigma_n (deg).
+    """Odometry noise (docs/model.md §3): the model and its strength sigma_n (deg).
 
     ``paper`` and ``independent``: each turn off by U[-sigma_n, sigma_n].  ``drift``:
     per-tick Gaussian wheel slip, sigma_n deg of heading per square-root metre driven.

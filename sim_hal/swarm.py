@@ -97,6 +97,7 @@ class Swarm:
         for i in self.external:
             commands[i] = external.get(i, STOP) if external else STOP
         apply = self.world.apply
+        self.world.tick = self.ticks
         for i, cmd in enumerate(commands):
             if cmd.v or cmd.omega:
                 apply(i, cmd)
@@ -130,6 +131,7 @@ class Swarm:
             "nas_samples": len(nas),
             "sim_seconds": self.t,
             "robot_ticks": self.ticks * self.scenario.robots,
+            "blocked_s": round(self.world.blocked.blocked_s, 3),
         }
         methods = [c.method for c in self.controllers]
         states = [m.learning_state() for m in methods]

@@ -1,4 +1,4 @@
-"""The simulated world (SPEC §2): arena, cue, landmarks and robot bodies.
+"""The simulated world (docs/model.md §2): arena, cue, landmarks and robot bodies.
 
 Ground truth lives here and nowhere else: true poses (``xs``, ``ys``, ``ths``),
 the cue's position, the landmarks.  Robots perceive it only through
@@ -67,6 +67,47 @@ class Cue:
         return (px - self.x) ** 2 + (py - self.y) ** 2 <= self.radius2
 
 
+class BlockedMeter:
+    """Robot-time spent pushing against something: the check that no robot freezes.
+
+    A robot is *blocked* in a tick when it commands at least half its top speed
+    forward but moves less than 1 mm.  Only stretches longer than ``min_s`` count,
+    so a tick of contact before the controller reacts is not a freeze.
+    """
+
+    def __init__(self, n: int, dt: float, min_s: float = 5.0) -> None:
+        self.dt = dt
+        self._min_ticks = min_s / dt
+        self._run = [0] * n
+        self._last = [-2] * n
+        self.ticks = 0
+        self.episodes = 0
+        self.longest_s = 0.0
+
+    def blocked(self, i: int, tick: int) -> None:
+        """Robot i was blocked in tick ``tick``."""
+        if self._last[i] == tick - 1:
+            self._run[i] += 1
+        else:
+            self._close(i)
+            self._run[i] = 1
+        self._last[i] = tick
+
+    def _close(self, i: int) -> None:
+        run = self._run[i]
+        if run > self._min_ticks:
+            self.ticks += run
+            self.episodes += 1
+            self.longest_s = max(self.longest_s, run * self.dt)
+        self._run[i] = 0
+
+    @property
+    def blocked_s(self) -> float:
+        """Robot-seconds in stretches longer than ``min_s``, open stretches included."""
+        open_ticks = sum(r for r in self._run if r > self._min_ticks)
+        return (self.ticks + open_ticks) * self.dt
+
+
 class World:
     """Bodies in an arena, with their odometers.  Seeded by ``rng``."""
 
@@ -125,6 +166,10 @@ class World:
         self._odo_cos = [1.0] * self.n
         self._odo_sin = [0.0] * self.n
         self._turning = [False] * self.n
+        #: the tick being integrated (set by the swarm runner) and the freeze check
+        self.tick = 0
+        self.blocked = BlockedMeter(self.n, self.dt)
+        self._half_speed = 0.5 * self.max_speed
 
     # -- set-up -----------------------------------------------------------------
 
@@ -134,7 +179,7 @@ class World:
         return (int(x * k) + 1) * self._ny + int(y * k) + 1
 
     def _place(self) -> None:
-        """Uniform random, non-overlapping positions and headings (SPEC §2)."""
+        """Uniform random, non-overlapping positions and headings (docs/model.md §2)."""
         r = self.radius
         if self.width <= 2 * r or self.height <= 2 * r:
             raise ValueError("arena is smaller than one robot")
@@ -256,6 +301,8 @@ class World:
             s = self._wall_limit(x, y, ux, uy, s)
         if s > 0.0 and self.crowd[self.cell_of[i]] > 1:
             s = self._contact_limit(i, x, y, ux, uy, s)
+        if s < 0.001 and v >= self._half_speed:
+            self.blocked.blocked(i, self.tick)
         if s == 0.0:
             return
         px = x + s * ux

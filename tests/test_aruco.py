@@ -19,7 +19,7 @@ from hal.kobot.aruco import CameraMount, LandmarkDetector, marker_object_points 
 from hal.kobot.camera import LandmarkCamera, ReplaySource, open_source  # noqa: E402
 from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer  # noqa: E402
 
-EDGE = 0.05  # 5 cm markers (SPEC §8)
+EDGE = 0.05  # 5 cm markers (docs/model.md §8)
 CAM_Z, MARKER_Z = 0.08, 0.07
 ROBOT = (1.2, 0.7, 2.0)  # an arbitrary world pose, so world and robot frames differ
 

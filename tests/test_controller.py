@@ -1,4 +1,4 @@
-"""BEECLUST's state machine (SPEC §4), driven with hand-made frames."""
+"""BEECLUST's state machine (docs/model.md §4), driven with hand-made frames."""
 
 import math
 import subprocess
@@ -15,12 +15,12 @@ from kobot_agent.params import BeeclustParams, ControllerParams
 DT = 0.512
 
 
-def frame(t=0.0, intensity=0.0, robot_at=None, wall_at=None, theta=0.0):
+def frame(t=0.0, intensity=0.0, robot_at=None, wall_at=None, theta=0.0, gap=0.03):
     readings = list(CLEAR)
     if robot_at is not None:
-        readings[robot_at] = ProximityReading(Kind.ROBOT, 0.01)
+        readings[robot_at] = ProximityReading(Kind.ROBOT, gap)
     if wall_at is not None:
-        readings[wall_at] = ProximityReading(Kind.OBSTACLE, 0.01)
+        readings[wall_at] = ProximityReading(Kind.OBSTACLE, gap)
     prox = CLEAR if robot_at is None and wall_at is None else tuple(readings)
     floor = DARK_FLOOR if intensity == 0 else (intensity,) * 4
     return SensorFrame(t, floor, float(intensity), prox, (), Pose(0.0, 0.0, theta))
@@ -65,17 +65,40 @@ def test_encounter_on_the_cue_waits_then_turns_then_escapes():
     assert c.state is State.WAIT
 
 
-def test_encounter_off_the_cue_only_turns():
+def test_encounter_off_the_cue_only_turns_and_starts_no_escape():
     c = make()
-    cmd = c.step(frame(robot_at=1), 0.0, np.random.default_rng(0))
+    rng = np.random.default_rng(0)
+    cmd = c.step(frame(robot_at=1), 0.0, rng)
     assert c.state is State.TURN and cmd.v == 0.0 and cmd.hold_until == 0.0
+    # the escape follows a wait only: on the cue, the next robot ahead is an encounter at once
+    c.step(frame(t=0.5, theta=cmd.omega * DT), 0.5, rng)
+    c.step(frame(t=1.0, intensity=100, robot_at=0, theta=cmd.omega * DT), 1.0, rng)
+    assert c.state is State.WAIT
 
 
-def test_side_and_rear_robots_are_not_encounters():
+def test_side_and_rear_robots_that_do_not_touch_are_not_encounters():
     for k in (2, 3, 4, 5, 6):
         c = make()
-        cmd = c.step(frame(intensity=200, robot_at=k), 0.0, np.random.default_rng(0))
+        cmd = c.step(frame(intensity=200, robot_at=k, gap=0.03), 0.0, np.random.default_rng(0))
         assert c.state is State.WALK and cmd.v == 0.14, k
+
+
+@pytest.mark.parametrize("k", [2, 6])
+def test_a_robot_touching_the_side_is_an_encounter(k):
+    """At a side sensor a body within touch_m may block the way: the robot never pushes on."""
+    c = make()
+    cmd = c.step(frame(intensity=200, robot_at=k, gap=0.004), 0.0, np.random.default_rng(0))
+    assert c.state is State.WAIT and cmd.v == 0.0
+    c = make()
+    cmd = c.step(frame(robot_at=k, gap=0.004), 0.0, np.random.default_rng(0))
+    assert c.state is State.TURN and cmd.v == 0.0  # off the cue: a random turn
+
+
+@pytest.mark.parametrize("k", [3, 4, 5])
+def test_a_robot_touching_the_back_is_ignored(k):
+    c = make()
+    cmd = c.step(frame(intensity=200, robot_at=k, gap=0.0), 0.0, np.random.default_rng(0))
+    assert c.state is State.WALK and cmd.v == 0.14
 
 
 def test_obstacle_turns_into_the_half_plane_away_from_it():

@@ -12,7 +12,7 @@ from tools.experiments.grids import Run
 from tools.experiments.runner import Cache, code_version, execute, run_key
 from tools.experiments.simulate import simulate
 
-# ---------------------------------------------------------------- grids (SPEC §7)
+# ---------------------------------------------------------------- grids (docs/model.md §7)
 
 
 def test_grids_match_spec_section_7():

@@ -1,4 +1,4 @@
-"""The geometry module and the landmark-frame transform of SPEC §1."""
+"""The geometry module and the landmark-frame transform of docs/model.md §1."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""RLA and LBA (SPEC §5–6): equations, the learning state, and what a run learns."""
+"""RLA and LBA (docs/model.md §5–6): equations, the learning state, and what a run learns."""
 
 import dataclasses
 import json

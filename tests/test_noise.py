@@ -1,4 +1,4 @@
-"""Odometry noise models (SPEC §3): statistics, accumulation, and that only the HAL adds it."""
+"""Odometry noise models (docs/model.md §3): statistics, accumulation, and that only the HAL adds it."""
 
 import math
 

@@ -1,7 +1,7 @@
 """ArUco landmarks: marker pixels to range, bearing and inward-normal yaw in the robot frame.
 
 Frames: the camera's optical frame has x right, y down, z forward (OpenCV); the robot frame
-has x forward, y left, z up (SPEC §1).  ``solvePnP`` with ``SOLVEPNP_IPPE_SQUARE`` gives each
+has x forward, y left, z up (docs/model.md §1).  ``solvePnP`` with ``SOLVEPNP_IPPE_SQUARE`` gives each
 marker's pose in the optical frame; the marker's own z axis points out of its printed face,
 towards the camera: that is the inward normal (into the arena).  The mount then carries both
 into the robot frame, and the floor plane keeps x and y only.
@@ -80,7 +80,7 @@ class LandmarkDetector:
     """Finds ArUco markers in a grayscale image and measures them as landmark sightings.
 
     ``max_range_m`` bounds the planar distance from the robot centre to the marker centre
-    (SPEC §8 limits detection to 0.5 m on purpose); ``landmark_ids``, when given, are the only
+    (docs/model.md §8 limits detection to 0.5 m on purpose); ``landmark_ids``, when given, are the only
     ids reported (other markers in view are not landmarks).  ``mount`` defaults to a camera at
     the robot origin looking along the robot's x axis.
     """

@@ -100,7 +100,7 @@ class LandmarkSettings:
     dictionary: str = "DICT_4X4_50"
     #: marker ids that are landmarks (null: the controller's landmark_ids)
     ids: tuple[int, ...] | None = None
-    #: markers farther than this from the robot centre are ignored (SPEC §8)
+    #: markers farther than this from the robot centre are ignored (docs/model.md §8)
     max_range_m: float = 0.5
 
     def __post_init__(self) -> None:

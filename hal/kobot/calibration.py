@@ -1,6 +1,6 @@
 """Raw sensor values to the HAL vocabulary: floor IR to 0..255, range-and-bearing to metres.
 
-Floor IR (SPEC §1, §8): each of the four sensors is calibrated on its own, from the raw value
+Floor IR (docs/model.md §1, §8): each of the four sensors is calibrated on its own, from the raw value
 it reads on the plain floor (-> 0) and at the brightest spot of the cue (-> 255), linearly and
 clipped; the cue intensity I is the mean of the four.  ``bright`` may be below ``floor`` (a
 sensor whose reading falls with reflectance).  Range-and-bearing: a reading becomes a

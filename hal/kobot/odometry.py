@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 _WRAP = 1 << 32
 _HALF = 1 << 31
 
-#: Kobot V2 geometry (SPEC §8)
+#: Kobot V2 geometry (docs/model.md §8)
 DEFAULT_AXLE_M = 0.110
 DEFAULT_WHEEL_RADIUS_M = 0.019
 

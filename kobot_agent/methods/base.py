@@ -18,7 +18,7 @@ from hal.frames import SensorFrame
 
 
 class Outcome(IntEnum):
-    """How a landmark action ended (SPEC §5)."""
+    """How a landmark action ended (docs/model.md §5)."""
 
     REACHED = 0
     WALL = 1

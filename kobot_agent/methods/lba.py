@@ -1,4 +1,4 @@
-"""LBA (SPEC §6; Sadeghi Amjadi et al. 2021): learn a landmark-to-cue vector by odometry.
+"""LBA (docs/model.md §6; Sadeghi Amjadi et al. 2021): learn a landmark-to-cue vector by odometry.
 
 LBA sees only a landmark's distance and bearing, so everything it learns lives
 in the robot's odometry frame.  Meeting an unlearned landmark k, it notes k's

@@ -1,4 +1,4 @@
-"""RLA (SPEC §5): per landmark, an epsilon-greedy bandit over displacement vectors.
+"""RLA (docs/model.md §5): per landmark, an epsilon-greedy bandit over displacement vectors.
 
 A sighting of landmark s picks action a = (l, psi) in s's frame; the controller
 turns towards T = R + a and drives |T| by odometry.  Reaching the end gives the

@@ -1,4 +1,4 @@
-"""The paper's claims (SPEC §7, §5 of the paper), each checked against measured results.
+"""The paper's claims (docs/model.md §7; §5 of the paper), each checked against measured results.
 
 A claim is qualitative ("LBA falls faster than RLA"); to check it, each gets a
 stated numeric reading fixed before looking at the results: "near" and "flat"

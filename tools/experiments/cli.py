@@ -1,4 +1,4 @@
-"""kobot-experiments: reproduce the paper's simulation experiments (SPEC §7).
+"""kobot-experiments: reproduce the paper's simulation experiments (docs/model.md §7).
 
     kobot-experiments {environment,noise,sensitivity,period,traces,policy,real,all}
                       [--out DIR] [--workers N] [--trials N] [--quick]

@@ -1,4 +1,4 @@
-"""SPEC §7's experiment grids as data: which simulations each figure of the paper needs.
+"""docs/model.md §7's experiment grids as data: which simulations each figure of the paper needs.
 
 A ``Condition`` is one point of a grid (a method at a noise level, one schedule
 parameter, ...), a ``Run`` is one seeded trial of it.  Experiments that share a
@@ -15,7 +15,7 @@ from typing import Any
 STATIC = "paper-static"
 DYNAMIC = "paper-dynamic"
 
-#: SPEC §7 (Table 1 of the paper)
+#: docs/model.md §7 (Table 1 of the paper)
 NOISE_DEG = (0.0, 5.0, 15.0, 30.0, 45.0, 60.0, 90.0, 135.0, 180.0)
 PERIODS = (0.01, 0.1, 1.0, 10.0, 50.0, 100.0, 150.0, 200.0, 500.0)
 AMPS = (0.12, 0.25, 0.37, 0.5, 0.62, 0.75, 0.87, 1.0)
@@ -116,7 +116,7 @@ def condition(scenario: str, duration: float, method: str, noise: float, **rla: 
 
 
 def build(quick: bool = False, trials: int | None = None) -> dict[str, Experiment]:
-    """Every experiment of SPEC §7, by name, in the order ``all`` runs them."""
+    """Every experiment of docs/model.md §7, by name, in the order ``all`` runs them."""
     dur = QUICK_DURATION if quick else FULL_DURATION
     n = trials if trials is not None else (QUICK_TRIALS if quick else FULL_TRIALS)
     dyn, sta = dur[DYNAMIC], dur[STATIC]

@@ -1,0 +1,68 @@
+"""The encounter model in the simulated world: no robot pushes on against a body it touches.
+
+A robot's physics (moves cut short at contact) and its controller (what counts as ahead)
+agree: whoever is blocked reacts within one tick, and ``blocked_s`` measures any freeze.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from hal.commands import MotionCommand
+from sim_hal.scenario import load_scenario
+from sim_hal.swarm import Swarm
+
+DT = 0.512
+
+
+def _two_robot_swarm(bearing_deg: float, gap: float) -> Swarm:
+    swarm = Swarm(load_scenario("paper-static", [("robots", 2)]), seed=3)
+    w = swarm.world
+    w.put(0, 1.41, 1.41, 0.0)  # on the cue, heading +x
+    d = 2 * w.radius + gap
+    b = math.radians(bearing_deg)
+    w.put(1, 1.41 + d * math.cos(b), 1.41 + d * math.sin(b), math.pi / 2)
+    return swarm
+
+
+@pytest.mark.parametrize("bearing", [0.0, 30.0, 60.0, 70.0, 80.0, 88.0, -75.0, -85.0])
+def test_a_touched_robot_reacts_within_one_tick(bearing):
+    """A body at any bearing that blocks the way stops the robot's forward command at once."""
+    swarm = _two_robot_swarm(bearing, gap=0.0005)
+    start = swarm.world.xs[0], swarm.world.ys[0]
+    swarm.step()
+    cmd = swarm.commands[0]
+    assert cmd.v == 0.0, f"robot 0 pushes on against a robot at {bearing} deg"
+    assert (swarm.world.xs[0], swarm.world.ys[0]) == start
+
+
+def test_blocked_s_counts_a_robot_held_against_a_wall():
+    """An external robot commanded at full speed into a wall is blocked for the whole stretch."""
+    swarm = Swarm(load_scenario("paper-static", [("robots", 2)]), seed=1, external=(0,))
+    swarm.world.put(0, swarm.world.radius, 3.0, math.pi)  # touching the x = 0 wall, facing it
+    swarm.world.put(1, 2.0, 5.0, 0.0)
+    push = MotionCommand(0.14, 0.0)
+    for _ in range(40):  # 20.48 s
+        swarm.step({0: push})
+    for _ in range(5):  # then it turns away: the stretch is closed
+        swarm.step({0: MotionCommand(0.0, 1.0)})
+    assert math.isclose(swarm.summary()["blocked_s"], 40 * DT)
+    # a stretch of 5 s or less is a reaction, not a freeze
+    swarm = Swarm(load_scenario("paper-static", [("robots", 2)]), seed=1, external=(0,))
+    swarm.world.put(0, swarm.world.radius, 3.0, math.pi)
+    swarm.world.put(1, 2.0, 5.0, 0.0)
+    for _ in range(9):  # 4.6 s
+        swarm.step({0: push})
+    swarm.step({0: MotionCommand(0.0, 1.0)})
+    assert swarm.summary()["blocked_s"] == 0.0
+
+
+@pytest.mark.parametrize("method", ["beeclust", "rla"])
+def test_no_robot_freezes_in_a_paper_run(method):
+    """Over 20000 s of the paper's swarm no robot spends more than 5 s pushing against anything."""
+    sc = load_scenario("paper-static", [("controller.method", method), ("duration", 20000)])
+    swarm = Swarm(sc, seed=11)
+    swarm.run(sc.duration)
+    assert swarm.summary()["blocked_s"] == 0.0
+    assert np.isfinite(swarm.summary()["nas_steady"])
