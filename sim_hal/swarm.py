@@ -127,6 +127,8 @@ class Swarm:
             "seed": self.seed,
             "robots": self.scenario.robots,
             "nas_steady": _mean(nas[-k:]),
+            # docs/model.md §7.1: a lower-variance companion, the mean over the run's second half
+            "nas_tail_mean": self._tail_mean(0.0, self.t),
             "nas_mean": _mean(nas),
             "nas_samples": len(nas),
             "sim_seconds": self.t,
@@ -142,8 +144,15 @@ class Swarm:
             before = [v for t, v in self.samples if t < self.change_time]
             out["nas_steady_before_change"] = _mean(before[-k:])
             out["nas_steady_after_change"] = _mean(nas[-k:])
+            out["nas_tail_mean_before_change"] = self._tail_mean(0.0, self.change_time)
+            out["nas_tail_mean_after_change"] = self._tail_mean(self.change_time, self.t)
             out["change_time"] = self.change_time
         return out
+
+    def _tail_mean(self, start: float, end: float) -> float:
+        """Mean NAS over the second half of [start, end): samples at (start + end) / 2 <= t < end."""
+        mid = (start + end) / 2
+        return _mean([v for t, v in self.samples if mid <= t < end])
 
 
 def _mean(values: list[float]) -> float:
