@@ -1,71 +1,193 @@
-"""kobot-experiments: reproduce the paper's simulation experiments (docs/model.md §7).
+"""kobot-experiments: reproduce the paper's simulation experiments (docs/model.md §7), and custom sweeps.
 
-    kobot-experiments {environment,noise,sensitivity,period,traces,policy,real,all}
-                      [--out DIR] [--workers N] [--trials N] [--quick]
+    kobot-experiments {environment,noise,sensitivity,period,traces,policy,real,all,fov}
+                      [--out DIR] [--workers N] [--trials N] [--seed-base K] [--quick]
                       [--executor local|dask] [--scheduler tcp://HOST:8786]
                       [--no-cache] [--cache DIR] [--code-version HASH]
+    kobot-experiments sweep --methods A,B [--set KEY=V1,V2,... ...] [--trials N]
+                      [--duration S] [--scenario NAME|FILE.yaml] [--out DIR] [same runner options]
 
 Runs the grid, caches every run under DIR/cache, writes DIR/results.csv,
-DIR/series.csv, one PNG per figure and DIR/REPORT.md.
+DIR/series.csv, one PNG per figure and DIR/REPORT.md (a sweep: results.csv and
+sweep.png).  Missing matplotlib, an unwritable --out and bad sweep input are
+refused in one line (exit 2) before anything runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
+from hal.cliutil import Parser, add_set_option, fail
+from hal.config import ConfigError
 from tools.experiments import grids
 from tools.experiments.export import write_csv
 from tools.experiments.progress import Progress
 from tools.experiments.runner import Cache, code_version, execute
 
-NAMES = ("environment", "noise", "sensitivity", "period", "traces", "policy", "real")
+PROG = "kobot-experiments"
+NAMES = grids.PAPER
+SWEEP_ONLY = ("methods", "overrides", "duration", "scenario")
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="kobot-experiments", description=__doc__.split("\n")[0])
-    p.add_argument("experiment", choices=(*NAMES, "all"))
-    p.add_argument("--out", type=Path, default=Path("out/experiments"), help="output directory")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: cores)")
-    p.add_argument("--trials", type=int, default=None, help="seeded trials per grid point (default 5)")
-    p.add_argument("--quick", action="store_true", help="short runs and 2 trials: a smoke run")
-    p.add_argument("--executor", choices=("local", "dask"), default="local")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    p = Parser(prog=PROG, description=__doc__.split("\n")[0])
+    p.add_argument(
+        "experiment",
+        choices=(*NAMES, "all", "fov", "sweep"),
+        help="a figure of the paper, all of them, the field-of-view sweep (not in all) or a custom sweep",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/experiments"),
+        metavar="DIR",
+        help="output directory (default: out/experiments)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        metavar="N",
+        help="parallel runs (default: all cores)",
+    )
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"seeded trials per point (default: {grids.FULL_TRIALS}; {grids.QUICK_TRIALS} with --quick)",
+    )
+    p.add_argument(
+        "--seed-base",
+        type=int,
+        default=0,
+        metavar="K",
+        help="trial t uses seed K + t, to calibrate on seeds a report does not use (default: 0)",
+    )
+    p.add_argument("--quick", action="store_true", help="short runs and 2 trials: a smoke run of the grids")
+    p.add_argument(
+        "--executor", choices=("local", "dask"), default="local", help="where the runs go (default: local)"
+    )
+    p.add_argument(
+        "--scheduler", default=None, metavar="ADDR", help="Dask scheduler address (default: a local cluster)"
+    )
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the run cache")
-    p.add_argument("--cache", type=Path, default=None, help="cache directory (default: OUT/cache)")
+    p.add_argument(
+        "--cache", type=Path, default=None, metavar="DIR", help="cache directory (default: OUT/cache)"
+    )
     p.add_argument(
         "--code-version",
         default=None,
+        metavar="HASH",
         help="use this code version in cache keys instead of hashing the sources "
         "(to re-render from a cache made before an unrelated edit)",
+    )
+    s = p.add_argument_group("sweep")
+    s.add_argument(
+        "--methods", default=None, metavar="A,B", help=f"comma-separated, of: {', '.join(grids.METHOD_NAMES)}"
+    )
+    add_set_option(
+        s, "KEY=V1,V2,...: sweep a dotted scenario or controller key over these values (repeatable)"
+    )
+    s.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated seconds per run (default: the scenario's)",
+    )
+    s.add_argument(
+        "--scenario", default=None, metavar="NAME", help=f"preset or YAML file (default: {grids.STATIC})"
     )
     args = p.parse_args(argv)
     if args.workers < 1 or (args.trials is not None and args.trials < 1):
         p.error("--workers and --trials must be at least 1")
+    if args.seed_base < 0:
+        p.error("--seed-base must be at least 0")
     if args.scheduler and args.executor != "dask":
         p.error("--scheduler needs --executor dask")
+    if args.experiment == "sweep":
+        if args.methods is None:
+            p.error("sweep needs --methods A,B,...")
+        if args.quick:
+            p.error("--quick is for the paper's grids; a sweep takes --trials and --duration")
+        if args.duration is not None and args.duration <= 0:
+            p.error("--duration must be positive")
+    else:
+        given = [
+            f"--{n.replace('overrides', 'set')}" for n in SWEEP_ONLY if getattr(args, n) not in (None, [])
+        ]
+        if given:
+            p.error(f"{', '.join(given)}: only for 'sweep'")
     return args
+
+
+def preflight(args: argparse.Namespace) -> None:
+    """Refuse, in one line and before any work, what would fail after it: no matplotlib, no output."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        fail("matplotlib is missing (the figures need it): pip install 'kobot-agent[plot]'", PROG)
+    if args.executor == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            fail("--executor dask needs the 'cluster' extra: pip install 'kobot-agent[cluster]'", PROG)
+    dirs = [("--out", args.out)]
+    if not args.no_cache:
+        dirs.append(("--cache", args.cache or args.out / "cache"))
+    for flag, d in dirs:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=d):
+                pass
+        except OSError as exc:
+            fail(f"{flag} {d}: not writable ({exc.strerror or exc})", PROG)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
+    started, load_start = time.monotonic(), os.getloadavg()
+    sweep = None
+    if args.experiment == "sweep":
+        from tools.experiments import sweep as sweeps
+
+        try:
+            sweep = sweeps.build(
+                args.scenario or grids.STATIC,
+                [m.strip() for m in args.methods.split(",") if m.strip()],
+                args.overrides,
+                args.trials or grids.FULL_TRIALS,
+                args.seed_base,
+                args.duration,
+            )
+        except (ConfigError, ValueError, OSError) as exc:
+            fail(str(exc), PROG)
+    preflight(args)
     # import the simulator before hashing it and before the pool forks its workers
     import sim_hal.swarm  # noqa: F401
 
     version = args.code_version or code_version()
     git = "n/a (code version pinned)" if args.code_version else _git_head()
-    experiments = grids.build(quick=args.quick, trials=args.trials)
-    chosen = [experiments[n] for n in (NAMES if args.experiment == "all" else (args.experiment,))]
-    runs = grids.unique_runs(chosen)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     cache = None if args.no_cache else Cache(args.cache or out / "cache", version)
+    if sweep is not None:
+        runs = sweep.runs()
+        chosen = []
+    else:
+        experiments = grids.build(quick=args.quick, trials=args.trials, seed_base=args.seed_base)
+        chosen = [experiments[n] for n in (NAMES if args.experiment == "all" else (args.experiment,))]
+        runs = grids.unique_runs(chosen)
     print(
-        f"kobot-experiments {args.experiment}: {len(runs)} runs, {args.workers} workers, "
+        f"{PROG} {args.experiment}: {len(runs)} runs, {args.workers} workers, "
         f"code {version}{' (quick)' if args.quick else ''}",
         file=sys.stderr,
     )
@@ -79,26 +201,55 @@ def main(argv: Sequence[str] | None = None) -> int:
         progress=Progress(),
     )
     sim_wall = time.monotonic() - t0
-    write_csv(out, chosen, results)
-    from tools.experiments import figures, report
-
-    written = figures.draw_all(out, chosen, results)
     meta = {
-        "command": "kobot-experiments " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": f"{PROG} " + " ".join(argv if argv is not None else sys.argv[1:]),
         "code_version": version,
+        "git": git,
         "runs": stats.total,
         "computed": stats.computed,
         "cached": stats.cached,
         "sim_wall_s": sim_wall,
         "workers": args.workers,
         "quick": args.quick,
-        "load": os.getloadavg(),
-        "git": git,
+        "load_start": [round(x, 2) for x in load_start],
     }
+    if sweep is not None:
+        return _finish_sweep(out, sweep, results, meta, started)
+    write_csv(out, chosen, results)
+    from tools.experiments import figures, report
+
+    written = figures.draw_all(out, chosen, results)
+    meta |= {"load": os.getloadavg(), "wall_s": time.monotonic() - started}
     report.write(out / "REPORT.md", chosen, results, meta, figures=written)
     print(
-        f"done in {time.monotonic() - t0:.0f} s ({stats.computed} computed, {stats.cached} cached); "
+        f"done in {time.monotonic() - started:.0f} s ({stats.computed} computed, {stats.cached} cached); "
         f"{len(written)} figures and REPORT.md in {out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float) -> int:
+    """Write a sweep's results.csv, sweep.png and sweep.json (the command, code, load and timings)."""
+    from tools.experiments import sweep as sweeps
+
+    rows = sweeps.write_csv(out / "results.csv", sweep, results)
+    sweeps.draw(out / "sweep.png", sweep, results)
+    meta |= {
+        "load": [round(x, 2) for x in os.getloadavg()],
+        "wall_s": round(time.monotonic() - started, 3),
+        "scenario": sweep.scenario,
+        "methods": list(sweep.methods),
+        "keys": {k: list(v) for k, v in sweep.keys},
+        "trials": sweep.trials,
+        "seeds": [sweep.seed_base, sweep.seed_base + sweep.trials - 1],
+        "duration": sweep.duration,
+    }
+    meta["sim_wall_s"] = round(meta["sim_wall_s"], 3)
+    (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
+    print(
+        f"done in {meta['wall_s']:.0f} s ({meta['computed']} computed, {meta['cached']} cached); "
+        f"results.csv ({rows} rows), sweep.png and sweep.json in {out}",
         file=sys.stderr,
     )
     return 0

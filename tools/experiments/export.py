@@ -10,13 +10,26 @@ from tools.experiments.grids import Experiment, Run
 
 RUN_COLUMNS = (
     "nas_steady",
+    "nas_tail_mean",
     "nas_mean",
     "nas_steady_before_change",
     "nas_steady_after_change",
+    "nas_tail_mean_before_change",
+    "nas_tail_mean_after_change",
     "actions",
     "mean_reward",
+    "blocked_s",
     "wall_seconds",
 )
+#: rounding to what the numbers mean: NAS and rewards to 4 decimals, seconds to milliseconds
+DIGITS = {"actions": 0, "blocked_s": 3, "wall_seconds": 3}
+
+
+def rounded(key: str, value: Any) -> Any:
+    """A summary value as a CSV cell: numbers rounded (``DIGITS``, else 4 decimals), None empty."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return value
+    return round(value, DIGITS.get(key, 4))
 
 
 def _tags(cond_tags: tuple[tuple[str, Any], ...]) -> str:
@@ -31,14 +44,13 @@ def write_csv(out: Path, experiments: list[Experiment], results: dict[Run, dict[
         series.writerow(("experiment", "condition", "seed", "t", "nas"))
         for e in experiments:
             for c in e.conditions:
-                for run in c.runs(e.trials):
+                for run in e.runs_of(c):
                     res = results.get(run)
                     if res is None:
                         continue
                     s = res["summary"]
                     tag = _tags(c.tags)
-                    rows.writerow(
-                        (e.name, tag, run.scenario, run.seed, run.duration, *(s.get(k) for k in RUN_COLUMNS))
-                    )
+                    cells = (rounded(k, s.get(k)) for k in RUN_COLUMNS)
+                    rows.writerow((e.name, tag, run.scenario, run.seed, run.duration, *cells))
                     for t, v in zip(res["nas"]["t"], res["nas"]["v"], strict=True):
-                        series.writerow((e.name, tag, run.seed, t, v))
+                        series.writerow((e.name, tag, run.seed, t, rounded("nas", v)))

@@ -9,6 +9,7 @@ and so the same cache key: the sweep computes each simulation once.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,9 +22,14 @@ PERIODS = (0.01, 0.1, 1.0, 10.0, 50.0, 100.0, 150.0, 200.0, 500.0)
 AMPS = (0.12, 0.25, 0.37, 0.5, 0.62, 0.75, 0.87, 1.0)
 SIGMAS = (0.01, 0.05, 0.1, 0.5, 1.0, 5.0, 10.0, 50.0)
 ENV_NOISE_DEG = (0.0, 15.0)
+#: the fov experiment (beyond the paper, docs/model.md §7.3): camera field of view (deg), noise (deg)
+FOV_DEG = (62.2, 90.0, 120.0, 180.0, 270.0, 360.0)
+FOV_NOISE_DEG = (0.0, 15.0)
 #: Fig. 11: NAS time series for these periods (all in the sensitivity grid)
 PERIOD_SERIES = (1.0, 10.0, 100.0, 500.0)
 METHODS = ("beeclust", "lba", "rla-cyclical", "rla-vdbe")
+#: the method names ``method_overrides`` knows: the three methods and the two RLA schedules the grids use
+METHOD_NAMES = ("beeclust", "lba", "rla", "rla-cyclical", "rla-vdbe")
 REAL_METHODS = ("beeclust", "lba", "rla-cyclical")
 REAL_SCENARIOS = ("real-4", "real-6")
 
@@ -37,20 +43,28 @@ Overrides = tuple[tuple[str, Any], ...]
 
 @dataclass(frozen=True)
 class Run:
-    """One simulation: everything that determines its result except the code."""
+    """One simulation: everything that determines its result except the code.
+
+    ``scenario_sha`` is the SHA-256 of a scenario given as a YAML file (empty for a
+    preset, whose text is part of the code version), so editing the file changes the key.
+    """
 
     scenario: str
     overrides: Overrides
     seed: int
     duration: float
+    scenario_sha: str = ""
 
     def as_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "scenario": self.scenario,
             "overrides": [list(kv) for kv in self.overrides],
             "seed": self.seed,
             "duration": self.duration,
         }
+        if self.scenario_sha:
+            out["scenario_sha"] = self.scenario_sha
+        return out
 
 
 @dataclass(frozen=True)
@@ -65,23 +79,35 @@ class Condition:
     def tag(self, name: str) -> Any:
         return dict(self.tags)[name]
 
-    def runs(self, trials: int) -> list[Run]:
-        return [Run(self.scenario, self.overrides, seed, self.duration) for seed in range(trials)]
+    def runs(self, seeds: Sequence[int]) -> list[Run]:
+        return [Run(self.scenario, self.overrides, seed, self.duration) for seed in seeds]
 
 
 @dataclass(frozen=True)
 class Experiment:
-    """A figure of the paper: its grid and the number of trials per grid point."""
+    """A figure of the paper: its grid, the number of trials per grid point and their seeds.
+
+    Trial t of every condition uses seed ``seed_base + t``.
+    """
 
     name: str
     figure: str
     title: str
     conditions: tuple[Condition, ...]
     trials: int
+    seed_base: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def seeds(self) -> range:
+        return range(self.seed_base, self.seed_base + self.trials)
+
+    def runs_of(self, cond: Condition) -> list[Run]:
+        """The seeded runs of one of this experiment's conditions."""
+        return cond.runs(self.seeds)
+
     def runs(self) -> list[Run]:
-        return [r for c in self.conditions for r in c.runs(self.trials)]
+        return [r for c in self.conditions for r in self.runs_of(c)]
 
     def select(self, **tags: Any) -> list[Condition]:
         """The conditions whose tags include all of ``tags``."""
@@ -89,12 +115,16 @@ class Experiment:
 
 
 def method_overrides(method: str, **rla: float) -> Overrides:
-    """Explicit overrides for a method label; every RLA parameter the schedule reads is spelt out.
+    """The overrides that select a method by name: the one place a method name is looked up.
 
-    Spelling them out (rather than relying on the preset's defaults) makes equal
-    conditions of different experiments produce equal keys.
+    ``beeclust``, ``lba`` and ``rla`` select the method with the preset's parameters; the
+    labels ``rla-cyclical`` and ``rla-vdbe`` also spell out every parameter the schedule
+    reads (p = 100, AMP = 1; sigma = 1 unless given), so equal conditions of different
+    experiments produce equal keys.  Raises ``ValueError`` naming the known methods.
     """
-    if method in ("beeclust", "lba"):
+    if method not in METHOD_NAMES:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHOD_NAMES)})")
+    if method in ("beeclust", "lba", "rla"):
         return (("controller.method", method),)
     schedule = method.removeprefix("rla-")
     out: list[tuple[str, Any]] = [("controller.method", "rla"), ("controller.rla.schedule", schedule)]
@@ -108,15 +138,52 @@ def method_overrides(method: str, **rla: float) -> Overrides:
     return tuple(out)
 
 
-def condition(scenario: str, duration: float, method: str, noise: float, **rla: float) -> Condition:
-    """A grid point; the tags carry method, noise and any schedule parameter."""
+def condition(
+    scenario: str, duration: float, method: str, noise: float, fov: float | None = None, **rla: float
+) -> Condition:
+    """A grid point; the tags carry method, noise and any schedule parameter (and fov, if given).
+
+    ``fov`` overrides ``sensing.fov_deg``; None (every paper grid) leaves the preset's.
+    """
     ov = (*method_overrides(method, **rla), ("noise.sigma_deg", float(noise)))
     tags = (("method", method), ("noise", float(noise)), *sorted((k, float(v)) for k, v in rla.items()))
+    if fov is not None:
+        ov += (("sensing.fov_deg", float(fov)),)
+        tags += (("fov", float(fov)),)
     return Condition(tags, scenario, tuple(sorted(ov)), duration)
 
 
-def build(quick: bool = False, trials: int | None = None) -> dict[str, Experiment]:
-    """Every experiment of docs/model.md §7, by name, in the order ``all`` runs them."""
+def preset_fov(scenario: str) -> float:
+    """The camera field of view (deg) a preset uses: what every grid but ``fov`` inherits."""
+    from sim_hal.scenario import load_scenario
+
+    return load_scenario(scenario).sensing.fov_deg
+
+
+def fov_conditions(duration: float) -> tuple[Condition, ...]:
+    """The fov experiment's grid: 4 methods x fov x noise {0, 15} deg on paper-static.
+
+    At the preset's own fov the override is left out, so those runs are the noise
+    experiment's runs (one cache entry, computed once); the tag still names the fov.
+    """
+    own = preset_fov(STATIC)
+    out = []
+    for z in FOV_NOISE_DEG:
+        for m in METHODS:
+            for f in FOV_DEG:
+                c = condition(STATIC, duration, m, z, fov=f)
+                if f == own:
+                    c = Condition(c.tags, c.scenario, condition(STATIC, duration, m, z).overrides, duration)
+                out.append(c)
+    return tuple(out)
+
+
+#: the experiments ``all`` runs (the paper's figures); ``fov`` is the calibration, beyond the paper
+PAPER = ("environment", "noise", "sensitivity", "period", "traces", "policy", "real")
+
+
+def build(quick: bool = False, trials: int | None = None, seed_base: int = 0) -> dict[str, Experiment]:
+    """Every experiment by name: the paper's (docs/model.md §7) in the order ``all`` runs them, then fov."""
     dur = QUICK_DURATION if quick else FULL_DURATION
     n = trials if trials is not None else (QUICK_TRIALS if quick else FULL_TRIALS)
     dyn, sta = dur[DYNAMIC], dur[STATIC]
@@ -138,14 +205,17 @@ def build(quick: bool = False, trials: int | None = None) -> dict[str, Experimen
         for s in REAL_SCENARIOS
         for m in REAL_METHODS
     )
+    fov = fov_conditions(sta)
+    k = seed_base
     exps = [
-        Experiment("environment", "fig07_environment", "Environment (Fig. 7)", env, n),
-        Experiment("noise", "fig09_noise", "Noise (Fig. 9)", noise, n),
-        Experiment("sensitivity", "fig10_sensitivity", "Parameter sensitivity (Fig. 10)", sens, n),
-        Experiment("period", "fig11_period", "Effect of the period (Fig. 11)", period, n),
-        Experiment("traces", "fig12_epsilon", "Epsilon and reward traces (Fig. 12, 13)", traces, n),
-        Experiment("policy", "fig08_policy", "Learned actions (Fig. 8)", policy, n),
-        Experiment("real", "fig14_real", "Real-robot scenarios in simulation (Fig. 14)", real, n),
+        Experiment("environment", "fig07_environment", "Environment (Fig. 7)", env, n, k),
+        Experiment("noise", "fig09_noise", "Noise (Fig. 9)", noise, n, k),
+        Experiment("sensitivity", "fig10_sensitivity", "Parameter sensitivity (Fig. 10)", sens, n, k),
+        Experiment("period", "fig11_period", "Effect of the period (Fig. 11)", period, n, k),
+        Experiment("traces", "fig12_epsilon", "Epsilon and reward traces (Fig. 12, 13)", traces, n, k),
+        Experiment("policy", "fig08_policy", "Learned actions (Fig. 8)", policy, n, k),
+        Experiment("real", "fig14_real", "Real-robot scenarios in simulation (Fig. 14)", real, n, k),
+        Experiment("fov", "fov_sweep", "Field of view (beyond the paper)", fov, n, k),
     ]
     return {e.name: e for e in exps}
 

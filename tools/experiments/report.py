@@ -1,4 +1,9 @@
-"""REPORT.md: per experiment, the paper's values next to the measured ones and whether each claim holds."""
+"""REPORT.md: per experiment, the paper's values next to the measured ones and a verdict on each claim.
+
+Every claim is judged twice, on the paper's steady NAS and on the tail mean
+(claims.py); the report counts the verdicts of each reading and lists the claims on
+which the two readings disagree.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +12,38 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from tools.experiments import claims
-from tools.experiments.grids import Experiment
-from tools.experiments.stats import Results, scalar, summary_field
+import numpy as np
 
-MARK = {True: "yes", False: "**no**", None: "n/a"}
+from tools.experiments import bootstrap, claims_dynamic, claims_static, grids
+from tools.experiments.claims import FLAT, NEAR, READINGS, STEADY, Check, Claim, Reading, Value, values_of
+from tools.experiments.grids import Experiment
+from tools.experiments.stats import Results
+
+CHECKS: dict[str, Check] = {
+    "environment": claims_dynamic.environment,
+    "noise": claims_static.noise,
+    "sensitivity": claims_dynamic.sensitivity,
+    "period": claims_dynamic.period,
+    "traces": claims_dynamic.traces,
+    "policy": claims_static.policy,
+    "real": claims_static.real,
+    "fov": claims_static.fov,
+}
+#: how a count of each verdict reads: "3 hold", "1 does not hold"
+COUNT_TEXT = {
+    bootstrap.HOLDS: ("holds", "hold"),
+    bootstrap.FAILS: ("does not hold", "do not hold"),
+    bootstrap.INCONCLUSIVE: ("inconclusive", "inconclusive"),
+    bootstrap.NA: ("n/a", "n/a"),
+}
+VERDICT_TEXT = {
+    bootstrap.HOLDS: "holds",
+    bootstrap.FAILS: "**does not hold**",
+    bootstrap.INCONCLUSIVE: "*inconclusive*",
+    bootstrap.NA: "n/a",
+}
+
+Checked = dict[str, dict[Reading, tuple[list[Value], list[Claim]]]]
 
 
 def _fmt(q: tuple[float, float, float] | str) -> str:
@@ -22,32 +54,108 @@ def _fmt(q: tuple[float, float, float] | str) -> str:
     return f"{q[1]:.3f} [{q[0]:.3f}, {q[2]:.3f}]"
 
 
-def _cpu_minutes(results: Results) -> float:
-    return sum(r["summary"].get("wall_seconds", 0.0) for r in results.values()) / 60
+def _cpu_seconds(results: Results) -> float:
+    return sum(r["summary"].get("wall_seconds", 0.0) for r in results.values())
 
 
-def _load(meta: dict[str, Any]) -> str:
-    load = meta.get("load")
-    return "/".join(f"{x:.2f}" for x in load) + " (1/5/15 min) at the end" if load else "?"
+def _duration(seconds: float) -> str:
+    if math.isnan(seconds):
+        return "?"
+    return f"{seconds:.0f} s" if seconds < 600 else f"{seconds / 60:.1f} min"
 
 
-def _beeclust_after(experiments: Sequence[Experiment], results: Results) -> float | None:
+def _load(load: Sequence[float] | None) -> str:
+    return "/".join(f"{x:.2f}" for x in load) if load else "?"
+
+
+def _beeclust_after(experiments: Sequence[Experiment], results: Results, rd: Reading) -> np.ndarray | None:
     for e in experiments:
         if e.name == "environment":
-            c = e.select(method="beeclust", noise=0.0)[0]
-            return scalar(e, c, results, summary_field("nas_steady_after_change"))[1]
+            return values_of(e, e.select(method="beeclust", noise=0.0)[0], results, rd.after)
     return None
 
 
-def evaluate(experiments: Sequence[Experiment], results: Results) -> dict[str, tuple[list, list]]:
-    """Per experiment name: (values, claims)."""
-    out = {}
+def evaluate(experiments: Sequence[Experiment], results: Results) -> Checked:
+    """Per experiment name and reading: (values, claims); the claims of both readings pair up by index."""
+    out: Checked = {}
     for e in experiments:
-        if e.name == "sensitivity":
-            out[e.name] = claims.sensitivity(e, results, _beeclust_after(experiments, results))
-        else:
-            out[e.name] = claims.CHECKS[e.name](e, results)
+        out[e.name] = {}
+        for rd in READINGS:
+            if e.name == "sensitivity":
+                out[e.name][rd] = claims_dynamic.sensitivity(
+                    e, results, rd, _beeclust_after(experiments, results, rd)
+                )
+            else:
+                out[e.name][rd] = CHECKS[e.name](e, results, rd)
     return out
+
+
+def _numbered(checked: Checked) -> list[tuple[str, str, list[Claim]]]:
+    """(label C1.., experiment, [claim per reading]) for every claim, in report order."""
+    rows, k = [], 0
+    for name, by_reading in checked.items():
+        per = [by_reading[rd][1] for rd in READINGS]
+        for cl in zip(*per, strict=True):
+            k += 1
+            rows.append((f"C{k}", name, list(cl)))
+    return rows
+
+
+def _count(rows: list[tuple[str, str, list[Claim]]], i: int) -> str:
+    verdicts = [cl[i].verdict for _, _, cl in rows]
+    parts = [f"{n} {COUNT_TEXT[v][n != 1]}" for v in COUNT_TEXT if (n := verdicts.count(v))]
+    return ", ".join(parts) + f" (of {len(verdicts)})"
+
+
+def _claim_lines(label: str, cl: list[Claim]) -> list[str]:
+    first = cl[0]
+    lines = [f"**{label}. {first.text}**. Paper: {first.paper}.", ""]
+    readings = list(zip(READINGS, cl, strict=True)) if first.reads_nas else [(None, first)]
+    for rd, c in readings:
+        head = rd.name if rd is not None else "both readings (reads no steady NAS)"
+        tests = "; ".join(t.text() for t in c.tests) or "no data"
+        note = ""
+        if c.verdict == bootstrap.FAILS:
+            note = f" {c.why_not[:1].upper()}{c.why_not[1:]}"
+        elif c.verdict == bootstrap.INCONCLUSIVE:
+            note = " The interval straddles the threshold: these trials cannot decide."
+        lines.append(f"- {head}: medians {c.measured}; {tests}: {VERDICT_TEXT[c.verdict]}.{note}")
+    return [*lines, ""]
+
+
+def _presets_fov() -> str:
+    fov = {s: grids.preset_fov(s) for s in (grids.STATIC, grids.DYNAMIC, *grids.REAL_SCENARIOS)}
+    real = ", ".join(f"{s} {fov[s]:g}" for s in grids.REAL_SCENARIOS)
+    keep = all(fov[s] == 62.2 for s in grids.REAL_SCENARIOS)
+    return (
+        f"Camera field of view (`sensing.fov_deg`): paper-static {fov[grids.STATIC]:g} deg, paper-dynamic "
+        f"{fov[grids.DYNAMIC]:g} deg (docs/model.md §7.3); {real} deg"
+        + (" (they keep the Pi camera's 62.2 deg, the real robot's optics)." if keep else ".")
+    )
+
+
+def _header(experiments: Sequence[Experiment], results: Results, meta: dict[str, Any]) -> list[str]:
+    trials = sorted({e.trials for e in experiments})
+    seeds = sorted({(e.seeds.start, e.seeds.stop - 1) for e in experiments})
+    wall = meta.get("wall_s", meta.get("sim_wall_s", math.nan))
+    return [
+        "# Reproduction report",
+        "",
+        f"`{meta.get('command', 'kobot-experiments')}` at git {meta.get('git', '?')}, code version "
+        f"`{meta.get('code_version', '?')}`: {meta.get('runs', '?')} runs ({meta.get('computed', '?')} "
+        f"computed, {meta.get('cached', '?')} from the cache) on {meta.get('workers', '?')} workers; "
+        f"wall time {_duration(wall)} (simulations {_duration(meta.get('sim_wall_s', math.nan))}; "
+        f"{_duration(_cpu_seconds(results))} of simulation summed over the runs); load average (1/5/15 min) "
+        f"{_load(meta.get('load_start'))} at the start, {_load(meta.get('load'))} at the end"
+        + ("; **quick mode: shortened runs, the numbers are a smoke test only**" if meta.get("quick") else "")
+        + ".",
+        "",
+        f"**{'/'.join(map(str, trials))} trial{'' if trials == [1] else 's'} per grid point**, seeds "
+        + ", ".join(f"{a}..{b}" for a, b in seeds)
+        + ". "
+        + _presets_fov(),
+        "",
+    ]
 
 
 def render(
@@ -58,42 +166,62 @@ def render(
 ) -> str:
     """The report as Markdown."""
     checked = evaluate(experiments, results)
-    all_claims = [c for _, cl in checked.values() for c in cl]
-    held = sum(c.holds is True for c in all_claims)
-    failed = [c for c in all_claims if c.holds is False]
-    lines = [
-        "# Reproduction report",
+    rows = _numbered(checked)
+    disagree = [(lab, cl) for lab, _, cl in rows if cl[0].reads_nas and cl[0].verdict != cl[1].verdict]
+    lines = _header(experiments, results, meta)
+    lines += [
+        f"**Steady NAS: {_count(rows, 0)}. Tail mean: {_count(rows, 1)}.**",
         "",
-        f"`{meta.get('command', 'kobot-experiments')}`: {meta.get('runs', '?')} runs "
-        f"({meta.get('computed', '?')} computed, {meta.get('cached', '?')} from the cache) on "
-        f"{meta.get('workers', '?')} workers; "
-        f"simulation wall time of this invocation {meta.get('sim_wall_s', math.nan) / 60:.1f} min, "
-        f"simulation time summed over the runs {_cpu_minutes(results):.1f} min; "
-        f"code version `{meta.get('code_version', '?')}` (git {meta.get('git', '?')}); "
-        f"load average {_load(meta)}"
-        + ("; **quick mode: shortened runs, the numbers are a smoke test only**" if meta.get("quick") else "")
-        + ".",
+        "How to read: each claim is tested on one quantity against a threshold fixed in advance "
+        f"('above' is a difference of medians > 0, 'near' within {NEAR} NAS, 'flat' a range of medians of "
+        f"at most {FLAT}). The bracket after the quantity is its 95 % bootstrap interval: trials resampled "
+        f"with replacement within each condition ({bootstrap.N_BOOT} resamples, seed {bootstrap.SEED}, "
+        "both halves of a run kept together), the quantity recomputed from the resampled medians. "
+        "A claim *holds* when the whole interval satisfies the threshold, *does not hold* when the whole "
+        "interval violates it, and is *inconclusive* when the interval straddles it. Every claim about NAS "
+        f"is read on the paper's steady NAS ({STEADY.static}: mean of the last 100 samples, a 1000 s "
+        "window) and on the tail mean (nas_tail_mean: mean over the second half of the run, or of each "
+        "half around the cue move), docs/model.md §7.1.",
         "",
-        f"**{held} of {len(all_claims)} claims hold**"
-        + (f"; not holding: {'; '.join(c.text for c in failed)}." if failed else "."),
-        "",
-        "Medians over the trials, quartiles in brackets. Reading of the qualitative claims: "
-        f"'near' is within {claims.NEAR} NAS, 'flat' is a range of medians of at most {claims.FLAT}.",
+        "| # | claim | steady NAS | tail mean |",
+        "| --- | --- | --- | --- |",
     ]
+    for lab, _, cl in rows:
+        tail = VERDICT_TEXT[cl[1].verdict] if cl[0].reads_nas else "(same)"
+        lines.append(f"| {lab} | {cl[0].text} | {VERDICT_TEXT[cl[0].verdict]} | {tail} |")
+    lines += [""]
+    if disagree:
+        lines.append(
+            "The two readings disagree on "
+            + "; ".join(
+                f"{lab} (steady NAS {cl[0].verdict}, tail mean {cl[1].verdict})" for lab, cl in disagree
+            )
+            + "."
+        )
+    else:
+        lines.append("The two readings agree on every claim.")
     names = {p.stem for p in figures}
+    by_name = {}
+    for lab, name, cl in rows:
+        by_name.setdefault(name, []).append((lab, cl))
     for e in experiments:
-        values, cl = checked[e.name]
         lines += ["", f"## {e.title}", ""]
         for fig in (f for f in (e.figure, "fig13_reward") if f in names):
             if fig == "fig13_reward" and e.name != "traces":
                 continue
             lines += [f"![{fig}]({fig}.png)", ""]
-        lines += ["| claim | paper | measured | holds |", "| --- | --- | --- | --- |"]
-        lines += [f"| {c.text} | {c.paper} | {c.measured} | {MARK[c.holds]} |" for c in cl]
-        lines += [""] + [f"- Does not hold: {c.text}: {c.why_not}" for c in cl if c.holds is False]
-        if values:
-            lines += ["", "| quantity | paper | measured median [q1, q3] |", "| --- | --- | --- |"]
-            lines += [f"| {v.quantity} | {v.paper} | {_fmt(v.q)} |" for v in values]
+        for lab, cl in by_name.get(e.name, []):
+            lines += _claim_lines(lab, cl)
+        values = [checked[e.name][rd][0] for rd in READINGS]
+        if values[0]:
+            lines += [
+                "| quantity | paper | steady NAS: median [q1, q3] | tail mean: median [q1, q3] |",
+                "| --- | --- | --- | --- |",
+            ]
+            for v, t in zip(*values, strict=True):
+                lines.append(
+                    f"| {v.quantity} | {v.paper} | {_fmt(v.q)} | {_fmt(t.q) if v.reads_nas else '(same)'} |"
+                )
     return "\n".join(lines) + "\n"
 
 

@@ -16,7 +16,7 @@ Results = dict[Run, dict[str, Any]]
 
 def trials(exp: Experiment, cond: Condition, results: Results) -> list[dict[str, Any]]:
     """The results of ``cond``'s trials that are present (a partial sweep may lack some)."""
-    return [results[r] for r in cond.runs(exp.trials) if r in results]
+    return [results[r] for r in exp.runs_of(cond) if r in results]
 
 
 def quartiles(values: Sequence[float | None]) -> tuple[float, float, float]:
