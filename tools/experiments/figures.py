@@ -392,7 +392,7 @@ def fov(exp: Experiment, results: Results, path: Path) -> None:
             if i == 1:
                 ax.set_xlabel("camera field of view sensing.fov_deg (deg)")
             if j == 0:
-                ax.set_ylabel(name + ", " + NAS_AXIS.removeprefix("NAS "))
+                ax.set_ylabel(f"{name} {NAS_AXIS.removeprefix('NAS ')}")
             if i == 0:
                 ax.legend(fontsize=7, loc="lower right")
     axes[0, 0].set_xticks(x, [f"{f:g}" for f in grids.FOV_DEG])
