@@ -333,32 +333,27 @@ def test_report_says_where_the_two_readings_disagree():
     assert f"{label} (steady NAS holds, tail mean does not hold)" in line
 
 
-def test_figures_are_png_files(tmp_path):
+def test_figures_are_png_files_that_say_what_they_show(tmp_path, monkeypatch):
+    captions, real_caption = [], figures.caption
+    monkeypatch.setattr(
+        figures, "caption", lambda fig, text: (captions.append(text), real_caption(fig, text))
+    )
     exps = list(grids.build(quick=True).values())
     results = _synthetic(exps, lambda c: 0.5)
     written = figures.draw_all(tmp_path, exps, results)
     assert len(written) == 9 and (tmp_path / "fov_sweep.png") in written
     for path in written:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    assert len(captions) == 9  # every figure has a footer naming the trials, seeds and run length
+    for text in captions:
+        assert "2 trials (seeds 0..1)" in text or "first trial (seed 0)" in text, text
+        assert " s," in text or " s." in text
     text = report.render(exps, results, {"command": "test"}, written)
     assert text.count("![fig") == 8 and "## Learned actions" in text and "![fov_sweep]" in text
     assert "largest |median - 0.70|" in text
     assert not any(math.isnan(v) for v in figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0))
     assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0) == pytest.approx((1.0, 0.0))
     assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 0.0) == pytest.approx((0.0, -1.0))
-
-
-def test_figures_say_what_they_show(tmp_path, monkeypatch):
-    captions, real_caption = [], figures.caption
-    monkeypatch.setattr(
-        figures, "caption", lambda fig, text: (captions.append(text), real_caption(fig, text))
-    )
-    exps = list(grids.build(quick=True).values())
-    figures.draw_all(tmp_path, exps, _synthetic(exps, lambda c: 0.5))
-    assert len(captions) == 9
-    for text in captions:
-        assert "2 trials (seeds 0..1)" in text or "first trial (seed 0)" in text, text
-        assert " s," in text or " s." in text  # the run length
 
 
 def test_a_tie_up_to_rounding_is_not_an_ordering():

@@ -119,7 +119,7 @@ def _claim_lines(label: str, cl: list[Claim]) -> list[str]:
             note = f" {c.why_not[:1].upper()}{c.why_not[1:]}"
         elif c.verdict == bootstrap.INCONCLUSIVE:
             note = " The interval straddles the threshold: these trials cannot decide."
-        lines.append(f"- {head}: medians {c.measured}; {tests}: {VERDICT_TEXT[c.verdict]}.{note}")
+        lines.append(f"- {head}: {c.measured}; {tests}: {VERDICT_TEXT[c.verdict]}.{note}")
     return [*lines, ""]
 
 
@@ -172,11 +172,14 @@ def render(
     lines += [
         f"**Steady NAS: {_count(rows, 0)}. Tail mean: {_count(rows, 1)}.**",
         "",
-        "How to read: each claim is tested on one quantity against a threshold fixed in advance "
+        "How to read: each claim's line gives the medians over the trials, then the quantity it tests "
+        "against a threshold fixed in advance "
         f"('above' is a difference of medians > 0, 'near' within {NEAR} NAS, 'flat' a range of medians of "
-        f"at most {FLAT}). The bracket after the quantity is its 95 % bootstrap interval: trials resampled "
-        f"with replacement within each condition ({bootstrap.N_BOOT} resamples, seed {bootstrap.SEED}, "
-        "both halves of a run kept together), the quantity recomputed from the resampled medians. "
+        f"at most {FLAT}). The bracket after the quantity is its 95 % bootstrap interval: {bootstrap.N_BOOT} "
+        f"resamples (seed {bootstrap.SEED}) of the trials with replacement, the same trial indices in every "
+        "condition (trial t has the same seed everywhere) and both halves of a run kept together; the "
+        "quantity is recomputed from the resampled medians, and the interval is the bias-corrected "
+        "percentile interval (docs/experiments.md). "
         "A claim *holds* when the whole interval satisfies the threshold, *does not hold* when the whole "
         "interval violates it, and is *inconclusive* when the interval straddles it. Every claim about NAS "
         f"is read on the paper's steady NAS ({STEADY.static}: mean of the last 100 samples, a 1000 s "
