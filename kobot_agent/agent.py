@@ -39,8 +39,8 @@ class StartupError(RuntimeError):
 def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[LearningState | None, LoadResult]:
     """The stored learning state for this config, or None when there is none.
 
-    Corrupt files are moved aside by the store (and the previous generation used);
-    a state for another action set or landmark set raises StartupError.
+    Corrupt or invalid files are moved aside by the store (and the previous generation
+    used); a valid state for another action set or landmark set raises StartupError.
     """
     result = store.load()
     for path in result.moved_aside:
@@ -69,7 +69,10 @@ class Agent:
             cfg.controller, cfg.robot.body, cfg.agent.tick_s, learning
         )
         self.state = RunState.RUNNING if cfg.agent.autostart else RunState.IDLE
-        self.saved_revision = self.controller.method.revision if learning is not None else -1
+        #: the learning state object and its revision last written to disk (None: never)
+        self._saved: tuple[LearningState, int] | None = (
+            (learning, learning.revision) if learning is not None else None
+        )
 
     @property
     def learning(self) -> LearningState | None:
@@ -77,11 +80,16 @@ class Agent:
 
     @property
     def unsaved(self) -> bool:
-        """True when the learning state changed since it was last saved."""
-        return self.learning is not None and self.controller.method.revision != self.saved_revision
+        """True when the learning state changed since it was last saved (the state counts its changes)."""
+        learning = self.learning
+        if learning is None:
+            return False
+        saved = self._saved
+        return saved is None or saved[0] is not learning or saved[1] != learning.revision
 
-    def mark_saved(self) -> None:
-        self.saved_revision = self.controller.method.revision
+    def mark_saved(self, learning: LearningState, revision: int) -> None:
+        """``learning`` at ``revision`` (read before it was serialised) is now on disk."""
+        self._saved = (learning, revision)
 
     def tick(self, frame: SensorFrame, rng: np.random.Generator) -> MotionCommand:
         """This tick's command: the controller's while RUNNING, motors off otherwise."""
@@ -106,7 +114,6 @@ class Agent:
                 self.controller = make_controller(
                     self.cfg.controller, self.cfg.robot.body, self.cfg.agent.tick_s, fresh
                 )
-                self.saved_revision = -1
                 log.warning("RESET-LEARNING: learning state cleared")
         elif name != "STATUS":
             return {"ok": False, "error": f"unknown command {name!r}"}
@@ -125,5 +132,6 @@ class Agent:
 
 
 def state_store(cfg: AgentConfig) -> StateStore:
-    """The learning-state store under ``state.dir``."""
-    return StateStore(Path(cfg.state.dir))
+    """The learning-state store under ``state.dir``; a payload that is not a valid learning
+    state (checked field by field) is quarantined like a file with a bad checksum."""
+    return StateStore(Path(cfg.state.dir), validate=LearningState.from_dict)

@@ -6,6 +6,11 @@ vectors and error counters.  ``to_dict`` / ``from_dict`` use plain JSON types,
 carry a format version and a fingerprint of the action set and landmark ids,
 so a stored table is never applied to a different action space.  The format is
 documented in docs/learning-state.md.
+
+The state keeps its own books: every change goes through one of its mutating
+methods, which refuses a non-finite value on the spot and bumps :attr:`revision`,
+so whoever saves it can tell "changed since the last save" without trusting the
+methods to say so.  ``from_dict`` checks every field's type and range.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,10 +26,41 @@ from kobot_agent.params import ControllerParams
 
 FORMAT = "kobot-learning-state"
 FORMAT_VERSION = 1
+#: the largest epoch a state may hold: every epoch stays an exact float in the schedules
+MAX_EPOCH = 2**53
+#: marker ids are small non-negative integers (ArUco dictionaries hold at most a few thousand)
+MAX_MARKER_ID = 2**31 - 1
+#: the error counter's ceiling (LBA resets it after tau_e failures; a bigger one is corruption)
+MAX_ERRORS = 2**31 - 1
+#: epsilon is a probability; VDBE's update may round a hair past 1
+EPSILON_SLACK = 1e-9
+_KEYS = frozenset(
+    [
+        "format",
+        "version",
+        "fingerprint",
+        "method",
+        "landmark_ids",
+        "actions",
+        "epoch",
+        "q",
+        "epsilon",
+        "lba_vectors",
+        "lba_errors",
+    ]
+)
 
 
 class StateMismatch(ValueError):
     """A stored learning state does not fit this robot's action set or landmarks."""
+
+
+class InvalidState(StateMismatch):
+    """A stored learning state is malformed: a field of the wrong type or out of range."""
+
+
+class InvalidUpdate(ValueError):
+    """A method tried to store NaN, infinity or an out-of-range value (refused, nothing changed)."""
 
 
 def fingerprint(landmark_ids: tuple[int, ...], actions: list[tuple[float, float]]) -> str:
@@ -34,7 +71,7 @@ def fingerprint(landmark_ids: tuple[int, ...], actions: list[tuple[float, float]
 
 @dataclass
 class LearningState:
-    """A robot's learned knowledge; mutable, owned by the running method."""
+    """A robot's learned knowledge; owned by the running method, changed only by the methods below."""
 
     method: str
     landmark_ids: tuple[int, ...]
@@ -47,6 +84,8 @@ class LearningState:
     lba_vectors: dict[int, tuple[float, float]] = field(default_factory=dict)
     #: LBA: landmark id -> failures since the vector last led to the cue
     lba_errors: dict[int, int] = field(default_factory=dict)
+    #: bumped by every mutating method; not stored (a loaded state starts at 0)
+    revision: int = field(default=0, compare=False, repr=False)
 
     @classmethod
     def empty(cls, params: ControllerParams) -> LearningState:
@@ -70,6 +109,51 @@ class LearningState:
     def shape(self) -> tuple[int, int]:
         return len(self.q), len(self.actions)
 
+    # -- the only ways the state changes ------------------------------------------------------
+
+    def next_epoch(self) -> int:
+        """One more action chosen (RLA) or learned vector followed (LBA); the new epoch."""
+        if self.epoch >= MAX_EPOCH:
+            raise InvalidUpdate(f"epoch would pass {MAX_EPOCH}")
+        self.epoch += 1
+        self.revision += 1
+        return self.epoch
+
+    def set_q(self, row: int, action: int, value: float) -> None:
+        """Q(row, action) <- value."""
+        self.q[row][action] = _finite_update("q", value)
+        self.revision += 1
+
+    def set_epsilon(self, row: int, value: float) -> None:
+        """VDBE's epsilon for state ``row`` <- value (a probability)."""
+        value = _finite_update("epsilon", value)
+        if not -EPSILON_SLACK <= value <= 1.0 + EPSILON_SLACK:
+            raise InvalidUpdate(f"epsilon {value!r} is not a probability")
+        self.epsilon[row] = value
+        self.revision += 1
+
+    def learn_vector(self, marker: int, x: float, y: float) -> None:
+        """LBA: landmark ``marker``'s vector to the cue <- (x, y); its error count restarts at 0."""
+        vector = (_finite_update("lba vector x", x), _finite_update("lba vector y", y))
+        self.lba_vectors[marker] = vector
+        self.lba_errors[marker] = 0
+        self.revision += 1
+
+    def set_errors(self, marker: int, count: int) -> None:
+        """LBA: landmark ``marker``'s failures since its vector last led to the cue <- count."""
+        if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_ERRORS:
+            raise InvalidUpdate(f"lba error count {count!r} is not 0..{MAX_ERRORS}")
+        self.lba_errors[marker] = count
+        self.revision += 1
+
+    def forget_vector(self, marker: int) -> None:
+        """LBA: drop landmark ``marker``'s vector (too many fruitless trips); errors restart at 0."""
+        self.lba_vectors.pop(marker, None)
+        self.lba_errors[marker] = 0
+        self.revision += 1
+
+    # -- plain JSON ---------------------------------------------------------------------------
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "format": FORMAT,
@@ -87,41 +171,135 @@ class LearningState:
 
     @classmethod
     def from_dict(cls, data: Any, expect: ControllerParams | None = None) -> LearningState:
-        """Rebuild a state; with ``expect``, refuse one made for another action space."""
+        """Rebuild a state, checking every field; with ``expect``, refuse another action space.
+
+        Raises :class:`InvalidState` for a malformed document (a field missing, of the wrong
+        type or out of range, a fingerprint that does not match the contents) and
+        :class:`StateMismatch` for a valid state made for another action space.
+        """
         try:
-            if data.get("format") != FORMAT:
-                raise StateMismatch(f"not a learning state (format {data.get('format')!r})")
-            if data.get("version") != FORMAT_VERSION:
-                raise StateMismatch(
-                    f"learning state version {data.get('version')!r}, this agent reads {FORMAT_VERSION}"
-                )
-            state = cls(
-                method=str(data["method"]),
-                landmark_ids=tuple(int(v) for v in data["landmark_ids"]),
-                actions=[(float(l), float(a)) for l, a in data["actions"]],
-                q=[[float(v) for v in row] for row in data["q"]],
-                epsilon=[float(v) for v in data["epsilon"]],
-                epoch=int(data["epoch"]),
-                lba_vectors={int(k): (float(v[0]), float(v[1])) for k, v in data["lba_vectors"].items()},
-                lba_errors={int(k): int(v) for k, v in data["lba_errors"].items()},
-            )
-        except StateMismatch:
+            state = _parse(data)
+        except InvalidState:
             raise
-        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
-            raise StateMismatch(f"malformed learning state ({type(exc).__name__}: {exc})") from None
-        m, n = len(state.landmark_ids), len(state.actions)
-        if len(state.q) != m or any(len(row) != n for row in state.q) or len(state.epsilon) != m:
-            raise StateMismatch(f"learning state's table is not {m} x {n}")
-        if not all(math.isfinite(v) for row in state.q for v in row):
-            raise StateMismatch("learning state's table holds non-finite values")
-        if data.get("fingerprint") != state.fingerprint:
-            raise StateMismatch("learning state's fingerprint does not match its contents")
+        except (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError) as exc:
+            raise InvalidState(f"malformed learning state ({type(exc).__name__})") from None
         if expect is not None:
             want = cls.empty(expect)
             if want.fingerprint != state.fingerprint:
+                m, n = state.shape
                 raise StateMismatch(
                     f"stored learning state is for another action space (fingerprint {state.fingerprint}, "
                     f"{m} landmarks x {n} actions; this robot has {want.shape[0]} x {want.shape[1]}, "
                     f"fingerprint {want.fingerprint})"
                 )
         return state
+
+
+def _finite_update(what: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise InvalidUpdate(f"refused to store {what} = {value!r} in the learning state")
+    return float(value)
+
+
+# -- strict parsing ---------------------------------------------------------------------------
+
+
+def _show(value: Any) -> str:
+    """A short rendering of a bad value for an error message (never thousands of digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**18:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _int(value: Any, what: str, lo: int, hi: int) -> int:
+    if type(value) is not int:
+        raise InvalidState(f"{what}: got {_show(value)}, expected an integer")
+    if not lo <= value <= hi:
+        raise InvalidState(f"{what}: got {_show(value)}, expected {lo}..{hi}")
+    return value
+
+
+def _num(value: Any, what: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if type(value) not in (int, float):
+        raise InvalidState(f"{what}: got {_show(value)}, expected a number")
+    if isinstance(value, int) and abs(value) > 2**53:
+        raise InvalidState(f"{what}: got {_show(value)}, out of range")
+    number = float(value)
+    if not math.isfinite(number) or not lo <= number <= hi:
+        expected = "a finite number" if math.isinf(lo) and math.isinf(hi) else f"a number in {lo:g}..{hi:g}"
+        raise InvalidState(f"{what}: got {_show(value)}, expected {expected}")
+    return number
+
+
+def _list(value: Any, what: str, length: int | None = None) -> list[Any]:
+    if type(value) is not list:
+        raise InvalidState(f"{what}: got {_show(value)}, expected a list")
+    if length is not None and len(value) != length:
+        raise InvalidState(f"{what}: {len(value)} entries, expected {length}")
+    return value
+
+
+def _marker_keys(value: Any, what: str, ids: frozenset[int]) -> list[tuple[int, Any]]:
+    if type(value) is not dict:
+        raise InvalidState(f"{what}: got {_show(value)}, expected an object")
+    out = []
+    for key, item in value.items():
+        canonical = isinstance(key, str) and 0 < len(key) <= 10 and key.isdigit() and key == str(int(key))
+        if not (canonical and int(key) in ids):
+            raise InvalidState(f"{what}: key {_show(key)} is not one of the landmark ids")
+        out.append((int(key), item))
+    return out
+
+
+def _parse(data: Any) -> LearningState:
+    if type(data) is not dict:
+        raise InvalidState(f"not a learning state (got {type(data).__name__})")
+    if data.get("format") != FORMAT:
+        raise InvalidState(f"not a learning state (format {_show(data.get('format'))})")
+    if type(data.get("version")) is not int or data["version"] != FORMAT_VERSION:
+        raise InvalidState(f"learning state version {_show(data.get('version'))}, this agent reads 1")
+    missing = sorted(_KEYS - set(data))
+    if missing:
+        raise InvalidState(f"malformed learning state: {missing[0]} missing")
+    unknown = sorted(str(k) for k in set(data) - _KEYS)
+    if unknown:
+        raise InvalidState(f"malformed learning state: unknown key {_show(unknown[0])}")
+    method = data["method"]
+    if type(method) is not str or not 0 < len(method) <= 64 or not method.isprintable():
+        raise InvalidState(f"method: got {_show(method)}, expected a method name")
+    ids = tuple(
+        _int(v, "landmark_ids[]", 0, MAX_MARKER_ID) for v in _list(data["landmark_ids"], "landmark_ids")
+    )
+    if len(set(ids)) != len(ids):
+        raise InvalidState("landmark_ids: an id appears twice")
+    actions = []
+    for pair in _list(data["actions"], "actions"):
+        length, angle = _list(pair, "actions[]", 2)
+        length = _num(length, "actions[] length", 0.0, 1e3)
+        if length <= 0.0:
+            raise InvalidState("actions[] length: got 0, expected a length > 0")
+        actions.append((length, _num(angle, "actions[] angle", -360.0, 360.0)))
+    if not actions:
+        raise InvalidState("actions: empty")
+    m, n = len(ids), len(actions)
+    rows = _list(data["q"], "q")
+    if len(rows) != m or any(type(row) is not list or len(row) != n for row in rows):
+        raise InvalidState(f"learning state's table is not {m} x {n}")
+    q = [[_num(v, "q[][]") for v in row] for row in rows]
+    epsilon = [_num(v, "epsilon[]", 0.0, 1.0 + EPSILON_SLACK) for v in _list(data["epsilon"], "epsilon", m)]
+    epoch = _int(data["epoch"], "epoch", 0, MAX_EPOCH)
+    known = frozenset(ids)
+    vectors = {}
+    for marker, v in _marker_keys(data["lba_vectors"], "lba_vectors", known):
+        x, y = _list(v, "lba_vectors[]", 2)
+        vectors[marker] = (_num(x, "lba_vectors[] x"), _num(y, "lba_vectors[] y"))
+    errors = {
+        marker: _int(v, "lba_errors[]", 0, MAX_ERRORS)
+        for marker, v in _marker_keys(data["lba_errors"], "lba_errors", known)
+    }
+    fp = data["fingerprint"]
+    state = LearningState(method, ids, actions, q, epsilon, epoch, vectors, errors)
+    if fp != state.fingerprint:
+        raise InvalidState("learning state's fingerprint does not match its contents")
+    return state

@@ -6,7 +6,9 @@ current good ``state.json`` to ``state.prev.json`` (atomic replace), renames the
 temporary file over ``state.json`` and fsyncs the directory after each step.
 At load a file that fails its checks is renamed to ``<name>.corrupt-<UTC time>``
 with a loud log line and the other generation is used.  The payload (the
-learning state's ``to_dict()``) is opaque here.  Format: docs/state-files.md.
+learning state's ``to_dict()``) is opaque here, except through the optional
+``validate`` callable: a payload it refuses counts as corrupt, exactly as a bad
+checksum does.  Format: docs/state-files.md.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import hashlib
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -129,12 +132,29 @@ def _write_synced(path: Path, data: bytes) -> None:
 
 
 class StateStore:
-    """The learning state's two generations in ``directory`` (created on first save)."""
+    """The learning state's two generations in ``directory`` (created on first save).
 
-    def __init__(self, directory: str | os.PathLike[str]) -> None:
+    ``validate(payload)``, when given, raises ValueError for a payload that must not be
+    loaded (a field of the wrong type or out of range): such a file is treated as corrupt.
+    """
+
+    def __init__(
+        self, directory: str | os.PathLike[str], validate: Callable[[dict[str, Any]], object] | None = None
+    ) -> None:
         self.directory = Path(directory)
         self.current = self.directory / CURRENT
         self.previous = self.directory / PREVIOUS
+        self.validate = validate
+
+    def check(self, data: bytes, path: Path) -> Generation:
+        """:func:`decode` plus ``validate``; CorruptState when either refuses the file."""
+        gen = decode(data, path)
+        if self.validate is not None:
+            try:
+                self.validate(gen.payload)
+            except ValueError as e:
+                raise CorruptState(f"{path}: invalid content ({e})") from None
+        return gen
 
     def save(self, payload: dict[str, Any]) -> None:
         """Atomically replace the current generation, keeping the old one as the previous."""
@@ -157,7 +177,7 @@ class StateStore:
         except FileNotFoundError:
             return
         try:
-            decode(old, self.current)
+            self.check(old, self.current)
         except CorruptState as e:
             self._move_aside(self.current, e)
             return
@@ -207,7 +227,7 @@ class StateStore:
                 continue
             present = True
             try:
-                gen = decode(data, path)
+                gen = self.check(data, path)
             except CorruptState as e:
                 if move_aside:
                     moved.append(self._move_aside(path, e))

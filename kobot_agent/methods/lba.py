@@ -47,8 +47,7 @@ class Lba(Method):
         if vector is not None:
             tx, ty = frame_to_robot(pose, lx + vector[0], ly + vector[1])
             self._following = s.marker_id
-            self.state.epoch += 1
-            self.revision += 1
+            self.state.next_epoch()
             return Target(tx, ty, s.marker_id, -1)
         if self.tracking is not None and self.tracking[0] == s.marker_id:
             return None  # still the landmark being tracked: keep going
@@ -61,25 +60,23 @@ class Lba(Method):
         marker, lx, ly = self.tracking
         self.tracking = None
         pose = frame.odometry
-        self.state.lba_vectors[marker] = (pose.x - lx, pose.y - ly)
-        self.state.lba_errors[marker] = 0
-        self.revision += 1
+        self.state.learn_vector(marker, pose.x - lx, pose.y - ly)
 
     def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
         marker = self._following
         self._following = None
         if marker is None:
             return
-        errors = self.state.lba_errors
-        self.revision += 1
+        state = self.state
         if max_intensity > 0.0:
-            errors[marker] = 0
+            state.set_errors(marker, 0)
             self.rewards += 1.0
         else:
-            errors[marker] = errors.get(marker, 0) + 1
-            if errors[marker] > self.tau_e:
-                self.state.lba_vectors.pop(marker, None)
-                errors[marker] = 0
+            errors = state.lba_errors.get(marker, 0) + 1
+            if errors > self.tau_e:
+                state.forget_vector(marker)
+            else:
+                state.set_errors(marker, errors)
         self.rewarded += 1
         if self.trace is not None:
             reached = 1.0 if max_intensity > 0.0 else 0.0

@@ -66,8 +66,7 @@ class Rla(Method):
             best = max(q)
             ties = [k for k, v in enumerate(q) if v == best]
             action = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
-        self.state.epoch += 1
-        self.revision += 1
+        self.state.next_epoch()
         self._pending = (row, action, eps)
         ax, ay = self._vectors[action]
         tx, ty = landmark_to_robot(sighting, ax, ay)
@@ -87,16 +86,14 @@ class Rla(Method):
 
     def update(self, row: int, action: int, reward: float) -> None:
         """Eq. 2 for (row, action), then VDBE's epsilon update (Eq. 3–4) for the state."""
-        q = self.state.q[row]
-        old = q[action]
+        state = self.state
+        old = state.q[row][action]
         new = (1.0 - self.params.alpha) * old + self.params.alpha * reward
-        q[action] = new
-        self.revision += 1
+        state.set_q(row, action, new)  # refuses a non-finite value before anything changes
         self.rewards += reward
         self.rewarded += 1
         if self.params.schedule == "vdbe":
-            eps = self.state.epsilon
-            eps[row] = vdbe_update(eps[row], new - old, self.params.sigma, self._delta)
+            state.set_epsilon(row, vdbe_update(state.epsilon[row], new - old, self.params.sigma, self._delta))
 
     def learning_state(self) -> LearningState:
         return self.state
