@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from hal.commands import MotionCommand
 from hal.frames import SensorFrame
@@ -16,6 +16,10 @@ class Backend(Protocol):
     clock); ``drive`` applies a command for one tick; ``stop`` halts the motors
     at once and must be safe to call at any time, also after an error;
     ``close`` releases the hardware.
+
+    Optionally a backend has ``status() -> dict``: its health in plain JSON values
+    (fault counts and the like), shown under ``hal`` in the agent's STATUS reply.
+    It is not part of the protocol's required calls: read it with :func:`backend_status`.
     """
 
     def read(self) -> SensorFrame: ...
@@ -29,3 +33,15 @@ class Backend(Protocol):
 
 class BackendFault(RuntimeError):
     """The hardware cannot be trusted any more (stale sensors, lost link, ...)."""
+
+
+def backend_status(backend: Any) -> dict[str, Any]:
+    """``backend.status()``, or ``{}`` when it has none; never raises (a report must not fail)."""
+    status = getattr(backend, "status", None)
+    if status is None:
+        return {}
+    try:
+        report = status()
+    except Exception as exc:  # a broken report must not take STATUS down with it
+        return {"status_error": f"{type(exc).__name__}: {exc}"[:200]}
+    return dict(report) if isinstance(report, dict) else {}

@@ -1,5 +1,6 @@
 """Backends by name.  The runtime asks for ``"sim"`` or ``"kobot"`` and never imports
-a backend module itself; the module is imported only when its backend is opened."""
+a backend module itself; the module is imported only when its backend is opened.
+Every backend opened here sits behind the finite check (:mod:`hal.finite`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from hal.backend import Backend
+from hal.finite import guard
 
 #: name -> "module:factory"; each factory takes (settings mapping, **kwargs).
 BACKENDS: dict[str, str] = {
@@ -32,4 +34,4 @@ def open_backend(name: str, settings: Mapping[str, Any] | None = None, **kwargs:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise UnknownBackend(f"backend {name!r} cannot be loaded here: {exc}") from None
-    return getattr(module, factory)(dict(settings or {}), **kwargs)
+    return guard(getattr(module, factory)(dict(settings or {}), **kwargs))
