@@ -72,7 +72,9 @@ def config_from(args: Any) -> AgentConfig:
 def show_state(cfg: AgentConfig) -> int:
     """``--show-state``: the stored learning state's summary, read-only."""
     result = state_store(cfg).load(move_aside=False)
-    summary: dict[str, Any] = {"dir": cfg.state.dir, "status": result.status.value}
+    # ``hal``: a backend's live status exists only in the running agent (STATUS over the
+    # link); --show-state opens no backend, so as not to take the robot's serial port.
+    summary: dict[str, Any] = {"dir": cfg.state.dir, "status": result.status.value, "hal": None}
     if result.status is not LoadStatus.LOADED:
         print(json.dumps(summary))
         return EXIT_NO_STATE if result.status is LoadStatus.NONE else 1

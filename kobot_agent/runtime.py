@@ -9,6 +9,13 @@ wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
 Every tick: count overruns, save the learning state when it changed (at most
 every ``save_every_s``), feed the systemd watchdog.  Any exception from the HAL
 or the controller stops the motors first, is logged, and ``run`` returns 1.
+
+A failed save is never taken for a saved state: the state stays unsaved, the save
+is retried with backoff (1 s doubling to 60 s), the failure is logged once per
+episode (one line) and its end once, and STATUS shows ``last_save_ok`` and
+``unsaved_s`` (how long learning has been in memory only).  The periodic status
+line is paced on both clocks, robot time and wall time, so ``--speed max`` does
+not flood the log.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.backend import Backend
+from hal.backend import Backend, backend_status
 from kobot_agent import notify
 from kobot_agent.agent import Agent
 from kobot_agent.store import SaveThrottle, StateStore
@@ -35,6 +42,9 @@ log = logging.getLogger("kobot_agent")
 
 #: how many datagrams one wake-up may handle: bounded so junk never delays a tick
 LINK_BATCH = 16
+#: the first retry after a failed save, and the ceiling the delay doubles up to (s, monotonic)
+SAVE_RETRY_FIRST_S = 1.0
+SAVE_RETRY_MAX_S = 60.0
 
 
 class Runtime:
@@ -64,6 +74,13 @@ class Runtime:
         self.clock = clock
         self.ticks = 0
         self.overruns = 0
+        #: None until a save was attempted, then whether the last attempt succeeded
+        self.last_save_ok: bool | None = None
+        #: failed attempts in the current failure episode (0 when the last save succeeded)
+        self.save_failures = 0
+        self._retry_at = -math.inf
+        self._unsaved_since: float | None = None
+        self._failing_since = 0.0
         self.started = clock()
         self._stop = False
         self._wake_r, self._wake_w = os.pipe()
@@ -96,8 +113,23 @@ class Runtime:
             self.backend.stop()
         if command in ("STOP", "RESET-LEARNING"):
             self.save()
-        body.update(uptime_s=round(self.clock() - self.started, 3), ticks=self.ticks, overruns=self.overruns)
+        body.update(
+            uptime_s=round(self.clock() - self.started, 3),
+            ticks=self.ticks,
+            overruns=self.overruns,
+            last_save_ok=self.last_save_ok,
+            unsaved_s=round(self.unsaved_s(), 3),
+            hal=backend_status(self.backend),
+        )
         return body
+
+    def unsaved_s(self) -> float:
+        """For how long (monotonic seconds) learning has been in memory only; 0 when all is saved."""
+        if self.store is None or not self.agent.unsaved:
+            return 0.0
+        if self._unsaved_since is None:
+            self._unsaved_since = self.clock()
+        return self.clock() - self._unsaved_since
 
     # -- the loop -------------------------------------------------------------------
 
@@ -108,7 +140,8 @@ class Runtime:
         rng = self.rng
         clock = self.clock
         start: float | None = None
-        next_status = 0.0
+        next_status = 0.0  # robot time
+        next_status_wall = -math.inf  # and wall time: both must have come
         deadline = clock()
         code = 0
         if agent.unsaved:
@@ -126,11 +159,15 @@ class Runtime:
                 backend.drive(agent.tick(frame, rng))
                 self.ticks += 1
                 if agent.unsaved:
+                    if self._unsaved_since is None:
+                        self._unsaved_since = begin
                     self.throttle.mark_dirty()
-                if self.throttle.due(begin):
+                if self.throttle.due(begin) and begin >= self._retry_at:
                     self.save()
-                if elapsed >= next_status:
-                    next_status += self.status_every_s
+                if elapsed >= next_status and begin >= next_status_wall:
+                    while next_status <= elapsed:
+                        next_status += self.status_every_s
+                    next_status_wall = begin + self.status_every_s
                     self._status(frame.t, frame.intensity)
                 self._feed_watchdog(begin)
                 deadline = self._wait(deadline)
@@ -143,23 +180,64 @@ class Runtime:
             with contextlib.suppress(Exception):
                 backend.stop()
             notify.stopping()
-            self.save()
+            if not self.save():
+                log.error(
+                    "shutdown: the learning state could not be saved; the last %.1f s of learning are lost",
+                    self.unsaved_s(),
+                )
             os.close(self._wake_r)
             os.close(self._wake_w)
         return code
 
-    def save(self) -> None:
-        """Write the learning state now if it changed (never raises: a failed save is logged)."""
+    def save(self) -> bool:
+        """Write the learning state now if it changed; True when it is on disk.
+
+        Never raises.  A failure leaves the state unsaved (so it is tried again, after
+        the backoff in the tick loop; explicit saves try at once) and is logged once per
+        failure episode.
+        """
         learning = self.agent.learning
         if self.store is None or learning is None or not self.agent.unsaved:
-            return
+            return True
+        revision = learning.revision  # what is being written; a later change stays unsaved
         try:
             self.store.save(learning.to_dict())
-        except Exception:
-            log.exception("saving the learning state to %s failed", self.store.directory)
-            return
-        self.agent.mark_saved()
-        self.throttle.saved(self.clock())
+        except Exception as exc:
+            self._save_failed(exc)
+            return False
+        now = self.clock()
+        if self.save_failures:
+            log.warning(
+                "learning state saved to %s again, after %d failed attempts over %.1f s",
+                self.store.directory,
+                self.save_failures,
+                now - self._failing_since,
+            )
+        self.agent.mark_saved(learning, revision)
+        self.throttle.saved(now)
+        self.last_save_ok = True
+        self.save_failures = 0
+        self._retry_at = -math.inf
+        self._unsaved_since = None
+        return True
+
+    def _save_failed(self, exc: Exception) -> None:
+        now = self.clock()
+        self.last_save_ok = False
+        self.save_failures += 1
+        self._retry_at = now + min(
+            SAVE_RETRY_MAX_S, SAVE_RETRY_FIRST_S * 2 ** min(self.save_failures - 1, 16)
+        )
+        if self.save_failures == 1:  # one line per episode: no traceback, no line per tick
+            self._failing_since = now
+            log.error(
+                "saving the learning state to %s failed (%s: %s); it stays unsaved and is retried "
+                "with backoff (up to every %g s) until a save succeeds",
+                self.store.directory if self.store is not None else "?",
+                type(exc).__name__,
+                " ".join(str(exc).split())[:300],
+                SAVE_RETRY_MAX_S,
+            )
 
     def _wait(self, deadline: float) -> float:
         """Sleep until the next tick, answering the link meanwhile; the next deadline."""
@@ -204,6 +282,9 @@ class Runtime:
         }
         if agent.learning is not None:
             fields["epoch"] = agent.learning.epoch
+        if self.store is not None:
+            fields["save_ok"] = self.last_save_ok
+            fields["unsaved_s"] = round(self.unsaved_s(), 1)
         if self.link is not None:
             fields["link_rejected"] = self.link.rejected
         extra = getattr(self.backend, "diagnostics", None)
