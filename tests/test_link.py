@@ -65,7 +65,7 @@ def robot() -> Robot:
 
 @pytest.fixture
 def server(tmp_path: Path, robot: Robot) -> Iterator[LinkServer]:
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot) as srv:
+    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot, robot_id="kobot-01") as srv:
         yield srv
 
 
@@ -112,7 +112,9 @@ def drain(srv: LinkServer, expected: int, timeout: float = 2.0) -> int:
 def request(
     counter: int, command: str = "STATUS", sender: str = "tester", key: bytes = KEY, **body: Any
 ) -> bytes:
-    return encode_frame(key, KIND_REQUEST, sender, counter, {"cmd": command, "args": {}, **body})
+    return encode_frame(
+        key, KIND_REQUEST, sender, counter, {"cmd": command, "args": {}, "to": "kobot-01", **body}
+    )
 
 
 def send(s: socket.socket, srv: LinkServer, data: bytes) -> None:
@@ -125,7 +127,7 @@ def send(s: socket.socket, srv: LinkServer, data: bytes) -> None:
 def test_each_command_round_trips(server: LinkServer, robot: Robot, tmp_path: Path) -> None:
     client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")
     with polling(server):
-        replies = {cmd: client.request(*server.address, cmd, timeout=2.0) for cmd in COMMANDS}
+        replies = {cmd: client.request(*server.address, cmd, timeout=2.0, to="kobot-01") for cmd in COMMANDS}
     assert [c for c, _ in robot.calls] == list(COMMANDS)
     assert all(r["ok"] is True for r in replies.values())
     status = replies["STATUS"]
@@ -148,7 +150,11 @@ def test_reply_is_signed_and_echoes_sender_and_counter(server: LinkServer, sock:
 
 def test_args_reach_the_handler(server: LinkServer, robot: Robot, sock: socket.socket) -> None:
     send(
-        sock, server, encode_frame(KEY, KIND_REQUEST, "t", 3, {"cmd": "RESET-LEARNING", "args": {"why": "x"}})
+        sock,
+        server,
+        encode_frame(
+            KEY, KIND_REQUEST, "t", 3, {"cmd": "RESET-LEARNING", "args": {"why": "x"}, "to": "kobot-01"}
+        ),
     )
     drain(server, 1)
     assert robot.calls == [("RESET-LEARNING", {"why": "x"})]
@@ -177,7 +183,7 @@ def test_replay_is_rejected_also_after_restart(
     assert server.rejections["replayed"] == 2
     server.close()
 
-    restarted = LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot)
+    restarted = LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot, robot_id="kobot-01")
     with restarted:
         send(sock, restarted, captured)
         assert drain(restarted, 1) == 1
@@ -200,7 +206,7 @@ def test_corrupt_counter_state_is_refused(tmp_path: Path, robot: Robot) -> None:
     state = tmp_path / "link-counters.json"
     state.write_text('{"format": "kobot-link-counters", "senders": {"a": 5')
     with pytest.raises(LinkStateError, match="move it aside"):
-        LinkServer("127.0.0.1", 0, KEY, state, robot)
+        LinkServer("127.0.0.1", 0, KEY, state, robot, robot_id="kobot-01")
 
 
 def test_authentic_but_refused_requests_get_a_signed_error(
@@ -272,7 +278,7 @@ mutations = st.one_of(
 def test_mutated_and_random_datagrams_never_crash_and_are_counted(
     tmp_path: Path, robot: Robot, sock: socket.socket
 ) -> None:
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot) as srv:
+    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot, robot_id="kobot-01") as srv:
 
         @settings(
             max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]

@@ -5,7 +5,9 @@
 
 Prints a table, or with ``--json`` one JSON list on the last line of stdout (one object
 per robot: the reply's fields plus ``robot``, ``host``, ``port``, ``ok``, ``error``).
-Exit 0 when every robot answered ok, 1 when any did not, 2 on bad usage.
+Exit 0 when every robot answered ok, 1 when any did not, 2 on bad usage (also a bad
+counter file, or a sender id whose counters are used up). START, STOP and RESET-LEARNING
+to a ``--robot HOST:PORT`` go to the id that robot names in a STATUS asked first.
 """
 
 from __future__ import annotations
@@ -21,7 +23,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from kobot_agent.link import DEFAULT_PORT, SENDER_RE, KeyFileError, LinkClient, LinkError, Target, load_key
+from kobot_agent.link import (
+    DEFAULT_PORT,
+    SENDER_RE,
+    CounterError,
+    KeyFileError,
+    LinkClient,
+    LinkError,
+    Target,
+    load_key,
+)
 from tools.inventory import InventoryError, load_inventory
 
 COMMANDS = ("start", "stop", "status", "reset-learning")
@@ -57,6 +68,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         client = LinkClient(key, sender, counter_file)
         results = client.request_many(targets, opts.command, opts.timeout)
+    except CounterError as exc:  # the counter file or the sender id needs the operator's hand
+        print(f"kobot-fleet: error: {exc}", file=sys.stderr)
+        return 2
     except (LinkError, OSError) as exc:
         print(f"kobot-fleet: error: {exc}", file=sys.stderr)
         return 1

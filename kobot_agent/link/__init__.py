@@ -8,6 +8,8 @@ key (wire format, counter and replay rules: ``docs/link-protocol.md``)::
 A request's counter must exceed the last one accepted from its sender; the server
 persists those counters atomically, so a captured datagram stays dead after a restart.
 A reply echoes the request's sender and counter, which is how the client matches it.
+START, STOP and RESET-LEARNING name the one robot they are for (``to``); only STATUS
+may go to ``"*"``, and the client asks an unnamed robot its id with a STATUS first.
 
 :class:`LinkServer` sits in the tick loop: a non-blocking socket and a bounded
 :meth:`LinkServer.poll`.  Whatever arrives is dropped and counted by reason, never
@@ -21,9 +23,12 @@ from kobot_agent.link.wire import (
     DEFAULT_PORT,
     KIND_REPLY,
     KIND_REQUEST,
+    MAX_COUNTER,
     MAX_DATAGRAM,
     REJECT_REASONS,
     SENDER_RE,
+    STATE_CHANGING,
+    CounterError,
     Frame,
     FrameError,
     KeyFileError,
@@ -41,9 +46,12 @@ __all__ = [
     "DEFAULT_PORT",
     "KIND_REPLY",
     "KIND_REQUEST",
+    "MAX_COUNTER",
     "MAX_DATAGRAM",
     "REJECT_REASONS",
     "SENDER_RE",
+    "STATE_CHANGING",
+    "CounterError",
     "Frame",
     "FrameError",
     "Handler",

@@ -19,9 +19,12 @@ from kobot_agent.link.wire import (
     COMMANDS,
     KIND_REPLY,
     KIND_REQUEST,
+    MAX_COUNTER,
     MAX_DATAGRAM,
     MAX_SENDER_LEN,
     SENDER_RE,
+    STATE_CHANGING,
+    CounterError,
     FrameError,
     LinkError,
     LinkTimeout,
@@ -37,6 +40,8 @@ class LinkClient:
     Counters are ``max(time.time_ns(), floor + 1)`` where ``floor`` is the last counter
     this client used; with ``counter_path`` the floor is persisted (under an flock) before
     anything is sent, so counters rise across restarts even if the wall clock steps back.
+    A sender whose counters would pass 2**64 - 1 gets :class:`CounterError` (use another
+    sender id), never a request it cannot sign.
     """
 
     def __init__(
@@ -60,11 +65,20 @@ class LinkClient:
             if self._counter_path is not None:
                 with _flocked(self._counter_path):
                     start = max(start, _read_floor(self._counter_path) + 1)
+                    self._check_room(start, n)
                     write_json_atomic(
                         self._counter_path, {"sender": self.sender_id, "counter": start + n - 1}
                     )
+            self._check_room(start, n)
             self._last = start + n - 1
             return range(start, start + n)
+
+    def _check_room(self, start: int, n: int) -> None:
+        if start + n - 1 > MAX_COUNTER:
+            raise CounterError(
+                f"sender {self.sender_id}: counters used up (the next would pass 2**64 - 1); "
+                "use another sender id (kobot-fleet --sender)"
+            )
 
     def request(
         self,
@@ -74,9 +88,10 @@ class LinkClient:
         timeout: float = 2.0,
         *,
         args: Mapping[str, Any] | None = None,
+        to: str = "*",
     ) -> dict[str, Any]:
-        """Send one command and return the reply body; raises LinkTimeout / LinkError."""
-        (result,) = self.request_many([Target(host, port)], command, timeout, args=args)
+        """Send one command to robot ``to`` and return the reply body; raises LinkTimeout / LinkError."""
+        (result,) = self.request_many([Target(host, port, to)], command, timeout, args=args)
         if isinstance(result, LinkError):
             raise result
         return result
@@ -89,10 +104,46 @@ class LinkClient:
         *,
         args: Mapping[str, Any] | None = None,
     ) -> list[dict[str, Any] | LinkError]:
-        """Send to every target at once, wait up to ``timeout`` s; a reply body or an error each."""
+        """Send to every target at once, wait up to ``timeout`` s; a reply body or an error each.
+
+        A state-changing command to a target addressed to ``"*"`` first asks that robot
+        its id with a STATUS (a robot refuses such a command unless it is named), so it
+        may take up to twice ``timeout``.
+        """
         command = command.upper()
         if command not in COMMANDS:
             raise ValueError(f"unknown command {command!r} (known: {', '.join(COMMANDS)})")
+        if command in STATE_CHANGING and any(t.to == "*" for t in targets):
+            return self._named(targets, command, timeout, args)
+        return self._send_all(targets, command, timeout, args)
+
+    def _named(
+        self, targets: Sequence[Target], command: str, timeout: float, args: Mapping[str, Any] | None
+    ) -> list[dict[str, Any] | LinkError]:
+        """``command`` to each target under the id its STATUS reply names."""
+        unnamed = [i for i, t in enumerate(targets) if t.to == "*"]
+        results: list[dict[str, Any] | LinkError | None] = [None] * len(targets)
+        named = list(targets)
+        for i, reply in zip(
+            unnamed, self._send_all([targets[i] for i in unnamed], "STATUS", timeout), strict=True
+        ):
+            robot_id = reply.get("robot_id") if isinstance(reply, dict) else None
+            if isinstance(reply, LinkError) or reply.get("ok") is not True:
+                results[i] = reply
+            elif not isinstance(robot_id, str) or not robot_id or robot_id == "*":
+                results[i] = LinkError("the robot's STATUS reply names no robot_id")
+            else:
+                named[i] = targets[i]._replace(to=robot_id)
+        send = [i for i in range(len(targets)) if results[i] is None]
+        for i, reply in zip(
+            send, self._send_all([named[i] for i in send], command, timeout, args), strict=True
+        ):
+            results[i] = reply
+        return [r if r is not None else LinkError("not sent") for r in results]
+
+    def _send_all(
+        self, targets: Sequence[Target], command: str, timeout: float, args: Mapping[str, Any] | None = None
+    ) -> list[dict[str, Any] | LinkError]:
         results: list[dict[str, Any] | LinkError | None] = [None] * len(targets)
         pending: dict[int, int] = {}  # counter -> index into targets
         socks: dict[int, socket.socket] = {}
@@ -154,12 +205,17 @@ def _read_floor(path: Path) -> int:
     except FileNotFoundError:
         return 0
     except (OSError, ValueError) as exc:
-        raise LinkError(
+        raise CounterError(
             f"counter file {path}: unreadable ({exc}); delete it to restart from the clock"
         ) from None
     counter = data.get("counter") if isinstance(data, dict) else None
     if not isinstance(counter, int) or isinstance(counter, bool) or counter < 0:
-        raise LinkError(f"counter file {path}: no counter; delete it to restart from the clock")
+        raise CounterError(f"counter file {path}: no counter; delete it to restart from the clock")
+    if counter > MAX_COUNTER:
+        raise CounterError(
+            f"counter file {path}: counter beyond 2**64 - 1, which no robot can have accepted; "
+            "delete it to restart from the clock"
+        )
     return counter
 
 

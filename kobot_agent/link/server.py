@@ -2,8 +2,14 @@
 
 A request's counter must exceed the last one accepted from its sender; those
 counters are persisted atomically before a command runs, so a captured datagram
-stays dead after a restart.  Whatever else arrives is dropped and counted by
-reason, never raised.
+stays dead after a restart.  A fresh counter advances in memory even when it cannot
+be persisted (the request is then refused): a refused request is never executed by a
+replay later, and the counters are written as soon as the disk takes them again.
+The sender table holds at most MAX_SENDERS entries; a full table forgets the sender
+with the lowest counter and raises a floor that every unknown sender must beat, so
+no replay comes back to life and a new operator is never shut out.  Requests that
+change state must name this robot (``to``); ``"*"`` is for STATUS only.
+Whatever else arrives is dropped and counted by reason, never raised.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import json
 import logging
 import os
 import socket
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -22,9 +29,12 @@ from kobot_agent.link.wire import (
     COMMANDS,
     KIND_REPLY,
     KIND_REQUEST,
+    MAX_COUNTER,
     MAX_DATAGRAM,
     MAX_SENDERS,
     REJECT_REASONS,
+    SENDER_RE,
+    STATE_CHANGING,
     STATE_FORMAT,
     Frame,
     FrameError,
@@ -37,14 +47,19 @@ log = logging.getLogger("kobot_agent.link")
 
 Handler = Callable[[str, dict[str, Any]], Mapping[str, Any]]
 
+#: retrying to persist counters that could not be written: first after this, doubling to the max (s)
+PERSIST_RETRY_FIRST_S = 1.0
+PERSIST_RETRY_MAX_S = 60.0
+
 
 class LinkServer:
     """The robot's end: ``poll()`` once per tick handles at most a few datagrams.
 
     ``handler(command, args)`` runs for authentic, fresh requests and returns the reply
     body; the server adds ``ok`` (default true) and ``link_rejected``.  Exceptions from
-    the handler propagate: it is the agent's own code.  ``robot_id`` (optional) makes
-    requests addressed to another robot fail with ``wrong_target``.
+    the handler propagate: it is the agent's own code.  ``robot_id`` is this robot's id:
+    a request addressed to another robot, or a state-changing one addressed to ``"*"``,
+    fails with ``wrong_target``.
     """
 
     def __init__(
@@ -55,23 +70,35 @@ class LinkServer:
         state_path: str | os.PathLike[str],
         handler: Handler,
         *,
-        robot_id: str | None = None,
+        robot_id: str,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not key:
             raise ValueError("empty link key")
+        if not isinstance(robot_id, str) or not robot_id:
+            raise ValueError("the link needs this robot's id")
         self._key = key
         self._handler = handler
         self._robot_id = robot_id
+        self._clock = clock
         self._state_path = Path(state_path)
         self._state_path.parent.mkdir(parents=True, exist_ok=True)
         for stale in self._state_path.parent.glob(f".{self._state_path.name}.*.tmp"):
             with contextlib.suppress(OSError):
                 stale.unlink()
-        self._last = _load_counters(self._state_path)
+        self._last, self._floor = _load_counters(self._state_path)
+        while len(self._last) > MAX_SENDERS:  # a hand-made file: keep the bound
+            self._evict()
         self.rejections: dict[str, int] = dict.fromkeys(REJECT_REASONS, 0)
         self.accepted = 0
         self.send_errors = 0
         self.socket_errors = 0
+        #: senders forgotten because the table was full (their counters live on in the floor)
+        self.evicted = 0
+        #: counters accepted in memory but not yet on disk (a failed write); retried with backoff
+        self.unpersisted = False
+        self.persist_failures = 0
+        self._retry_at = 0.0
         family, _, _, _, sockaddr = socket.getaddrinfo(
             bind or None, port, type=socket.SOCK_DGRAM, flags=socket.AI_PASSIVE
         )[0]
@@ -100,6 +127,8 @@ class LinkServer:
 
     def poll(self, max_datagrams: int = 16) -> int:
         """Handle what is queued, at most ``max_datagrams``; never blocks. Returns the count."""
+        if self.unpersisted and self._clock() >= self._retry_at:
+            self._persist()
         handled = 0
         while handled < max_datagrams and self._sock.fileno() >= 0:
             try:
@@ -134,29 +163,29 @@ class LinkServer:
         if frame.kind != KIND_REQUEST:
             self._reject("not_request", addr)
             return
-        if frame.counter <= self._last.get(frame.sender, 0):
+        if frame.counter <= self._last.get(frame.sender, self._floor):
             self._reject("replayed", addr, frame)
             return
         command, args, to = frame.body.get("cmd"), frame.body.get("args", {}), frame.body.get("to", "*")
         if not isinstance(args, dict) or not isinstance(to, str):
             self._reject("malformed", addr, frame)
             return
+        # Every authentic fresh request advances its sender's counter before anything runs:
+        # in memory always, so a replay of it is dead from now on whatever the disk does.
         if frame.sender not in self._last and len(self._last) >= MAX_SENDERS:
-            self._reject("too_many_senders", addr, frame)
-            return
-        # Every authentic fresh request advances its sender's counter before anything runs.
-        last = {**self._last, frame.sender: frame.counter}
-        try:
-            write_json_atomic(self._state_path, {"format": STATE_FORMAT, "version": 1, "senders": last})
-        except OSError as exc:
-            log.error("link: cannot persist %s (%s); refusing %s", self._state_path, exc, command)
+            self._evict()
+        self._last[frame.sender] = frame.counter
+        self.unpersisted = True
+        if not self._persist():
             self._reject("persist_failed", addr, frame)
-            self._reply(frame, addr, {"ok": False, "error": "cannot persist replay counters"})
+            self._reply(frame, addr, {"ok": False, "error": "cannot persist replay counters: refused"})
             return
-        self._last = last
-        if to != "*" and self._robot_id is not None and to != self._robot_id:
+        if to != self._robot_id and (to != "*" or command in STATE_CHANGING):
             self._reject("wrong_target", addr, frame)
-            self._reply(frame, addr, {"ok": False, "error": f"addressed to {to}, this is {self._robot_id}"})
+            error = f"addressed to {to}, this is {self._robot_id}"
+            if to == "*":
+                error = f"{command} must be addressed to this robot ({self._robot_id}); '*' is for STATUS"
+            self._reply(frame, addr, {"ok": False, "error": error})
             return
         if command not in COMMANDS:
             self._reject("bad_command", addr, frame)
@@ -165,6 +194,39 @@ class LinkServer:
         self.accepted += 1
         log.info("link: %s from %s (counter %d)", command, frame.sender, frame.counter)
         self._reply(frame, addr, {"ok": True, **self._handler(command, dict(args))})
+
+    def _persist(self) -> bool:
+        """Write the counters now; False (logged once per failure episode) when they stay in memory."""
+        doc = {"format": STATE_FORMAT, "version": 1, "senders": self._last, "floor": self._floor}
+        try:
+            write_json_atomic(self._state_path, doc)
+        except OSError as exc:
+            self.persist_failures += 1
+            delay = PERSIST_RETRY_FIRST_S * 2 ** min(self.persist_failures - 1, 16)
+            self._retry_at = self._clock() + min(PERSIST_RETRY_MAX_S, delay)
+            if self.persist_failures == 1:
+                log.error(
+                    "link: cannot persist replay counters to %s (%s); fresh requests are refused and "
+                    "replays stay dead until it can be written again",
+                    self._state_path,
+                    exc,
+                )
+            return False
+        if self.persist_failures:
+            log.warning("link: replay counters persisted again after %d failures", self.persist_failures)
+        self.unpersisted = False
+        self.persist_failures = 0
+        return True
+
+    def _evict(self) -> None:
+        """Forget the sender with the lowest counter; the floor keeps its old requests dead."""
+        sender = min(self._last, key=self._last.__getitem__)
+        self._floor = max(self._floor, self._last.pop(sender))
+        self.evicted += 1
+        level = logging.WARNING if self.evicted == 1 else logging.DEBUG
+        log.log(
+            level, "link: sender table full (%d): forgot %s, floor now %d", MAX_SENDERS, sender, self._floor
+        )
 
     def _reject(self, reason: str, addr: Any, frame: Frame | None = None) -> None:
         self.rejections[reason] += 1
@@ -187,22 +249,29 @@ class LinkServer:
             log.warning("link: reply to %s failed: %s", addr[0], exc)
 
 
-def _load_counters(path: Path) -> dict[str, int]:
+def _load_counters(path: Path) -> tuple[dict[str, int], int]:
+    """(sender -> last counter, floor) from the counter file; a missing file is empty."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        return {}
+        return {}, 0
     except (OSError, ValueError) as exc:
         raise LinkStateError(f"{path}: unreadable replay counters ({exc}); move it aside to reset") from None
     senders = data.get("senders") if isinstance(data, dict) else None
+    floor = data.get("floor", 0) if isinstance(data, dict) else None
     ok = (
         isinstance(senders, dict)
         and data.get("format") == STATE_FORMAT
+        and data.get("version") == 1
+        and _is_counter(floor, 0)
         and all(
-            isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v > 0
-            for k, v in senders.items()
+            isinstance(k, str) and SENDER_RE.fullmatch(k) and _is_counter(v, 1) for k, v in senders.items()
         )
     )
     if not ok:
-        raise LinkStateError(f"{path}: not a {STATE_FORMAT} file; move it aside to reset")
-    return dict(senders)
+        raise LinkStateError(f"{path}: not a valid {STATE_FORMAT} file; move it aside to reset")
+    return dict(senders), floor
+
+
+def _is_counter(value: Any, lowest: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and lowest <= value <= MAX_COUNTER

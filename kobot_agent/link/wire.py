@@ -28,6 +28,8 @@ MAX_SENDER_LEN = 64
 MIN_FRAME = len(MAGIC) + 3 + 1 + 8 + 2 + TAG_LEN  # magic, version, kind, n, sender, counter, "{}", tag
 MAX_COUNTER = 2**64 - 1
 COMMANDS = ("START", "STOP", "STATUS", "RESET-LEARNING")
+#: commands that change a robot: they must name it in ``to`` (``"*"`` is for STATUS only)
+STATE_CHANGING = ("START", "STOP", "RESET-LEARNING")
 DEFAULT_PORT = 47800
 MIN_KEY_LEN = 16
 MAX_KEY_FILE = 4096
@@ -41,7 +43,6 @@ REJECT_REASONS = (
     "malformed",
     "not_request",
     "replayed",
-    "too_many_senders",
     "persist_failed",
     "wrong_target",
     "bad_command",
@@ -55,7 +56,11 @@ class LinkError(Exception):
 
 
 class KeyFileError(LinkError):
-    """The fleet key file is missing, unsafe (group/other access), empty or too short."""
+    """The fleet key file is missing, unsafe (group/other access, another owner), empty or too short."""
+
+
+class CounterError(LinkError):
+    """A client's counter file holds no valid counter, or its sender's counters are used up."""
 
 
 class LinkStateError(LinkError):
@@ -95,23 +100,36 @@ class Target(NamedTuple):
 def load_key(path: str | os.PathLike[str]) -> bytes:
     """The fleet key: the file's content, whitespace-stripped, used as raw bytes.
 
-    Refused (:class:`KeyFileError`) unless the file is a regular file with no group or
-    other permission bits (mode 0600 or 0400) holding at least :data:`MIN_KEY_LEN` bytes.
+    Refused (:class:`KeyFileError`) unless the file is a regular file owned by this
+    process's user (or root) with no group or other permission bits (0600, 0400)
+    holding at least :data:`MIN_KEY_LEN` bytes: whoever else owns it could change
+    its mode or content at any time.
     """
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as exc:
         raise KeyFileError(f"key file {path}: {exc.strerror}") from None
-    with os.fdopen(fd, "rb") as f:
-        st = os.fstat(f.fileno())
+    try:
+        st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise KeyFileError(f"key file {path}: not a regular file")
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise KeyFileError(f"key file {path}: {kind}, expected a file holding the key")
+        if st.st_uid not in (os.geteuid(), 0):
+            raise KeyFileError(
+                f"key file {path}: owned by uid {st.st_uid}, not by this user (uid {os.geteuid()}) "
+                f"or root; chown it to the user that reads it"
+            )
         mode = stat.S_IMODE(st.st_mode)
         if mode & 0o077:
             raise KeyFileError(
                 f"key file {path}: mode {mode:04o} gives group/others access; run chmod 600 {path}"
             )
-        data = f.read(MAX_KEY_FILE + 1)
+        try:
+            data = os.read(fd, MAX_KEY_FILE + 1)
+        except OSError as exc:
+            raise KeyFileError(f"key file {path}: {exc.strerror}") from None
+    finally:
+        os.close(fd)
     if len(data) > MAX_KEY_FILE:
         raise KeyFileError(f"key file {path}: larger than {MAX_KEY_FILE} bytes")
     key = data.strip()
