@@ -118,6 +118,7 @@ class Runtime:
             ticks=self.ticks,
             overruns=self.overruns,
             last_save_ok=self.last_save_ok,
+            save_failures=self.save_failures,
             unsaved_s=round(self.unsaved_s(), 3),
             hal=backend_status(self.backend),
         )

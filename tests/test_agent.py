@@ -15,12 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from faultkit import LYING_AGENT, FullDisk
 
 from hal.commands import STOP
 from hal.frames import CLEAR, DARK_FLOOR, Pose, SensorFrame
+from kobot_agent import store
 from kobot_agent.agent import Agent
 from kobot_agent.config import AgentConfig, load_config
-from kobot_agent.link import encode_frame
+from kobot_agent.link import decode_frame, encode_frame
 from kobot_agent.runtime import Runtime
 
 KEY = b"0123456789abcdef0123456789abcdef"
@@ -53,11 +55,10 @@ def robot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     return {"config": path, "port": port, "key": key, "state": tmp_path / "state", "tmp": tmp_path}
 
 
-def start_agent(robot, *extra: str, speed: str = "40") -> subprocess.Popen:
+def start_agent(robot, *extra: str, speed: str = "40", program: tuple[str, ...] = ()) -> subprocess.Popen:
+    """The agent (or ``program``, a kobot-agent stand-in) running on the robot's config."""
     cmd = [
-        sys.executable,
-        "-m",
-        "kobot_agent.cli",
+        *(program or (sys.executable, "-m", "kobot_agent.cli")),
         "--config",
         str(robot["config"]),
         "--speed",
@@ -356,3 +357,260 @@ def test_agent_tells_systemd_ready_and_feeds_the_watchdog(tmp_path):
     assert messages[0] == "READY=1"
     assert messages.count("WATCHDOG=1") >= 5  # every 0.2 s over about 4 s
     assert messages[-1] == "STOPPING=1"
+
+
+# -- faults against the real process (rows of the fault matrix, tests/test_faults.py) ---------
+
+
+def configure(robot, **sections: dict) -> None:
+    """Merge ``sections`` into the robot's config file."""
+    data = yaml.safe_load(robot["config"].read_text())
+    for name, values in sections.items():
+        data.setdefault(name, {}).update(values)
+    robot["config"].write_text(yaml.safe_dump(data))
+
+
+def status(robot) -> dict:
+    code, (row,) = fleet(robot, "status")
+    assert code == 0, row
+    return row
+
+
+def eventually(condition, timeout: float, every: float = 0.2):
+    """``condition()``'s first truthy value within ``timeout`` s, else None."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(every)
+    return None
+
+
+def replies(sock: socket.socket, wait: float, want: int | None = None) -> list:
+    """Every datagram that arrives within ``wait`` s (or the first ``want`` of them)."""
+    got, deadline = [], time.monotonic() + wait
+    while (left := deadline - time.monotonic()) > 0 and len(got) != want:
+        sock.settimeout(left)
+        try:
+            got.append(decode_frame(KEY, sock.recv(2048)))
+        except TimeoutError:
+            break
+    return got
+
+
+def test_a_full_disk_fails_saves_quietly_shows_in_status_and_saves_once_it_clears(robot):
+    configure(robot, agent={"autostart": True})
+    with FullDisk(robot["state"]) as disk:
+        proc = start_agent(robot)
+        disk.watch(proc.pid)
+        try:
+            assert eventually(lambda: (robot["state"] / "state.json").exists(), 10), proc.head
+            healthy = status(robot)
+            assert healthy["last_save_ok"] is True and healthy["hal"]["nonfinite_dropped"] == 0
+            disk.fill()
+            assert eventually(lambda: status(robot)["last_save_ok"] is False, 20)
+            time.sleep(3.0)  # many ticks, several retries
+            failing = status(robot)
+            assert failing["last_save_ok"] is False and failing["save_failures"] >= 2
+            assert failing["unsaved_s"] >= 2.5 and failing["state"] == "RUNNING"
+            disk.clear()
+            healed = eventually(lambda: (s := status(robot))["last_save_ok"] is True and s, 30)
+            assert healed and healed["save_failures"] == 0 and healed["unsaved_s"] < 2.0
+        finally:
+            code, _, log = stop(proc)
+        shown, state = show_state(robot)  # saved after the fault, with what was learned during it
+    assert shown == 0 and state["epoch"] >= failing["epoch"] and state["hal"] is None
+    log = proc.head + log
+    assert code == 0 and "Traceback" not in log, log
+    failed = [line for line in log.splitlines() if "saving the learning state" in line]
+    assert len(failed) == 1 and "ERROR" in failed[0], failed  # one line for the whole episode
+    assert sum(" again, after " in line for line in log.splitlines()) == 1
+
+
+def test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay(robot):
+    configure(robot, agent={"autostart": True})
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with FullDisk(robot["state"]) as disk:
+        proc = start_agent(robot)
+        disk.watch(proc.pid)
+        try:
+            assert eventually(lambda: status(robot)["epoch"] > 0, 20)
+            disk.fill()
+            body = {"cmd": "RESET-LEARNING", "args": {}, "to": "r1"}
+            captured = encode_frame(KEY, ord("Q"), "op-laptop", time.time_ns(), body)
+            sock.sendto(captured, ("127.0.0.1", robot["port"]))
+            (refused,) = replies(sock, 2.0, want=1)
+            assert refused.body["ok"] is False and "persist" in refused.body["error"]
+            for _ in range(200):  # the captured datagram, replayed
+                sock.sendto(captured, ("127.0.0.1", robot["port"]))
+            assert replies(sock, 1.0) == []  # dead at once: no reply, nothing run
+            during = status(robot)  # STATUS changes nothing: answered even now
+            assert during["epoch"] > 0 and during["link_rejected"] >= 201
+            disk.clear()
+            status(robot)  # the next fresh request writes every counter held in memory
+            assert "op-laptop" in json.loads((robot["state"] / "link-counters.json").read_text())["senders"]
+            for _ in range(20):
+                sock.sendto(captured, ("127.0.0.1", robot["port"]))
+            assert replies(sock, 1.0) == []
+            assert status(robot)["epoch"] >= during["epoch"]  # never reset
+        finally:
+            code, _, log = stop(proc)
+        proc = start_agent(robot)  # and after a restart
+        try:
+            sock.sendto(captured, ("127.0.0.1", robot["port"]))
+            assert replies(sock, 1.0) == []
+            assert status(robot)["epoch"] > 0
+        finally:
+            stop(proc)
+            sock.close()
+    log = proc.head + log
+    assert code == 0 and "Traceback" not in log
+    assert sum("cannot persist replay counters" in line for line in log.splitlines()) == 1, log
+
+
+def good_generations(robot) -> tuple[bytes, bytes]:
+    """Two runs' worth of valid state files (current, previous)."""
+    configure(robot, agent={"autostart": True}, link={"enabled": False})
+    for _ in range(2):
+        proc = start_agent(robot, "--duration", "300", speed="max")
+        assert proc.wait(timeout=30) == 0
+    return (robot["state"] / "state.json").read_bytes(), (robot["state"] / "state.prev.json").read_bytes()
+
+
+BAD_VALUES = {
+    "epoch-string": ("epoch", "12"),
+    "epoch-float": ("epoch", 3.7),
+    "epoch-negative": ("epoch", -5),
+    "epoch-huge": ("epoch", 10**400),
+    "epsilon-negative": ("epsilon", [-3.0] * 6),
+    "epsilon-huge": ("epsilon", [1e308] * 6),
+    "q-strings": ("q", [["0.5"] * 44] * 6),
+    "q-booleans": ("q", [[True] * 44] * 6),
+    "method-number": ("method", 123),
+    "lba-errors-negative": ("lba_errors", {"0": -1}),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_VALUES), ids=list(BAD_VALUES))
+def test_a_checksummed_state_with_bad_values_is_quarantined_and_the_previous_loaded(robot, case):
+    current, previous = good_generations(robot)
+    doc = json.loads(current)
+    key, value = BAD_VALUES[case]
+    payload = {**doc["payload"], key: value}
+    bad = store.encode(payload, store.datetime.now(store.UTC))  # a valid checksum over bad values
+    (robot["state"] / "state.json").write_bytes(bad)
+    proc = start_agent(robot, "--duration", "50", speed="max")
+    assert proc.wait(timeout=30) == 0
+    log = proc.head + proc.stderr.read()
+    assert "Traceback" not in log and "invalid content" in log and key in log, log
+    assert "previous generation" in log
+    (quarantined,) = robot["state"].glob("state.json.corrupt-*")
+    assert quarantined.read_bytes() == bad
+    code, state = show_state(robot)
+    assert code == 0 and state["epoch"] >= json.loads(previous)["payload"]["epoch"]
+
+
+def test_nan_and_infinity_from_the_backend_never_reach_the_controller_and_are_counted(robot):
+    configure(robot, agent={"autostart": True})
+    proc = start_agent(robot, program=(sys.executable, "-c", LYING_AGENT, str(Path(__file__).parent)))
+    try:
+        seen = eventually(
+            lambda: (s := status(robot))["epoch"] > 0 and s["hal"]["nonfinite_dropped"] and s, 30
+        )
+        assert seen, proc.poll()
+        by_kind = seen["hal"]["nonfinite_by_kind"]
+        assert by_kind["landmark"] > 0 and by_kind["proximity"] > 0 and by_kind["odometry"] > 0
+        assert seen["state"] == "RUNNING" and seen["last_save_ok"] is True
+    finally:
+        code, _, log = stop(proc)
+    assert code == 0 and "reached the controller" not in log, log  # exit 1 if one had
+    warned = [line for line in log.splitlines() if "dropped a non-finite" in line]
+    assert {line.split("non-finite ")[1].split()[0] for line in warned} == {
+        "landmark",
+        "proximity",
+        "odometry",
+    }
+    assert len(warned) == 3  # once per kind, then only counted
+    code, state = show_state(robot)
+    assert code == 0 and state["epoch"] > 0
+
+
+def test_state_changing_requests_must_name_the_robot(robot):
+    proc = start_agent(robot)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        base = time.time_ns()
+        for i, (cmd, to) in enumerate([("START", "*"), ("START", "r2"), ("RESET-LEARNING", "*")]):
+            datagram = encode_frame(KEY, ord("Q"), "op", base + i, {"cmd": cmd, "args": {}, "to": to})
+            sock.sendto(datagram, ("127.0.0.1", robot["port"]))
+            (reply,) = replies(sock, 2.0, want=1)
+            assert reply.body["ok"] is False and "r1" in reply.body["error"], reply.body
+        status_any = encode_frame(KEY, ord("Q"), "op", base + 9, {"cmd": "STATUS", "to": "*"})
+        sock.sendto(status_any, ("127.0.0.1", robot["port"]))
+        (reply,) = replies(sock, 2.0, want=1)
+        assert reply.body["ok"] is True and reply.body["state"] == "IDLE"  # nothing started
+        # kobot-fleet --robot HOST:PORT asks the robot its id, then addresses START to it
+        code, (row,) = fleet(robot, "start")
+        assert code == 0 and row["state"] == "RUNNING" and row["robot"] == "r1"
+    finally:
+        stop(proc)
+        sock.close()
+
+
+def test_the_status_line_is_paced_in_wall_time_at_speed_max(robot):
+    configure(robot, agent={"autostart": True, "status_every_s": 10}, link={"enabled": False})
+    configure(robot, controller={"method": "beeclust"})
+    proc = start_agent(robot, "--duration", "4000", speed="max")
+    t0 = time.monotonic()
+    assert proc.wait(timeout=60) == 0
+    wall = time.monotonic() - t0
+    log = proc.head + proc.stderr.read()
+    lines = sum(" status " in line for line in log.splitlines())
+    assert 1 <= lines <= wall / 10 + 2, (lines, wall)  # robot time alone: 400 lines
+
+
+def test_a_full_sender_table_still_lets_a_new_operator_in_and_keeps_replays_dead(robot):
+    robot["state"].mkdir()
+    base = time.time_ns() - 10**12
+    senders = {f"filler-{i:04d}": base + i for i in range(1024)}
+    (robot["state"] / "link-counters.json").write_text(
+        json.dumps({"format": "kobot-link-counters", "version": 1, "senders": senders})
+    )
+    proc = start_agent(robot)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert status(robot)["state"] == "IDLE"  # a 1025th sender is answered
+        old = encode_frame(KEY, ord("Q"), "filler-0000", base, {"cmd": "START", "args": {}, "to": "r1"})
+        sock.sendto(old, ("127.0.0.1", robot["port"]))  # its sender was forgotten: still dead
+        assert replies(sock, 1.0) == []
+        assert status(robot)["state"] == "IDLE"
+    finally:
+        stop(proc)
+        sock.close()
+    saved = json.loads((robot["state"] / "link-counters.json").read_text())
+    assert len(saved["senders"]) == 1024 and saved["floor"] >= base
+
+
+def test_a_key_path_that_is_a_directory_is_one_line_exit_2(robot):
+    configure(robot, link={"key_file": str(robot["tmp"])})
+    p = subprocess.run(
+        [sys.executable, "-m", "kobot_agent.cli", "--config", str(robot["config"])],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "Errno" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "a directory" in p.stderr, p.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="chown to another user needs root")
+def test_a_key_file_owned_by_another_user_is_refused(robot):
+    os.chown(robot["key"], 4242, 4242)
+    p = subprocess.run(
+        [sys.executable, "-m", "kobot_agent.cli", "--config", str(robot["config"])],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "owned by uid 4242" in p.stderr, p.stderr

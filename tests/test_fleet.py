@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -278,3 +280,48 @@ def test_inventory_file_errors(tmp_path: Path) -> None:
         load_inventory(bad)
     with pytest.raises(InventoryError, match="No such file"):
         load_inventory(tmp_path / "missing.yaml")
+
+
+# -- the counter and key limits, as an operator meets them ---------------------------------------
+
+
+def fleet_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "tools.fleet", *args], capture_output=True, text=True, timeout=30
+    )
+
+
+@pytest.mark.parametrize("counter", [2**64 - 1, 2**64, 10**30])
+def test_a_counter_at_or_past_the_wire_limit_is_one_line_exit_2(
+    tmp_path: Path, key_file: Path, fleet: list, counter: int
+) -> None:
+    (agent, a), _ = fleet
+    ctr = tmp_path / "ctr.json"
+    ctr.write_text(json.dumps({"sender": "op", "counter": counter}))
+    p = fleet_cli("--key-file", str(key_file), "--counter-file", str(ctr), "--robot", addr(a), "status")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("kobot-fleet: error:")
+    assert ("--sender" if counter == 2**64 - 1 else "beyond 2**64 - 1") in p.stderr
+    assert agent.commands == []
+
+
+def test_a_key_path_that_is_a_directory_is_one_line_exit_2(tmp_path: Path) -> None:
+    p = fleet_cli("--key-file", str(tmp_path), "--robot", "127.0.0.1:1", "status")
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "Errno" not in p.stderr
+    assert p.stderr.count("\n") == 1 and "a directory" in p.stderr, p.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="chown to another user needs root")
+def test_a_key_file_owned_by_another_user_is_one_line_exit_2(key_file: Path) -> None:
+    os.chown(key_file, 4242, 4242)
+    p = fleet_cli("--key-file", str(key_file), "--robot", "127.0.0.1:1", "status")
+    assert p.returncode == 2 and "owned by uid 4242" in p.stderr and p.stderr.count("\n") == 1
+
+
+def test_start_to_a_robot_given_by_address_is_addressed_to_the_id_it_names(
+    key_file: Path, fleet: list, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (agent_a, a), (_, b) = fleet
+    assert run(key_file, "--json", "--robot", addr(a), "--robot", addr(b), "start") == 0
+    assert [r["robot"] for r in last_json(capsys.readouterr().out)] == ["kobot-01", "kobot-02"]
+    assert agent_a.commands == ["STATUS", "START"] and a.rejections["wrong_target"] == 0

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hal.frames import CLEAR, DARK_FLOOR, LandmarkSighting, Pose, SensorFrame
-from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.learning import InvalidState, InvalidUpdate, LearningState, StateMismatch
 from kobot_agent.methods.base import Outcome
 from kobot_agent.methods.rla import Rla
 from kobot_agent.params import ActionSet, ControllerParams, RlaParams
@@ -178,3 +178,117 @@ def test_lba_without_noise_learns_the_true_landmark_to_cue_vector():
         if learned >= 5:
             break
     assert learned >= 5
+
+
+# -- the state keeps its own books and refuses what is not a number ----------------------------
+
+
+def _valid() -> dict:
+    state = LearningState.empty(ControllerParams(method="lba"))
+    state.learn_vector(2, 0.4, -0.7)
+    state.set_errors(2, 1)
+    state.next_epoch()
+    return json.loads(json.dumps(state.to_dict()))
+
+
+BAD = {
+    "epoch string": ("epoch", "12"),
+    "epoch float": ("epoch", 3.7),
+    "epoch negative": ("epoch", -5),
+    "epoch huge": ("epoch", 10**400),
+    "epoch bool": ("epoch", True),
+    "epsilon negative": ("epsilon", [-3.0] * 6),
+    "epsilon huge": ("epsilon", [1e308] * 6),
+    "epsilon string": ("epsilon", ["x"] * 6),
+    "epsilon nan": ("epsilon", [math.nan] * 6),
+    "q string": ("q", [["0.5"] * 44] * 6),
+    "q bool": ("q", [[True] * 44] * 6),
+    "q inf": ("q", [[math.inf] * 44] * 6),
+    "q huge int": ("q", [[10**400] * 44] * 6),
+    "q ragged": ("q", [[0.0] * 44] * 5 + [[0.0] * 43]),
+    "method number": ("method", 123),
+    "method empty": ("method", ""),
+    "ids strings": ("landmark_ids", ["0", "1", "2", "3", "4", "5"]),
+    "ids negative": ("landmark_ids", [-1, 1, 2, 3, 4, 5]),
+    "ids repeated": ("landmark_ids", [0, 0, 2, 3, 4, 5]),
+    "actions zero length": ("actions", [[0.0, 0.0]] * 44),
+    "actions triple": ("actions", [[1.0, 0.0, 0.0]] * 44),
+    "actions empty": ("actions", []),
+    "lba errors negative": ("lba_errors", {"2": -1}),
+    "lba errors float": ("lba_errors", {"2": 1.5}),
+    "lba errors unknown landmark": ("lba_errors", {"9": 1}),
+    "lba key not canonical": ("lba_vectors", {"02": [0.4, -0.7]}),
+    "lba key long digits": ("lba_vectors", {"9" * 5000: [0.4, -0.7]}),
+    "lba vector nan": ("lba_vectors", {"2": [math.nan, 0.0]}),
+    "lba vector short": ("lba_vectors", {"2": [0.4]}),
+    "version bool": ("version", True),
+    "unknown key": ("extra", 1),
+    "not an object": (None, [1, 2]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD), ids=list(BAD))
+def test_from_dict_refuses_every_field_of_the_wrong_type_or_range(case):
+    key, value = BAD[case]
+    data = value if key is None else {**_valid(), key: value}
+    with pytest.raises(InvalidState) as exc:
+        LearningState.from_dict(data)
+    assert len(str(exc.value)) < 200 and "\n" not in str(exc.value)
+
+
+def test_from_dict_takes_what_to_dict_writes_including_vdbe_rounding():
+    data = _valid()
+    data["epsilon"][0] = 1.0 + 1e-12  # VDBE's update can round a hair past 1
+    back = LearningState.from_dict(data)
+    assert back.lba_vectors == {2: (0.4, -0.7)} and back.lba_errors == {2: 1} and back.epoch == 1
+
+
+def test_mutators_refuse_non_finite_values_and_change_nothing():
+    state = LearningState.empty(ControllerParams(method="rla"))
+    before = state.to_dict()
+    for bad in (math.nan, math.inf, -math.inf, "1", None, True):
+        with pytest.raises(InvalidUpdate):
+            state.set_q(0, 0, bad)
+        with pytest.raises(InvalidUpdate):
+            state.set_epsilon(0, bad)
+        with pytest.raises(InvalidUpdate):
+            state.learn_vector(1, 0.0, bad)
+    with pytest.raises(InvalidUpdate):
+        state.set_epsilon(0, 1.5)
+    with pytest.raises(InvalidUpdate):
+        state.set_errors(1, -1)
+    assert state.to_dict() == before and state.revision == 0
+
+
+def test_a_nan_reward_is_refused_at_the_update_not_at_save_time():
+    rla = Rla(ControllerParams(method="rla", rla=RlaParams(schedule="vdbe")))
+    rng = np.random.default_rng(0)
+    rla.choose(_sighting_frame(), 0.0, rng)
+    before = rla.state.to_dict()
+    with pytest.raises(InvalidUpdate):
+        rla.finish(Outcome.REACHED, _sighting_frame(math.nan), math.nan, 1.0)
+    assert rla.state.to_dict() == before
+
+
+def test_every_change_bumps_the_state_revision_which_is_what_the_agent_saves_by():
+    from kobot_agent.agent import Agent
+    from kobot_agent.config import load_config
+
+    agent = Agent(load_config(None, [("controller.method", "lba")]))
+    state = agent.learning
+    assert agent.unsaved  # never saved
+    agent.mark_saved(state, state.revision)
+    assert not agent.unsaved
+    for change in (
+        lambda: state.next_epoch(),
+        lambda: state.set_q(0, 0, 1.0),
+        lambda: state.set_epsilon(0, 0.5),
+        lambda: state.learn_vector(3, 1.0, 2.0),
+        lambda: state.set_errors(3, 2),
+        lambda: state.forget_vector(3),
+    ):
+        revision = state.revision
+        change()  # no method involved: the state itself says it changed
+        assert state.revision == revision + 1 and agent.unsaved
+        agent.mark_saved(state, state.revision)
+    assert LearningState.from_dict(state.to_dict()) == state  # the revision is not part of the data

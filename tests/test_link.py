@@ -368,3 +368,130 @@ def test_key_file_empty_or_short_is_refused(tmp_path: Path, text: str, match: st
 def test_missing_key_file_is_refused(tmp_path: Path) -> None:
     with pytest.raises(KeyFileError, match="No such file"):
         load_key(tmp_path / "absent.key")
+
+
+def test_key_file_0700_and_0400_load(tmp_path: Path) -> None:
+    """The rule is "no group or other bits": the owner's own bits are the owner's business."""
+    for mode in (0o700, 0o400):
+        assert load_key(write_key(tmp_path / f"k{mode:o}", "ab" * 16, mode)) == b"ab" * 16
+
+
+def test_key_path_that_is_a_directory_is_refused_in_one_line(tmp_path: Path) -> None:
+    with pytest.raises(KeyFileError, match="a directory") as exc:
+        load_key(tmp_path)
+    assert "Errno" not in str(exc.value)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="chown to another user needs root")
+def test_key_file_owned_by_another_user_is_refused(tmp_path: Path) -> None:
+    path = write_key(tmp_path / "fleet.key", "ab" * 16, 0o600)
+    os.chown(path, 4242, 4242)
+    with pytest.raises(KeyFileError, match="owned by uid 4242"):
+        load_key(path)
+
+
+# -- durability, addressing and the sender table ----------------------------------------------
+
+
+def test_a_request_whose_counter_cannot_be_persisted_is_refused_once_and_its_replays_are_dead(
+    tmp_path: Path, robot: Robot, sock: socket.socket, monkeypatch: pytest.MonkeyPatch, caplog
+) -> None:
+    from kobot_agent.link import server as server_module
+
+    real = server_module.write_json_atomic
+
+    def full(*_a: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot, robot_id="kobot-01") as srv:
+        monkeypatch.setattr(server_module, "write_json_atomic", full)
+        captured = request(10, "RESET-LEARNING")
+        for _ in range(50):
+            send(sock, srv, captured)
+        send(sock, srv, request(11, "STATUS"))  # changes nothing: answered all the same
+        assert drain(srv, 51) == 51
+        bodies = [decode_frame(KEY, sock.recv(2048)).body for _ in range(2)]
+        assert bodies[0]["ok"] is False and "persist" in bodies[0]["error"]
+        assert bodies[1]["ok"] is True
+        assert [c for c, _ in robot.calls] == ["STATUS"]
+        assert srv.rejections["replayed"] == 49 and srv.unpersisted
+        monkeypatch.setattr(server_module, "write_json_atomic", real)
+        srv._retry_at = 0.0  # the backoff has passed
+        srv.poll()
+        assert not srv.unpersisted
+        send(sock, srv, captured)
+        assert drain(srv, 1) == 1 and srv.rejections["replayed"] == 50
+    assert json.loads((tmp_path / "c.json").read_text())["senders"] == {"tester": 11}
+    assert sum("cannot persist" in r.getMessage() for r in caplog.records) == 1
+    assert robot.calls == [("STATUS", {})]
+
+
+@pytest.mark.parametrize("command", ["START", "STOP", "RESET-LEARNING"])
+def test_a_state_changing_request_to_any_robot_is_refused(
+    server: LinkServer, robot: Robot, sock: socket.socket, command: str
+) -> None:
+    send(sock, server, request(5, command, to="*"))
+    send(sock, server, request(6, command, to="kobot-02"))
+    send(sock, server, encode_frame(KEY, KIND_REQUEST, "tester", 7, {"cmd": command}))  # no "to"
+    assert drain(server, 3) == 3
+    bodies = [decode_frame(KEY, sock.recv(2048)).body for _ in range(3)]
+    assert all(b["ok"] is False and "kobot-01" in b["error"] for b in bodies)
+    assert robot.calls == [] and server.rejections["wrong_target"] == 3
+
+
+def test_the_client_names_an_unnamed_robot_before_changing_it(server: LinkServer, robot: Robot) -> None:
+    client = LinkClient(KEY, "op")
+    with polling(server):
+        reply = client.request(*server.address, "START", timeout=2.0)
+    assert reply["ok"] is True and [c for c, _ in robot.calls] == ["STATUS", "START"]
+
+
+def test_a_full_sender_table_forgets_the_lowest_counter_behind_a_floor(
+    tmp_path: Path, robot: Robot, sock: socket.socket, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from kobot_agent.link import server as server_module
+
+    monkeypatch.setattr(server_module, "MAX_SENDERS", 4)
+    path = tmp_path / "c.json"
+    with LinkServer("127.0.0.1", 0, KEY, path, robot, robot_id="kobot-01") as srv:
+        for i in range(6):  # six senders, counters 100, 200, ...
+            send(sock, srv, request(100 * (i + 1), sender=f"s{i}"))
+        assert drain(srv, 6) == 6 and len(robot.calls) == 6 and srv.evicted == 2
+        send(sock, srv, request(100, sender="s0"))  # forgotten, but its old counter is still dead
+        send(sock, srv, request(150, sender="newcomer"))  # below the floor: a replay for all we know
+        send(sock, srv, request(10**18, sender="newcomer"))  # a fresh clock-based counter gets in
+        assert drain(srv, 3) == 3
+    assert len(robot.calls) == 7 and srv.rejections["replayed"] == 2
+    saved = json.loads(path.read_text())
+    assert saved["floor"] == 300 and sorted(saved["senders"]) == ["newcomer", "s3", "s4", "s5"]
+    with LinkServer("127.0.0.1", 0, KEY, path, robot, robot_id="kobot-01") as again:  # the floor persists
+        send(sock, again, request(199, sender="s1"))
+        assert drain(again, 1) == 1 and again.rejections["replayed"] == 1
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [
+        {"format": "kobot-link-counters", "version": 1, "senders": {"a": 2**64}},
+        {"format": "kobot-link-counters", "version": 1, "senders": {"a": 5}, "floor": -1},
+        {"format": "kobot-link-counters", "version": 1, "senders": {"bad id": 5}},
+        {"format": "kobot-link-counters", "version": 2, "senders": {}},
+    ],
+)
+def test_a_counter_file_with_impossible_values_is_refused(tmp_path: Path, robot: Robot, doc: dict) -> None:
+    state = tmp_path / "c.json"
+    state.write_text(json.dumps(doc))
+    with pytest.raises(LinkStateError, match="move it aside"):
+        LinkServer("127.0.0.1", 0, KEY, state, robot, robot_id="kobot-01")
+
+
+def test_client_counters_stop_at_the_wire_limit(tmp_path: Path) -> None:
+    path = tmp_path / "op.counter.json"
+    path.write_text(json.dumps({"sender": "op", "counter": 2**64 - 2}))
+    client = LinkClient(KEY, "op", path)
+    assert list(client.next_counters(1)) == [2**64 - 1]
+    with pytest.raises(link.CounterError, match="--sender"):
+        client.next_counters(1)
+    path.write_text(json.dumps({"sender": "op", "counter": 2**64}))
+    with pytest.raises(link.CounterError, match="beyond 2\\*\\*64 - 1"):
+        LinkClient(KEY, "op", path).next_counters(1)

@@ -225,3 +225,29 @@ def test_kill_9_at_random_instants_always_leaves_a_loadable_state(tmp_path: Path
             assert read_file(tmp_path / "state.prev.json").payload["epoch"] in (epoch - 1, epoch)
         n = epoch + 1
     assert n > 20
+
+
+def _only_even_epochs(payload: dict) -> None:
+    if payload.get("epoch", 0) % 2:
+        raise ValueError(f"epoch {payload['epoch']} is odd")
+
+
+def test_a_payload_the_validator_refuses_is_quarantined_like_a_bad_checksum(tmp_path: Path, caplog) -> None:
+    s = StateStore(tmp_path, validate=_only_even_epochs)
+    s.save(payload(2))
+    s.save(payload(3))  # a valid checksum over contents the validator refuses
+    with caplog.at_level(logging.ERROR, logger="kobot_agent.store"):
+        r = s.load()
+    assert r.status is LoadStatus.LOADED and r.from_previous and r.payload == payload(2)
+    assert len(r.moved_aside) == 1 and "epoch 3 is odd" in caplog.text
+    assert StateStore(tmp_path).load(move_aside=False).payload == payload(2)  # it stays aside
+
+
+def test_save_never_rotates_an_invalid_current_over_the_good_previous(tmp_path: Path) -> None:
+    StateStore(tmp_path).save(payload(2))
+    StateStore(tmp_path).save(payload(3))  # written by a store that did not check
+    s = StateStore(tmp_path, validate=_only_even_epochs)
+    s.save(payload(4))
+    assert read_file(s.previous).payload == payload(2)
+    assert read_file(s.current).payload == payload(4)
+    assert len(list(tmp_path.glob("state.json.corrupt-*"))) == 1

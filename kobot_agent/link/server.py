@@ -3,8 +3,9 @@
 A request's counter must exceed the last one accepted from its sender; those
 counters are persisted atomically before a command runs, so a captured datagram
 stays dead after a restart.  A fresh counter advances in memory even when it cannot
-be persisted (the request is then refused): a refused request is never executed by a
-replay later, and the counters are written as soon as the disk takes them again.
+be persisted: a state-changing request is then refused (STATUS, which changes nothing,
+is still answered), a replay of it is dead at once, and the counters are written as soon
+as the disk takes them again.
 The sender table holds at most MAX_SENDERS entries; a full table forgets the sender
 with the lowest counter and raises a floor that every unknown sender must beat, so
 no replay comes back to life and a new operator is never shut out.  Requests that
@@ -145,7 +146,9 @@ class LinkServer:
         return handled
 
     def close(self) -> None:
-        """Close the socket (idempotent)."""
+        """Write counters still in memory only (one last try), close the socket (idempotent)."""
+        if self.unpersisted:
+            self._persist()
         self._sock.close()
 
     def __enter__(self) -> LinkServer:
@@ -176,10 +179,7 @@ class LinkServer:
             self._evict()
         self._last[frame.sender] = frame.counter
         self.unpersisted = True
-        if not self._persist():
-            self._reject("persist_failed", addr, frame)
-            self._reply(frame, addr, {"ok": False, "error": "cannot persist replay counters: refused"})
-            return
+        durable = self._persist()
         if to != self._robot_id and (to != "*" or command in STATE_CHANGING):
             self._reject("wrong_target", addr, frame)
             error = f"addressed to {to}, this is {self._robot_id}"
@@ -190,6 +190,10 @@ class LinkServer:
         if command not in COMMANDS:
             self._reject("bad_command", addr, frame)
             self._reply(frame, addr, {"ok": False, "error": f"unknown command {command!r}"})
+            return
+        if not durable and command != "STATUS":  # STATUS changes nothing: a replay of it is harmless
+            self._reject("persist_failed", addr, frame)
+            self._reply(frame, addr, {"ok": False, "error": "cannot persist replay counters: refused"})
             return
         self.accepted += 1
         log.info("link: %s from %s (counter %d)", command, frame.sender, frame.counter)
@@ -206,8 +210,8 @@ class LinkServer:
             self._retry_at = self._clock() + min(PERSIST_RETRY_MAX_S, delay)
             if self.persist_failures == 1:
                 log.error(
-                    "link: cannot persist replay counters to %s (%s); fresh requests are refused and "
-                    "replays stay dead until it can be written again",
+                    "link: cannot persist replay counters to %s (%s); START, STOP and RESET-LEARNING "
+                    "are refused until it can be written again (replays stay dead)",
                     self._state_path,
                     exc,
                 )
