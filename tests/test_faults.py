@@ -1,0 +1,389 @@
+"""The fault matrix: every fault the project promises to survive, what happens, and the test that checks it.
+
+Read :data:`FAULTS` top to bottom: one row per fault, grouped by class (link, state files,
+config, serial, deploy, unit, hal).  Each row names the fault, the expected outcome and
+the test (pytest node id; a parametrized test is named without its parameters).
+``test_every_row_names_a_test_that_exists`` collects the suite, so a renamed or deleted
+test fails here instead of leaving the matrix behind.  ``python tests/test_faults.py``
+prints the matrix as a Markdown table.  What the rows add up to is in docs/reliability.md.
+
+Below the matrix: the fuzzing pass over state files and link datagrams (hypothesis,
+bounded examples: seconds, not minutes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+ROOT = Path(__file__).resolve().parents[1]
+CLASSES = ("link", "state files", "config", "serial", "deploy", "unit", "hal")
+
+
+class Fault(NamedTuple):
+    cls: str  # one of CLASSES
+    fault: str  # what goes wrong
+    outcome: str  # what the project does about it
+    test: str  # the pytest node id that checks it
+
+
+FAULTS: list[Fault] = [
+    # -- link -------------------------------------------------------------------------------
+    Fault(
+        "link",
+        "a captured request replayed, also after the agent restarts",
+        "dropped as replayed, no reply, nothing runs",
+        "tests/test_agent.py::test_wrong_key_junk_and_replays_are_dropped_and_counted_even_across_restarts",
+    ),
+    Fault(
+        "link",
+        "the counter file cannot be written (full disk) when a state-changing request arrives",
+        "refused once with a signed error; 200 replays get no reply and never run, also once the disk "
+        "frees and after a restart; STATUS still answered; one ERROR line",
+        "tests/test_agent.py::test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay",
+    ),
+    Fault(
+        "link",
+        "a state-changing request sent to '*' or to another robot (a broadcast captured on its way)",
+        "refused with a signed wrong_target error; only STATUS may go to '*'",
+        "tests/test_agent.py::test_state_changing_requests_must_name_the_robot",
+    ),
+    Fault(
+        "link",
+        "the 1024-sender table filled by one key holder",
+        "the lowest counter is forgotten behind a persisted floor: a new operator gets in, "
+        "the forgotten sender's old requests stay dead",
+        "tests/test_agent.py::test_a_full_sender_table_still_lets_a_new_operator_in_and_keeps_replays_dead",
+    ),
+    Fault(
+        "link",
+        "junk, wrong-key, truncated and bit-flipped datagrams",
+        "dropped and counted by reason, never raised, no reply",
+        "tests/test_link.py::test_mutated_and_random_datagrams_never_crash_and_are_counted",
+    ),
+    Fault(
+        "link",
+        "authentic datagrams with arbitrary bodies (fuzzed)",
+        "answered or dropped and counted; the handler runs only for a valid, addressed command",
+        "tests/test_faults.py::test_fuzzed_authentic_datagrams_through_the_real_server",
+    ),
+    Fault(
+        "link",
+        "a key file open to group/others, owned by another user, or a directory",
+        "one line naming the problem, exit 2 (agent and kobot-fleet)",
+        "tests/test_agent.py::test_a_key_path_that_is_a_directory_is_one_line_exit_2",
+    ),
+    Fault(
+        "link",
+        "a key file owned by another user",
+        "one line naming the owner, exit 2",
+        "tests/test_fleet.py::test_a_key_file_owned_by_another_user_is_one_line_exit_2",
+    ),
+    Fault(
+        "link",
+        "kobot-fleet's counter at 2**64 - 1, or a counter file beyond it",
+        "one line naming the fix (--sender, or delete the file), exit 2, nothing sent",
+        "tests/test_fleet.py::test_a_counter_at_or_past_the_wire_limit_is_one_line_exit_2",
+    ),
+    # -- state files ------------------------------------------------------------------------
+    Fault(
+        "state files",
+        "kill -9 at random instants while saving",
+        "a loadable state every time",
+        "tests/test_agent.py::test_kill_9_at_random_instants_always_leaves_a_loadable_state",
+    ),
+    Fault(
+        "state files",
+        "a truncated current state file",
+        "moved aside, the previous generation loaded",
+        "tests/test_agent.py::test_a_corrupt_state_file_is_moved_aside_and_the_previous_generation_loaded",
+    ),
+    Fault(
+        "state files",
+        "a current state with a valid checksum but bad values (epoch '12', 10**400, epsilon 1e308, ...)",
+        "quarantined like a bad checksum, the previous generation loaded, exit 0",
+        "tests/test_agent.py::test_a_checksummed_state_with_bad_values_is_quarantined_and_the_previous_loaded",
+    ),
+    Fault(
+        "state files",
+        "a state made for another action set",
+        "refused, exit 1 naming the file, nothing applied",
+        "tests/test_agent.py::test_a_state_for_another_action_set_is_refused",
+    ),
+    Fault(
+        "state files",
+        "every save fails for a while (full disk)",
+        "never marked saved; retried with backoff; one ERROR line per episode; STATUS last_save_ok "
+        "false and unsaved_s growing; saved once the disk frees",
+        "tests/test_agent.py::test_a_full_disk_fails_saves_quietly_shows_in_status_and_saves_once_it_clears",
+    ),
+    Fault(
+        "state files",
+        "random and mutated state documents (fuzzed)",
+        "a valid state or a clean refusal, never a traceback or a hang",
+        "tests/test_faults.py::test_fuzzed_state_files_load_or_are_refused_cleanly",
+    ),
+    Fault(
+        "state files",
+        "a method stores NaN or infinity",
+        "refused at the update (InvalidUpdate), the state unchanged",
+        "tests/test_learning.py::test_a_nan_reward_is_refused_at_the_update_not_at_save_time",
+    ),
+    # -- hal --------------------------------------------------------------------------------
+    Fault(
+        "hal",
+        "a backend reads NaN/inf sightings, proximity ranges and odometry",
+        "dropped (or the last finite value kept) and counted in STATUS hal; never reaches the "
+        "controller; logged once per kind",
+        "tests/test_agent.py::test_nan_and_infinity_from_the_backend_never_reach_the_controller_and_are_counted",
+    ),
+    Fault(
+        "hal",
+        "a non-finite motion command",
+        "the motors get a stop instead",
+        "tests/test_finite.py::test_a_non_finite_command_never_reaches_the_motors",
+    ),
+    Fault(
+        "hal",
+        "an exception from the HAL",
+        "motors stopped first, logged, exit 1",
+        "tests/test_agent.py::test_a_hal_exception_stops_the_motors_first_and_fails",
+    ),
+    # -- config -----------------------------------------------------------------------------
+    Fault(
+        "config",
+        "a bad value or unknown key",
+        "one line naming the key, exit 2",
+        "tests/test_agent.py::test_bad_config_is_one_line_naming_the_key_exit_2",
+    ),
+    # -- unit -------------------------------------------------------------------------------
+    Fault(
+        "unit",
+        "the log at --speed max",
+        "the status line is paced in wall time (robot time alone gave 400 lines)",
+        "tests/test_agent.py::test_the_status_line_is_paced_in_wall_time_at_speed_max",
+    ),
+    Fault(
+        "unit",
+        "SIGTERM",
+        "motors stopped, state saved, exit 0 within a second",
+        "tests/test_agent.py::test_fleet_drives_the_agent_over_udp_and_sigterm_saves_and_exits_fast",
+    ),
+    Fault(
+        "unit",
+        "systemd's watchdog",
+        "READY=1, then WATCHDOG=1 every third of WatchdogSec, STOPPING=1",
+        "tests/test_agent.py::test_agent_tells_systemd_ready_and_feeds_the_watchdog",
+    ),
+]
+
+
+def test_every_row_is_complete_and_of_a_known_class():
+    for row in FAULTS:
+        assert row.cls in CLASSES and row.fault and row.outcome, row
+        assert row.test.startswith("tests/test_") and "::" in row.test, row
+
+
+def test_every_row_names_a_test_that_exists():
+    files = sorted({row.test.split("::")[0] for row in FAULTS})
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-o",
+            "addopts=",
+            "--collect-only",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            *files,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    collected = {line.split("[")[0] for line in p.stdout.splitlines() if "::" in line}
+    missing = [row.test for row in FAULTS if row.test not in collected]
+    assert not missing, f"the fault matrix names tests that do not exist: {missing}\n{p.stdout[-2000:]}"
+
+
+def markdown() -> str:
+    """The matrix as a Markdown table (for docs and closing notes)."""
+    lines = ["| class | fault | expected outcome | test |", "| --- | --- | --- | --- |"]
+    lines += [f"| {r.cls} | {r.fault} | {r.outcome} | `{r.test.split('::')[1]}` |" for r in FAULTS]
+    return "\n".join(lines)
+
+
+# -- fuzzing: state files -----------------------------------------------------------------------
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+def _valid_payload() -> dict[str, Any]:
+    from kobot_agent.learning import LearningState
+    from kobot_agent.params import ControllerParams
+
+    state = LearningState.empty(ControllerParams(method="lba", landmark_ids=(0, 1)))
+    state.learn_vector(1, 0.5, -0.25)
+    state.next_epoch()
+    return state.to_dict()
+
+
+def _mutate(payload: dict[str, Any], edits: list[tuple[str, Any]], drops: list[str]) -> dict[str, Any]:
+    out = dict(payload)
+    for key, value in edits:
+        out[key] = value
+    for key in drops:
+        out.pop(key, None)
+    return out
+
+
+payload_keys = st.sampled_from([*sorted(_valid_payload()), "extra"])
+payloads = st.one_of(
+    json_values,
+    st.builds(
+        _mutate,
+        st.just(_valid_payload()),
+        st.lists(st.tuples(payload_keys, json_values), max_size=3),
+        st.lists(payload_keys, max_size=2),
+    ),
+)
+
+
+def _envelope(payload: Any) -> bytes:
+    """A state file around ``payload`` with a correct checksum (so the payload's checks are reached)."""
+    canon = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
+    doc = {
+        "format": "kobot-agent-state-file",
+        "version": 1,
+        "saved_at": "2025-05-01T12:00:00.000+00:00",
+        "sha256": hashlib.sha256(canon).hexdigest(),
+        "payload": payload,
+    }
+    return json.dumps(doc).encode()
+
+
+state_files = st.one_of(
+    st.binary(max_size=300),
+    payloads.map(_envelope),
+    st.tuples(payloads.map(_envelope), st.integers(0, 400), st.integers(1, 255)).map(
+        lambda t: t[0][: t[1]] + bytes([t[2]]) + t[0][t[1] + 1 :]
+    ),
+)
+
+
+@settings(max_examples=200, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(current=state_files, previous=st.none() | state_files)
+def test_fuzzed_state_files_load_or_are_refused_cleanly(current: bytes, previous: bytes | None) -> None:
+    from kobot_agent.learning import LearningState
+    from kobot_agent.store import LoadStatus, StateStore
+
+    with tempfile.TemporaryDirectory() as tmp:
+        store = StateStore(tmp, validate=LearningState.from_dict)
+        store.current.write_bytes(current)
+        if previous is not None:
+            store.previous.write_bytes(previous)
+        t0 = time.monotonic()
+        result = store.load()  # must not raise
+        assert time.monotonic() - t0 < 1.0
+        assert result.status in (LoadStatus.LOADED, LoadStatus.UNLOADABLE)
+        if result.status is LoadStatus.LOADED:
+            state = LearningState.from_dict(result.payload)  # what loads is a valid state
+            assert LearningState.from_dict(json.loads(json.dumps(state.to_dict()))) == state
+        else:
+            assert result.moved_aside  # and what does not is moved aside, not deleted
+        store.save(_valid_payload())  # a robot with a refused state learns afresh and saves
+        assert store.load().status is LoadStatus.LOADED
+
+
+# -- fuzzing: link datagrams through the real server --------------------------------------------
+
+FUZZ_KEY = b"fuzz-key-0123456789abcdef0123456"
+bodies = st.one_of(
+    st.dictionaries(st.sampled_from(["cmd", "args", "to", "x"]), json_values, max_size=4),
+    st.fixed_dictionaries(
+        {
+            "cmd": st.sampled_from(["START", "STOP", "STATUS", "RESET-LEARNING", "DANCE"]) | json_values,
+            "to": st.sampled_from(["*", "kobot-01", "kobot-02"]) | json_values,
+            "args": st.dictionaries(st.text(max_size=5), json_values, max_size=3) | json_values,
+        }
+    ),
+)
+
+
+@pytest.fixture(scope="module")
+def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
+    from kobot_agent.link import LinkServer
+
+    calls: list[tuple[str, dict]] = []
+
+    def handler(command: str, args: dict) -> dict:
+        calls.append((command, args))
+        return {"robot_id": "kobot-01", "state": "IDLE"}
+
+    path = tmp_path_factory.mktemp("link") / "c.json"
+    with LinkServer("127.0.0.1", 0, FUZZ_KEY, path, handler, robot_id="kobot-01") as srv:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        yield srv, sock, calls
+        sock.close()
+
+
+_counter = iter(range(1, 10**9))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=bodies, sender=st.from_regex(r"[A-Za-z0-9._@:-]{1,12}", fullmatch=True), replay=st.booleans())
+def test_fuzzed_authentic_datagrams_through_the_real_server(fuzz_server, body, sender, replay) -> None:
+    from kobot_agent.link import KIND_REQUEST, STATE_CHANGING, decode_frame, encode_frame
+
+    srv, sock, calls = fuzz_server
+    try:
+        data = encode_frame(FUZZ_KEY, KIND_REQUEST, sender, next(_counter), body)
+    except ValueError:  # too big for one datagram: not a frame anyone can send
+        return
+    before_calls, before_rejected = len(calls), srv.rejected
+    for _ in range(2 if replay else 1):
+        sock.sendto(data, srv.address)
+    deadline = time.monotonic() + 2.0
+    handled = 0
+    while handled < (2 if replay else 1) and time.monotonic() < deadline:
+        handled += srv.poll()  # never raises
+    assert handled == (2 if replay else 1)
+    cmd, to, args = body.get("cmd"), body.get("to", "*"), body.get("args", {})
+    valid = (
+        isinstance(args, dict)
+        and cmd in ("START", "STOP", "STATUS", "RESET-LEARNING")
+        and (to == "kobot-01" or (to == "*" and cmd not in STATE_CHANGING))
+    )
+    assert len(calls) - before_calls == (1 if valid else 0)  # and never twice
+    assert srv.rejected - before_rejected == (0 if valid else 1) + (1 if replay else 0)
+    time.sleep(0.001)
+    while True:  # every reply is signed and answers this request
+        try:
+            reply = decode_frame(FUZZ_KEY, sock.recv(2048))
+        except BlockingIOError:
+            break
+        assert reply.sender == sender and reply.body["ok"] is valid
+
+
+if __name__ == "__main__":
+    print(markdown())
