@@ -102,7 +102,12 @@ def fleet(robot, command: str, *extra: str, key: Path | None = None) -> tuple[in
 def stop(proc: subprocess.Popen) -> tuple[int, float, str]:
     start = time.monotonic()
     proc.send_signal(signal.SIGTERM)
-    code = proc.wait(timeout=10)
+    try:
+        code = proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # never leave an agent behind
+        proc.wait()
+        raise
     return code, time.monotonic() - start, proc.stderr.read()
 
 
