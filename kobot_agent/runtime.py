@@ -14,8 +14,8 @@ A failed save is never taken for a saved state: the state stays unsaved, the sav
 is retried with backoff (1 s doubling to 60 s), the failure is logged once per
 episode (one line) and its end once, and STATUS shows ``last_save_ok`` and
 ``unsaved_s`` (how long learning has been in memory only).  The periodic status
-line is paced on both clocks, robot time and wall time, so ``--speed max`` does
-not flood the log.
+line comes every ``status_every_s`` of robot time but at most once per second of
+wall time, so ``--speed max`` does not flood the log.
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ log = logging.getLogger("kobot_agent")
 
 #: how many datagrams one wake-up may handle: bounded so junk never delays a tick
 LINK_BATCH = 16
+#: status lines are at least this far apart in wall time (s), whatever the speed
+STATUS_MIN_WALL_S = 1.0
 #: the first retry after a failed save, and the ceiling the delay doubles up to (s, monotonic)
 SAVE_RETRY_FIRST_S = 1.0
 SAVE_RETRY_MAX_S = 60.0
@@ -142,7 +144,7 @@ class Runtime:
         clock = self.clock
         start: float | None = None
         next_status = 0.0  # robot time
-        next_status_wall = -math.inf  # and wall time: both must have come
+        next_status_wall = -math.inf  # and at least STATUS_MIN_WALL_S of wall time apart
         deadline = clock()
         code = 0
         if agent.unsaved:
@@ -168,7 +170,7 @@ class Runtime:
                 if elapsed >= next_status and begin >= next_status_wall:
                     while next_status <= elapsed:
                         next_status += self.status_every_s
-                    next_status_wall = begin + self.status_every_s
+                    next_status_wall = begin + STATUS_MIN_WALL_S
                     self._status(frame.t, frame.intensity)
                 self._feed_watchdog(begin)
                 deadline = self._wait(deadline)

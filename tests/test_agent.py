@@ -572,7 +572,7 @@ def test_the_status_line_is_paced_in_wall_time_at_speed_max(robot):
     wall = time.monotonic() - t0
     log = proc.head + proc.stderr.read()
     lines = sum(" status " in line for line in log.splitlines())
-    assert 1 <= lines <= wall / 10 + 2, (lines, wall)  # robot time alone: 400 lines
+    assert 1 <= lines <= wall + 2, (lines, wall)  # at most one a second; robot time alone: 400
 
 
 def test_a_full_sender_table_still_lets_a_new_operator_in_and_keeps_replays_dead(robot):

@@ -98,7 +98,8 @@ def test_json_summary_on_the_last_line_and_outputs(tmp_path):
 
 
 def test_agent_runs_a_simulated_robot_for_a_duration():
-    p = run("kobot_agent.cli", "--hal", "sim", "--speed", "max", "--duration", "700", timeout=60)
+    # status lines are at most one per wall second (--speed max would give one): 3000 s at x1000
+    p = run("kobot_agent.cli", "--hal", "sim", "--speed", "1000", "--duration", "3000", timeout=60)
     assert p.returncode == 0, p.stderr
     status = [line for line in p.stderr.splitlines() if " status " in line]
     assert len(status) >= 3 and "swarm_nas=" in status[-1] and "state=" in status[-1]

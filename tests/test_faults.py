@@ -171,7 +171,7 @@ FAULTS: list[Fault] = [
     Fault(
         "unit",
         "the log at --speed max",
-        "the status line is paced in wall time (robot time alone gave 400 lines)",
+        "at most one status line per wall second (robot time alone gave 400 lines)",
         "tests/test_agent.py::test_the_status_line_is_paced_in_wall_time_at_speed_max",
     ),
     Fault(
