@@ -80,7 +80,8 @@ class Runtime:
         self.last_save_ok: bool | None = None
         #: failed attempts in the current failure episode (0 when the last save succeeded)
         self.save_failures = 0
-        self._retry_at = -math.inf
+        #: the tick loop does not try to save again before this (monotonic s; backoff after a failure)
+        self.next_save_retry = -math.inf
         self._unsaved_since: float | None = None
         self._failing_since = 0.0
         self.started = clock()
@@ -165,7 +166,7 @@ class Runtime:
                     if self._unsaved_since is None:
                         self._unsaved_since = begin
                     self.throttle.mark_dirty()
-                if self.throttle.due(begin) and begin >= self._retry_at:
+                if self.throttle.due(begin) and begin >= self.next_save_retry:
                     self.save()
                 if elapsed >= next_status and begin >= next_status_wall:
                     while next_status <= elapsed:
@@ -202,6 +203,8 @@ class Runtime:
         learning = self.agent.learning
         if self.store is None or learning is None or not self.agent.unsaved:
             return True
+        if self._unsaved_since is None:
+            self._unsaved_since = self.clock()
         revision = learning.revision  # what is being written; a later change stays unsaved
         try:
             self.store.save(learning.to_dict())
@@ -220,7 +223,7 @@ class Runtime:
         self.throttle.saved(now)
         self.last_save_ok = True
         self.save_failures = 0
-        self._retry_at = -math.inf
+        self.next_save_retry = -math.inf
         self._unsaved_since = None
         return True
 
@@ -228,7 +231,7 @@ class Runtime:
         now = self.clock()
         self.last_save_ok = False
         self.save_failures += 1
-        self._retry_at = now + min(
+        self.next_save_retry = now + min(
             SAVE_RETRY_MAX_S, SAVE_RETRY_FIRST_S * 2 ** min(self.save_failures - 1, 16)
         )
         if self.save_failures == 1:  # one line per episode: no traceback, no line per tick

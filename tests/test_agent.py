@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import logging
 import os
 import random
 import signal
@@ -24,6 +26,7 @@ from kobot_agent.agent import Agent
 from kobot_agent.config import AgentConfig, load_config
 from kobot_agent.link import decode_frame, encode_frame
 from kobot_agent.runtime import Runtime
+from kobot_agent.store import StateStore
 
 KEY = b"0123456789abcdef0123456789abcdef"
 
@@ -619,3 +622,40 @@ def test_a_key_file_owned_by_another_user_is_refused(robot):
         timeout=30,
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and "owned by uid 4242" in p.stderr, p.stderr
+
+
+class FlakyStore(StateStore):
+    """A real store whose disk can be declared full."""
+
+    full = False
+
+    def save(self, payload: dict) -> None:
+        if self.full:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        super().save(payload)
+
+
+def test_each_save_failure_episode_is_one_log_line_and_the_retries_back_off(tmp_path, caplog):
+    now = [100.0]
+    cfg = load_config(None, [("controller.method", "rla"), ("state.dir", str(tmp_path))])
+    agent, store = Agent(cfg), FlakyStore(tmp_path)
+    runtime = Runtime(
+        FailingBackend(), agent, np.random.default_rng(0), 0.512, store=store, clock=lambda: now[0]
+    )
+    for episode in range(2):
+        agent.learning.next_epoch()
+        store.full = True
+        delays = []
+        for _ in range(8):
+            assert runtime.save() is False and agent.unsaved and runtime.last_save_ok is False
+            delays.append(runtime.next_save_retry - now[0])
+            now[0] = runtime.next_save_retry
+        assert delays == [1, 2, 4, 8, 16, 32, 60, 60]
+        assert runtime.unsaved_s() > 100
+        store.full = False
+        assert runtime.save() is True and not agent.unsaved and runtime.unsaved_s() == 0.0
+        assert runtime.last_save_ok is True and runtime.save_failures == 0
+        errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+        assert len(errors) == episode + 1 and not any(r.exc_info for r in caplog.records)
+        assert sum("again, after 8 failed attempts" in r.getMessage() for r in caplog.records) == episode + 1
+    assert store.load().payload["epoch"] == 2

@@ -130,6 +130,12 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "state files",
+        "saves fail in two separate episodes",
+        "one ERROR line per episode and one when it ends, no traceback; retries after 1, 2, 4 ... 60 s",
+        "tests/test_agent.py::test_each_save_failure_episode_is_one_log_line_and_the_retries_back_off",
+    ),
+    Fault(
+        "state files",
         "random and mutated state documents (fuzzed)",
         "a valid state or a clean refusal, never a traceback or a hang",
         "tests/test_faults.py::test_fuzzed_state_files_load_or_are_refused_cleanly",
