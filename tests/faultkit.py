@@ -3,8 +3,9 @@
 :class:`FullDisk` makes every write under a directory fail and then succeed again while a
 process runs.  As root it mounts a small tmpfs on the directory and fills it with a filler
 file (writes fail with ENOSPC, as on a full SD card); otherwise it lowers the writing
-process's RLIMIT_FSIZE to 0 with prlimit (writes fail with EFBIG).  Either way the process
-under test is the real agent and its writes really fail.
+process's RLIMIT_FSIZE to 0 with prlimit (writes fail with EFBIG; ``KOBOT_TEST_FULL_DISK=rlimit``
+picks this way as root too).  Either way the process under test is the real agent and its
+writes really fail.
 
 ``open_lying_sim`` is a backend factory for an agent subprocess (see :data:`LYING_AGENT`):
 the real sim backend, with NaN and infinity injected into some frames, and a check in
@@ -37,12 +38,25 @@ class FullDisk:
 
     def __enter__(self) -> FullDisk:
         self.directory.mkdir(parents=True, exist_ok=True)
-        mounted = os.geteuid() == 0 and (
-            subprocess.run(
-                ["mount", "-t", "tmpfs", "-o", f"size={self.size},mode=0700", "tmpfs", str(self.directory)],
-                capture_output=True,
-            ).returncode
-            == 0
+        forced = os.environ.get("KOBOT_TEST_FULL_DISK")  # "rlimit" tries the non-root way as root
+        mounted = (
+            forced != "rlimit"
+            and os.geteuid() == 0
+            and (
+                subprocess.run(
+                    [
+                        "mount",
+                        "-t",
+                        "tmpfs",
+                        "-o",
+                        f"size={self.size},mode=0700",
+                        "tmpfs",
+                        str(self.directory),
+                    ],
+                    capture_output=True,
+                ).returncode
+                == 0
+            )
         )
         self.mode = "tmpfs" if mounted else "rlimit"
         return self
