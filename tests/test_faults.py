@@ -80,15 +80,21 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "link",
-        "a key file open to group/others, owned by another user, or a directory",
-        "one line naming the problem, exit 2 (agent and kobot-fleet)",
+        "a key file readable by group or others",
+        "one line naming the mode and the chmod, exit 2",
+        "tests/test_agent.py::test_a_key_file_readable_by_others_is_refused",
+    ),
+    Fault(
+        "link",
+        "a key path that is a directory",
+        "one line saying so (no errno, no traceback), exit 2",
         "tests/test_agent.py::test_a_key_path_that_is_a_directory_is_one_line_exit_2",
     ),
     Fault(
         "link",
-        "a key file owned by another user",
+        "a key file owned by another user (agent; kobot-fleet in tests/test_fleet.py)",
         "one line naming the owner, exit 2",
-        "tests/test_fleet.py::test_a_key_file_owned_by_another_user_is_one_line_exit_2",
+        "tests/test_agent.py::test_a_key_file_owned_by_another_user_is_refused",
     ),
     Fault(
         "link",
