@@ -175,7 +175,7 @@ class Controller:
         decision = self.method.choose(frame, now, rng)
         if isinstance(decision, Target):
             self._target = decision
-            self._drive_length = math.hypot(decision.x, decision.y)
+            self._drive_length = math.inf if decision.open_ended else math.hypot(decision.x, decision.y)
             self._max_intensity = frame.intensity
             return self._turn(frame, math.atan2(decision.y, decision.x), State.DRIVE)
         if isinstance(decision, RandomTurn):

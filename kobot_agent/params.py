@@ -97,6 +97,9 @@ class LbaParams:
 
     #: error threshold: failures tolerated before a vector is forgotten
     tau_e: int = 4
+    #: end a trip once the target's distance is driven (true), instead of driving on towards
+    #: it until a robot or an obstacle stops the robot (false: the paper's §4.1)
+    stop_at_target: bool = False
 
     def __post_init__(self) -> None:
         require(self.tau_e >= 0, "tau_e", self.tau_e, ">= 0")

@@ -180,6 +180,37 @@ def test_lba_without_noise_learns_the_true_landmark_to_cue_vector():
     assert learned >= 5
 
 
+@pytest.mark.parametrize("stop_at_target", [False, True])
+def test_an_lba_trip_drives_on_past_the_target_until_something_stops_it(stop_at_target):
+    """The paper's §4.1: LBA follows the vector's direction until an obstacle or a robot."""
+    from hal.frames import Kind, ProximityReading
+    from hal.robot import RobotSpec
+    from kobot_agent.controller import State, make_controller
+    from kobot_agent.params import LbaParams
+
+    params = ControllerParams(method="lba", lba=LbaParams(stop_at_target=stop_at_target))
+    state = LearningState.empty(params)
+    state.learn_vector(3, 0.5, 0.0)  # the target: 0.5 m beyond the landmark, 0.9 m straight ahead
+    c = make_controller(params, RobotSpec(), 0.512, state)
+    rng = np.random.default_rng(0)
+    lm = (LandmarkSighting(3, 0.4, 0.0, math.pi),)
+    c.step(SensorFrame(0.0, DARK_FLOOR, 0.0, CLEAR, lm, Pose(0.0, 0.0, 0.0)), 0.0, rng)
+    x, t = 0.0, 0.512
+    for _ in range(30):  # 30 ticks: 2.15 m, well past the target
+        cmd = c.step(SensorFrame(t, DARK_FLOOR, 0.0, CLEAR, (), Pose(x, 0.0, 0.0)), t, rng)
+        x += cmd.v * 0.512
+        t += 0.512
+    if stop_at_target:
+        assert c.state is State.WALK  # the trip ended at 0.9 m; it walks on
+        assert state.lba_errors[3] == 1
+        return
+    assert c.state is State.DRIVE and x > 2.0  # still on its trip
+    wall = tuple(ProximityReading(Kind.OBSTACLE, 0.02) if k == 0 else r for k, r in enumerate(CLEAR))
+    c.step(SensorFrame(t, DARK_FLOOR, 0.0, wall, (), Pose(x, 0.0, 0.0)), t, rng)
+    assert c.state is State.TURN
+    assert state.lba_errors[3] == 1  # a fruitless trip: it never sensed the cue
+
+
 # -- the state keeps its own books and refuses what is not a number ----------------------------
 
 

@@ -26,12 +26,17 @@ class Outcome(IntEnum):
 
 
 class Target(NamedTuple):
-    """Go to (x, y), robot frame, for landmark ``landmark``; ``action`` is the chosen index."""
+    """Go to (x, y), robot frame, for landmark ``landmark``; ``action`` is the chosen index.
+
+    With ``open_ended`` the robot heads towards (x, y) and drives on until a robot or an
+    obstacle stops it (LBA's trips, docs/model.md §6): only the direction matters.
+    """
 
     x: float
     y: float
     landmark: int
     action: int
+    open_ended: bool = False
 
 
 class RandomTurn(NamedTuple):

@@ -4,8 +4,9 @@ LBA sees only a landmark's distance and bearing, so everything it learns lives
 in the robot's odometry frame.  Meeting an unlearned landmark k, it notes k's
 position in that frame, turns at random and moves on; at the next robot
 encounter on the cue it stores V_k = (position now) - (landmark k).  Meeting a
-learned landmark, it heads by odometry for landmark + V_k until stopped or past
-the target; more than tau_e fruitless trips in a row and V_k is forgotten.
+learned landmark, it heads by odometry for landmark + V_k and drives on until a
+robot or an obstacle stops it (the paper's §4.1: only the vector's direction
+matters); more than tau_e fruitless trips in a row and V_k is forgotten.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ class Lba(Method):
 
     def __init__(self, params: ControllerParams, state: LearningState | None = None) -> None:
         self.tau_e = params.lba.tau_e
+        self._open_ended = not params.lba.stop_at_target
         self.state = state if state is not None else LearningState.empty(params)
         self._known = frozenset(self.state.landmark_ids)
         #: the unlearned landmark being tracked: (id, x, y in the odometry frame)
@@ -48,7 +50,7 @@ class Lba(Method):
             tx, ty = frame_to_robot(pose, lx + vector[0], ly + vector[1])
             self._following = s.marker_id
             self.state.next_epoch()
-            return Target(tx, ty, s.marker_id, -1)
+            return Target(tx, ty, s.marker_id, -1, self._open_ended)
         if self.tracking is not None and self.tracking[0] == s.marker_id:
             return None  # still the landmark being tracked: keep going
         self.tracking = (s.marker_id, lx, ly)
