@@ -76,13 +76,16 @@ class PinholeRenderer:
     ) -> None:
         import cv2
 
+        from hal.kobot import cvcompat
+
         self._cv2 = cv2
+        self._cvcompat = cvcompat
         self.camera_matrix = np.asarray(camera_matrix, dtype=np.float64).reshape(3, 3)
         self.width, self.height = int(image_size[0]), int(image_size[1])
         self.background = int(background)
         self.quiet_bits = int(quiet_bits)
         self.supersample = int(supersample)
-        self._dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+        self._dictionary = cvcompat.dictionary(dictionary)
         self._bits = self._dictionary.markerSize + 2  # data bits plus the black border
         self._textures: dict[tuple[int, int], np.ndarray] = {}
 
@@ -152,9 +155,7 @@ class PinholeRenderer:
         tex = self._textures.get((marker_id, px))
         if tex is None:
             cv2 = self._cv2
-            pattern = cv2.aruco.generateImageMarker(
-                self._dictionary, marker_id, self._bits * px, borderBits=1
-            )
+            pattern = self._cvcompat.marker_image(self._dictionary, marker_id, self._bits * px)
             q = self.quiet_bits * px
             tex = cv2.copyMakeBorder(pattern, q, q, q, q, cv2.BORDER_CONSTANT, value=255)
             if len(self._textures) >= 256:

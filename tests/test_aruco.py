@@ -15,6 +15,7 @@ cv2 = pytest.importorskip("cv2")
 
 from hal.frames import LandmarkSighting  # noqa: E402
 from hal.geometry import wrap_angle  # noqa: E402
+from hal.kobot import cvcompat  # noqa: E402
 from hal.kobot.aruco import CameraMount, LandmarkDetector, marker_object_points  # noqa: E402
 from hal.kobot.camera import LandmarkCamera, ReplaySource, open_source  # noqa: E402
 from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer  # noqa: E402
@@ -54,7 +55,7 @@ def camera_pose(mount: CameraMount | None = None) -> CameraPose:
     )
 
 
-def setup(size: tuple[int, int], **kwargs) -> tuple[PinholeRenderer, LandmarkDetector]:
+def rig(size: tuple[int, int], **kwargs) -> tuple[PinholeRenderer, LandmarkDetector]:
     k = pi_camera_v2(*size)
     return PinholeRenderer(k, size), LandmarkDetector(k, None, EDGE, **kwargs)
 
@@ -72,7 +73,7 @@ def errors(s: LandmarkSighting, marker: Marker) -> tuple[float, float, float]:
 @pytest.mark.parametrize("size", [(320, 240), (640, 480)])
 def test_range_bearing_yaw_within_tolerance(size):
     """0.2-0.5 m, bearings across the field of view, marker yaw up to 50 deg off head-on."""
-    renderer, detector = setup(size, max_range_m=0.6)  # a true 0.5 m may measure 0.5001
+    renderer, detector = rig(size, max_range_m=0.6)  # a true 0.5 m may measure 0.5001
     failures = []
     for range_m in (0.2, 0.3, 0.4, 0.5):
         for bearing_deg in (-22, -11, 0, 11, 22):  # +-22: a 0.2 m marker, margin and all, still in view
@@ -91,7 +92,7 @@ def test_range_bearing_yaw_within_tolerance(size):
 
 def test_every_marker_found_when_several_are_in_view():
     """A single ArUco pass loses marker 28 here (OpenCV 4.10 and 5.1); the detector must not."""
-    renderer, detector = setup((320, 240))
+    renderer, detector = rig((320, 240))
     cases = [(16, 0.23, -20, -45), (28, 0.22, 0, 15), (37, 0.29, 20, -10)]
     markers = {i: marker_seen_at(r, math.radians(b), math.radians(y), marker_id=i) for i, r, b, y in cases}
     found = detector.detect(renderer.render(camera_pose(), markers.values()))
@@ -103,7 +104,7 @@ def test_every_marker_found_when_several_are_in_view():
 
 def test_blur_and_sensor_noise_keep_the_tolerances():
     """A real lens blurs and a real sensor is noisy; the edge refinement must not need clean frames."""
-    renderer, detector = setup((320, 240), max_range_m=0.6)
+    renderer, detector = rig((320, 240), max_range_m=0.6)
     rng = np.random.default_rng(7)
     for range_m in (0.25, 0.5):
         for bearing_deg in (-15, 15):
@@ -119,7 +120,7 @@ def test_blur_and_sensor_noise_keep_the_tolerances():
 def test_mount_offset_and_tilt_are_undone():
     """Sightings are relative to the robot centre and axis, wherever the camera sits."""
     mount = CameraMount(x=0.04, y=-0.01, z=0.09, yaw_deg=15.0, pitch_deg=8.0)
-    renderer, detector = setup((640, 480), mount=mount)
+    renderer, detector = rig((640, 480), mount=mount)
     for range_m, bearing_deg, yaw_deg in [(0.25, 30.0, 0.0), (0.4, 5.0, -40.0), (0.35, 20.0, 45.0)]:
         m = marker_seen_at(range_m, math.radians(bearing_deg), math.radians(yaw_deg))
         (s,) = detector.detect(renderer.render(camera_pose(mount), [m]))
@@ -130,8 +131,8 @@ def test_mount_offset_and_tilt_are_undone():
 def test_nothing_reported_beyond_max_range():
     """The limit applies to the distance from the robot centre, not from the camera."""
     mount = CameraMount(x=0.05, z=CAM_Z)
-    renderer, detector = setup((640, 480), mount=mount, max_range_m=0.5)
-    _, far_sighted = setup((640, 480), mount=mount, max_range_m=2.0)
+    renderer, detector = rig((640, 480), mount=mount, max_range_m=0.5)
+    _, far_sighted = rig((640, 480), mount=mount, max_range_m=2.0)
     for range_m in (0.53, 0.6, 0.8):
         frame = renderer.render(camera_pose(mount), [marker_seen_at(range_m, 0.0, 0.0)])
         assert far_sighted.detect(frame), "the marker is visible"
@@ -141,8 +142,8 @@ def test_nothing_reported_beyond_max_range():
 
 
 def test_only_landmark_ids_reported_nearest_first():
-    renderer, everything = setup((640, 480))
-    _, landmarks_only = setup((640, 480), landmark_ids=[7, 9])
+    renderer, everything = rig((640, 480))
+    _, landmarks_only = rig((640, 480), landmark_ids=[7, 9])
     markers = [
         marker_seen_at(0.45, math.radians(12), 0.0, marker_id=3),
         marker_seen_at(0.3, math.radians(-12), 0.0, marker_id=7),
@@ -153,7 +154,7 @@ def test_only_landmark_ids_reported_nearest_first():
 
 
 def test_empty_images_give_no_sightings():
-    _, detector = setup((320, 240))
+    _, detector = rig((320, 240))
     assert detector.detect(np.full((240, 320), 128, np.uint8)) == []
     assert detector.detect(np.zeros((240, 320, 3), np.uint8)) == []
     noise = np.random.default_rng(1).integers(0, 256, (240, 320), dtype=np.uint8)
@@ -162,15 +163,10 @@ def test_empty_images_give_no_sightings():
 
 @pytest.mark.parametrize("no_ids", [None, np.empty((0, 1), np.int32)], ids=["opencv4", "opencv5"])
 def test_no_markers_either_opencv_convention(no_ids):
-    """OpenCV 4.x says ``ids is None``, 5.x an empty array."""
-    _, detector = setup((320, 240))
-
-    class Stub:
-        def detectMarkers(self, gray):
-            return (), no_ids, ()
-
-    detector._detector = Stub()
-    assert detector.detect(np.zeros((240, 320), np.uint8)) == []
+    """OpenCV 4.x says ``ids is None``, 5.x an empty array: both are no markers."""
+    assert cvcompat.unpack_markers((), no_ids) == ([], [])
+    ids, quads = cvcompat.unpack_markers((np.zeros((1, 4, 2), np.float32),), np.array([[7]], np.int32))
+    assert ids == [7] and quads[0].shape == (4, 2) and quads[0].dtype == np.float64
 
 
 def test_object_points_follow_aruco_corner_order():
@@ -180,7 +176,7 @@ def test_object_points_follow_aruco_corner_order():
 
 
 def test_renderer_skips_markers_behind_or_turned_away():
-    renderer, _ = setup((320, 240))
+    renderer, _ = rig((320, 240))
     blank = np.full((240, 320), 128, np.uint8)
     behind = marker_seen_at(0.3, math.pi, 0.0)
     x, y, th = ROBOT
@@ -199,7 +195,7 @@ def test_hal_modules_do_not_import_cv2():
 
 def write_frames(folder, ids: list[int]) -> None:
     """One PNG per id, a single marker in each, written out of name order."""
-    renderer, _ = setup((320, 240))
+    renderer, _ = rig((320, 240))
     for i in reversed(range(len(ids))):
         frame = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0, marker_id=ids[i])])
         cv2.imwrite(str(folder / f"frame_{i:03d}.png"), frame)
@@ -208,7 +204,7 @@ def write_frames(folder, ids: list[int]) -> None:
 
 def test_replay_source_reads_a_folder_in_name_order(tmp_path):
     write_frames(tmp_path, [4, 1, 8])
-    _, detector = setup((320, 240))
+    _, detector = rig((320, 240))
     source = ReplaySource(tmp_path)
     seen, times = [], []
     while (got := source.read()) is not None:
@@ -227,7 +223,7 @@ def test_replay_source_reads_a_folder_in_name_order(tmp_path):
 
 
 def test_replay_source_reads_a_video_file(tmp_path):
-    renderer, detector = setup((320, 240))
+    renderer, detector = rig((320, 240))
     path = tmp_path / "run.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240), isColor=False)
     if not writer.isOpened():
@@ -267,7 +263,7 @@ def wait_for(predicate, timeout: float = 5.0) -> None:
 
 
 def test_landmark_camera_drops_stale_sightings():
-    renderer, detector = setup((320, 240))
+    renderer, detector = rig((320, 240))
     m = marker_seen_at(0.3, 0.0, 0.0)
     source = OneFrame(100.0, renderer.render(camera_pose(), [m]))
     now = [100.0]
@@ -288,7 +284,7 @@ def test_landmark_camera_drops_stale_sightings():
 def test_landmark_camera_thread_on_a_live_replay(tmp_path):
     """Real clock, paced replay: fresh sightings keep coming; after stop they go stale."""
     write_frames(tmp_path, [5, 5])
-    _, detector = setup((320, 240))
+    _, detector = rig((320, 240))
     camera = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=100), detector, max_age_s=0.3).start()
     try:
         wait_for(lambda: camera.frames >= 10)
@@ -304,7 +300,7 @@ def test_landmark_camera_thread_on_a_live_replay(tmp_path):
 
 
 def test_landmark_camera_survives_a_failing_read():
-    renderer, detector = setup((320, 240))
+    renderer, detector = rig((320, 240))
     frame = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0)])
 
     class Flaky(OneFrame):

@@ -13,6 +13,7 @@ import yaml
 
 cv2 = pytest.importorskip("cv2")
 
+from hal.kobot import cvcompat  # noqa: E402
 from tools import calibrate, markers  # noqa: E402
 
 
@@ -42,12 +43,10 @@ def test_marker_sheet_has_the_physical_size_at_its_dpi(tmp_path: Path) -> None:
     assert (width, height) == (round(210 / 25.4 * 300), round(297 / 25.4 * 300)) == (2480, 3508)
     assert dpi == pytest.approx(300, abs=0.01)
     page = cv2.imread(str(out.with_suffix(".png")), cv2.IMREAD_GRAYSCALE)
-    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
-    corners, ids, _ = detector.detectMarkers(page)
-    assert sorted(np.asarray(ids).ravel().tolist()) == [0, 3, 7]
+    ids, corners = cvcompat.MarkerDetector(cvcompat.dictionary("DICT_4X4_50")).detect(page)
+    assert sorted(ids) == [0, 3, 7]
     edge_px = 50 / 25.4 * 300  # 590.55
-    for quad in corners:
-        q = quad.reshape(4, 2)
+    for q in corners:
         sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
         assert np.all(np.abs(sides - edge_px) < 2.0)  # ArUco's corners are good to a pixel
     pdf = out.with_suffix(".pdf").read_bytes()

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from hal.cliutil import Parser, fail
+from hal.kobot import cvcompat
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
 MIN_IMAGES = 3
@@ -38,32 +39,41 @@ MIN_IMAGES = 3
 # -- camera -----------------------------------------------------------------------------------
 
 
-def board_points(cv2, gray: np.ndarray, args: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """(object points in m, image points in px) of the board in one image, or None."""
+Points = tuple[np.ndarray, np.ndarray]
+
+
+def board_finder(cv2, args: Any) -> Callable[[np.ndarray], Points | None]:
+    """A function from one image to the board's (object points in m, image points in px), or None."""
     if args.board == "chessboard":
         pattern = (args.cols, args.rows)
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
-        if not found:
-            return None
         criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
-        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
         grid = np.mgrid[0 : args.cols, 0 : args.rows].T.reshape(-1, 2)
         obj = np.hstack([grid * args.square_mm * 1e-3, np.zeros((len(grid), 1))]).astype(np.float32)
-        return obj, corners.reshape(-1, 2).astype(np.float32)
-    board = charuco_board(cv2, args)
-    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(gray)
-    if ids is None or len(ids) < 6:
-        return None
-    obj, img = board.matchImagePoints(corners, ids)
-    return obj.reshape(-1, 3).astype(np.float32), img.reshape(-1, 2).astype(np.float32)
+
+        def chessboard(gray: np.ndarray) -> Points | None:
+            found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
+            if not found:
+                return None
+            corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
+            return obj, corners.reshape(-1, 2).astype(np.float32)
+
+        return chessboard
+    finder = cvcompat.CharucoFinder(charuco_board(args))
+
+    def charuco(gray: np.ndarray) -> Points | None:
+        obj, img = finder.find(gray)
+        if len(obj) < 6:  # too few corners to constrain a view
+            return None
+        return obj.astype(np.float32), img.astype(np.float32)
+
+    return charuco
 
 
-def charuco_board(cv2, args: Any) -> Any:
-    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, args.dictionary))
-    return cv2.aruco.CharucoBoard(
-        (args.cols, args.rows), args.square_mm * 1e-3, args.marker_mm * 1e-3, dictionary
-    )
+def charuco_board(args: Any) -> Any:
+    """The ChArUco board the arguments describe (``--cols`` x ``--rows`` squares)."""
+    square, marker = args.square_mm * 1e-3, args.marker_mm * 1e-3
+    return cvcompat.charuco_board(args.cols, args.rows, square, marker, cvcompat.dictionary(args.dictionary))
 
 
 def calibrate_camera(args: Any) -> int:
@@ -75,6 +85,10 @@ def calibrate_camera(args: Any) -> int:
     )
     if not files:
         fail(f"{folder}: no images", "kobot-calibrate")
+    try:
+        find_board = board_finder(cv2, args)
+    except ValueError as exc:  # an unknown dictionary
+        fail(f"--dictionary: {exc}", "kobot-calibrate")
     objs, imgs, size, used = [], [], None, []
     for path in files:
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
@@ -88,7 +102,7 @@ def calibrate_camera(args: Any) -> int:
                 f"{path.name} is {gray.shape[1]}x{gray.shape[0]}, the others {size[0]}x{size[1]}",
                 "kobot-calibrate",
             )
-        points = board_points(cv2, gray, args)
+        points = find_board(gray)
         print(f"  {path.name}: {'board found' if points else 'no board'}", file=sys.stderr)
         if points is not None:
             objs.append(points[0])

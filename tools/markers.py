@@ -45,7 +45,9 @@ def render_pages(
     """The sheet's pages as white uint8 grayscale images of the paper's size at ``dpi``."""
     import cv2
 
-    aruco = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    from hal.kobot import cvcompat
+
+    aruco = cvcompat.dictionary(dictionary)
     modules = int(aruco.markerSize) + 2
     pw, ph = (mm_to_px(v, dpi) for v in PAPERS_MM[paper])
     edge = mm_to_px(size_mm, dpi)
@@ -66,7 +68,7 @@ def render_pages(
         for k, marker_id in enumerate(ids[start : start + per_page]):
             r, c = divmod(k, cols)
             x, y = x0 + c * (card_w + gutter), margin + r * (card_h + gutter)
-            marker = cv2.aruco.generateImageMarker(aruco, marker_id, edge, borderBits=1)
+            marker = cvcompat.marker_image(aruco, marker_id, edge)
             page[y + quiet : y + quiet + edge, x + quiet : x + quiet + edge] = marker
             _cut_marks(cv2, page, x, y, card_w, card_h, mm_to_px(CUT_MARK_MM, dpi))
             text = f"id {marker_id}  {dictionary}  {size_mm:g} mm"

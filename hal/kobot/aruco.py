@@ -32,6 +32,7 @@ _STEP_PX = 0.25  # spacing of the samples across an edge
 _ALONG = np.linspace(0.15, 0.85, 10)  # where along each edge to sample, clear of the corners
 _MIN_CONTRAST = 10.0  # grey levels between the black border and the white margin
 _MAX_PASSES = 3  # ArUco searches per frame (see LandmarkDetector._find_markers)
+_FLIP_YZ = np.array([1.0, -1.0, -1.0])  # right-multiplying by Rx(pi) negates columns y and z
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,8 @@ class LandmarkDetector:
     ) -> None:
         import cv2
 
+        from hal.kobot import cvcompat
+
         self._cv2 = cv2
         self.camera_matrix = np.asarray(camera_matrix, dtype=np.float64).reshape(3, 3)
         self.dist_coeffs = (
@@ -111,17 +114,17 @@ class LandmarkDetector:
         self._rot = self.mount.rotation()
         self._offset = self.mount.offset()
         self._object_points = marker_object_points(self.marker_length_m)
-        code = getattr(cv2.aruco, dictionary, None) if dictionary.startswith("DICT_") else None
-        if not isinstance(code, int):
-            raise ValueError(f"unknown ArUco dictionary {dictionary!r}")
-        params = cv2.aruco.DetectorParameters()
+        #: sightings dropped because the pose came out NaN or infinite (read by the backend's status)
+        self.non_finite = 0
+        aruco_dict = cvcompat.dictionary(dictionary)
+        params = cvcompat.detector_parameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_corners does it better
         # At the default 0.125 (4.10 and 5.x), OpenCV 5.1 often takes the outline of a marker's
-        # one-module white margin for the marker and then loses both; the older 0.05 does not.
+        # one-module white margin for the marker and then loses both; the older 0.05 (4.6's
+        # default) does not.
         params.minMarkerDistanceRate = 0.05
-        aruco_dict = cv2.aruco.getPredefinedDictionary(code)
         self._modules = int(aruco_dict.markerSize) + 2  # cells across, the black border included
-        self._detector = cv2.aruco.ArucoDetector(aruco_dict, params)
+        self._markers = cvcompat.MarkerDetector(aruco_dict, params)
 
     def detect(self, gray: np.ndarray) -> list[LandmarkSighting]:
         """Every landmark marker in ``gray`` (uint8, HxW; BGR is converted), nearest first."""
@@ -150,34 +153,75 @@ class LandmarkDetector:
         work, fill = gray, 0
         grow = 1.0 + 3.0 / self._modules  # out to 1.5 modules beyond the black border
         for _ in range(_MAX_PASSES):
-            corners, ids, _ = self._detector.detectMarkers(work)
-            if ids is None or len(ids) == 0:  # None in OpenCV 4.x, empty in 5.x
+            ids, quads = self._markers.detect(work)
+            if not ids:
                 break
             if work is gray:
                 work, fill = gray.copy(), int(gray.mean())
-            for marker_id, quad in zip(np.asarray(ids).ravel().tolist(), corners, strict=True):
-                quad = np.asarray(quad, dtype=np.float64).reshape(4, 2)
-                found.append((int(marker_id), quad))
+            for marker_id, quad in zip(ids, quads, strict=True):
+                found.append((marker_id, quad))
                 centre = quad.mean(axis=0)
                 cv2.fillConvexPoly(work, np.round(centre + grow * (quad - centre)).astype(np.int32), fill)
         return found
 
     def _measure(self, marker_id: int, quad: np.ndarray) -> LandmarkSighting | None:
-        """One marker's sighting from its four image corners, or None if out of range."""
-        cv2 = self._cv2
-        ok, rvec, tvec = cv2.solvePnP(
-            self._object_points, quad, self.camera_matrix, self.dist_coeffs, flags=cv2.SOLVEPNP_IPPE_SQUARE
-        )
-        if not ok:
+        """One marker's sighting from its four image corners, or None.
+
+        None when solvePnP fails, when the marker is beyond ``max_range_m``, and when any of
+        range, bearing or yaw is not finite: solvePnP has been seen (OpenCV 5.1) to report
+        success with a NaN position, and ``NaN > max_range_m`` is False.  Those are counted in
+        ``non_finite``.
+        """
+        pose = self.pose(quad)
+        if pose is None:
             return None
-        centre = self._offset + self._rot @ tvec.ravel()
+        rot, tvec = pose
+        if not (np.isfinite(rot).all() and np.isfinite(tvec).all()):
+            self.non_finite += 1
+            return None
+        centre = self._offset + self._rot @ tvec
+        normal = self._rot @ rot[:, 2]
         range_m = math.hypot(centre[0], centre[1])
+        bearing = math.atan2(centre[1], centre[0])
+        yaw = math.atan2(normal[1], normal[0])
+        if not (math.isfinite(range_m) and math.isfinite(bearing) and math.isfinite(yaw)):
+            self.non_finite += 1  # finite pose, overflowing arithmetic (a pose of 1e308 m)
+            return None
         if range_m > self.max_range_m:
             return None
-        normal = self._rot @ cv2.Rodrigues(rvec)[0][:, 2]
-        return LandmarkSighting(
-            marker_id, range_m, math.atan2(centre[1], centre[0]), math.atan2(normal[1], normal[0])
-        )
+        return LandmarkSighting(marker_id, range_m, bearing, yaw)
+
+    def pose(self, quad: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The marker's rotation (3x3) and position (3,) in the optical frame, or None.
+
+        ``SOLVEPNP_IPPE_SQUARE``, steered clear of two singular points of OpenCV's IPPE:
+
+        - A marker facing the camera is turned by 180 degrees from the optical frame, whatever
+          its roll, and IPPE's rotation-to-vector step divides by sin(pi) there: OpenCV 4.6
+          returns a normal up to tens of degrees off for a nearly head-on marker (in half of
+          them by more than 0.5 degree), or NaN.  So the corners go in reversed, the marker as
+          if seen from behind: the solved rotation R' = R Rx(pi) is then near the identity,
+          where that step is exact, and R = R' Rx(pi).  Its singularity moves to a marker hung
+          upside down.
+        - An exactly head-on marker (an exactly symmetric quad, as on rendered frames) makes
+          IPPE take the square root of a rounding-negative number: ok, with a NaN pose, on
+          every OpenCV.  ``SOLVEPNP_ITERATIVE`` has no such step and is exact there; it has
+          the planar two-fold ambiguity elsewhere, so it is only the fallback.
+        """
+        cv2 = self._cv2
+        points, k, dist = self._object_points, self.camera_matrix, self.dist_coeffs
+        reversed_quad = np.ascontiguousarray(quad[::-1], dtype=np.float64)
+        ok, rvec, tvec = cv2.solvePnP(points, reversed_quad, k, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
+            return cv2.Rodrigues(rvec)[0] * _FLIP_YZ, np.asarray(tvec, dtype=np.float64).ravel()
+        quad = np.ascontiguousarray(quad, dtype=np.float64)
+        ok, rvec, tvec = cv2.solvePnP(points, quad, k, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            return None
+        rvec, tvec = np.asarray(rvec, dtype=np.float64), np.asarray(tvec, dtype=np.float64).ravel()
+        if not np.isfinite(rvec).all():
+            return np.full((3, 3), np.nan), tvec
+        return cv2.Rodrigues(rvec)[0], tvec
 
 
 def refine_corners(gray: np.ndarray, quad: np.ndarray, modules: int = 6, passes: int = 2) -> np.ndarray:
