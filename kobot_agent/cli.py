@@ -11,7 +11,6 @@ failed (motors stopped first), 2 for bad configuration or usage.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -21,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from hal.backend import BackendFault
-from hal.cliutil import Parser, add_set_option, fail
+from hal.cliutil import Parser, add_set_option, fail, strict_json
 from hal.config import ConfigError, parse_override
 from hal.registry import UnknownBackend, open_backend
 from kobot_agent import __version__
@@ -74,7 +73,7 @@ def show_state(cfg: AgentConfig) -> int:
     result = state_store(cfg).load(move_aside=False)
     summary: dict[str, Any] = {"dir": cfg.state.dir, "status": result.status.value}
     if result.status is not LoadStatus.LOADED:
-        print(json.dumps(summary))
+        print(strict_json(summary))
         return EXIT_NO_STATE if result.status is LoadStatus.NONE else 1
     summary.update(
         file=str(result.path),
@@ -85,7 +84,7 @@ def show_state(cfg: AgentConfig) -> int:
         state = LearningState.from_dict(result.payload)
     except StateMismatch as exc:
         summary.update(status="unloadable", error=str(exc))
-        print(json.dumps(summary))
+        print(strict_json(summary))
         return 1
     summary.update(
         method=state.method,
@@ -99,7 +98,7 @@ def show_state(cfg: AgentConfig) -> int:
         summary["matches_config"] = True
     except StateMismatch as exc:
         summary.update(matches_config=False, error=str(exc))
-    print(json.dumps(summary))
+    print(strict_json(summary))
     return 0 if summary["matches_config"] else 1
 
 

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail
+from hal.cliutil import Parser, add_set_option, fail, strict_json
 from hal.config import ConfigError, parse_override
 from kobot_agent.methods.base import Outcome
 from sim_hal.scenario import PRESETS, load_scenario
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     """One JSON object on one line, or one ``key: value`` line per figure."""
     if as_json:
-        print(json.dumps(summary))
+        print(strict_json(summary))
     else:
         for key, value in summary.items():
             print(f"{key:>26}: {value}")
@@ -120,8 +120,8 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
     with open(out / "nas.csv", "w", encoding="utf-8") as fh:
         fh.write("t,nas\n")
         fh.writelines(f"{t:.3f},{v:.4f}\n" for t, v in swarm.samples)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "world.json").write_text(json.dumps(swarm.world_description(), indent=2) + "\n")
+    (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")
+    (out / "world.json").write_text(strict_json(swarm.world_description(), indent=2) + "\n")
     methods = [c.method for c in swarm.controllers]
     if all(m.learning_state() is None for m in methods):
         return

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 cv2 = pytest.importorskip("cv2")
+pytestmark = pytest.mark.robot
 
 from hal.frames import LandmarkSighting  # noqa: E402
 from hal.geometry import wrap_angle  # noqa: E402
@@ -153,6 +155,70 @@ def test_only_landmark_ids_reported_nearest_first():
     assert [s.marker_id for s in landmarks_only.detect(frame)] == [7]
 
 
+def test_head_on_markers_are_measured_on_every_opencv():
+    """A marker squarely facing the camera is where OpenCV's IPPE is singular (docs in pose()).
+
+    OpenCV 4.6 returned a NaN pose for the 0.48 m case here, and NaN > max_range_m is False,
+    so the old detector passed NaN on.  (Head-on, the yaw rests on the quad's aspect ratio:
+    0.05 px of corner error in 36 px is 3 degrees, hence the usual 5-degree tolerance.)
+    """
+    mount = CameraMount(x=0.05, z=CAM_Z)
+    for size in ((320, 240), (640, 480)):
+        renderer, detector = rig(size, mount=mount, max_range_m=0.6)
+        for range_m in np.arange(0.20, 0.501, 0.02):
+            m = marker_seen_at(float(range_m), 0.0, 0.0)
+            (s,) = detector.detect(renderer.render(camera_pose(mount), [m]))
+            er, eb, ey = errors(s, m)
+            assert er < 0.02 and eb < 1.0 and ey < 5.0, (size, range_m, er, eb, ey)
+        assert detector.non_finite == 0
+
+
+def rot(axis: int, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def test_pose_of_nearly_head_on_markers_is_exact():
+    """Exact corner projections within 1e-12 to 0.1 rad of head-on, and exactly head-on.
+
+    On OpenCV 4.6, plain SOLVEPNP_IPPE_SQUARE got half of these wrong by over 0.5 degree (up
+    to 28) and 0.3 % NaN; 5.1 about one in 20000 NaN (exactly symmetric quads).
+    """
+    k = pi_camera_v2(320, 240)
+    detector = LandmarkDetector(k, None, EDGE)
+    obj = marker_object_points(EDGE)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for trial in range(3000):
+        tilt = 0.0 if trial % 3 == 0 else 10.0 ** rng.uniform(-12, -1)
+        roll = 0.0 if trial % 2 else rng.normal(0.0, 0.05)
+        r = rot(2, roll) @ rot(0, math.pi) @ rot(0, rng.normal(0, tilt)) @ rot(1, rng.normal(0, tilt))
+        t = np.array([0.0 if trial % 5 == 0 else rng.uniform(-0.05, 0.05), 0.0, rng.uniform(0.2, 0.5)])
+        p = (obj @ r.T + t) @ k.T
+        rotation, position = detector.pose(p[:, :2] / p[:, 2:])
+        assert np.isfinite(rotation).all() and np.isfinite(position).all(), trial
+        worst = max(worst, math.degrees(math.acos(min(1.0, float(rotation[:, 2] @ r[:, 2])))))
+        assert np.abs(position - t).max() < 1e-6, trial
+    assert worst < 0.01
+
+
+def test_a_nan_pose_is_dropped_and_counted(monkeypatch):
+    """OpenCV 5.1 once returned ok with a NaN position; NaN > max_range_m let it through."""
+    renderer, detector = rig((320, 240))
+    frame = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.1, 0.2)])
+    assert len(detector.detect(frame)) == 1
+    nan = np.full((3, 1), np.nan)
+    monkeypatch.setattr(cv2, "solvePnP", lambda *a, **k: (True, nan, nan))
+    assert detector.detect(frame) == []
+    assert detector.non_finite == 1
+    far = np.full((3, 1), 1.5e308)  # finite, but the range overflows to inf
+    monkeypatch.setattr(cv2, "solvePnP", lambda *a, **k: (True, np.zeros((3, 1)), far))
+    assert detector.detect(frame) == [] and detector.non_finite == 2
+
+
 def test_empty_images_give_no_sightings():
     _, detector = rig((320, 240))
     assert detector.detect(np.full((240, 320), 128, np.uint8)) == []
@@ -239,6 +305,46 @@ def test_replay_source_reads_a_video_file(tmp_path):
     assert [s.marker_id for _ in range(3) for s in detector.detect(looping.read()[1])] == [2, 6, 2]
     once.close()
     looping.close()
+
+
+def test_a_replay_that_runs_out_says_so_once(tmp_path, caplog):
+    """Without loop the end is one warning and a visible state; with loop, one info line."""
+    write_frames(tmp_path, [4, 1])
+    source, looping = ReplaySource(tmp_path), ReplaySource(tmp_path, loop=True)
+    with caplog.at_level(logging.INFO, logger="hal.kobot.camera"):
+        assert source.read() is not None and source.read() is not None
+        assert not source.ended
+        assert all(source.read() is None for _ in range(5))
+        assert all(looping.read() is not None for _ in range(7))
+    assert source.ended and source.frames == 2
+    assert looping.loops == 3 and looping.frames == 7 and not looping.ended
+    lines = [(r.levelno, r.getMessage()) for r in caplog.records]
+    assert lines == [
+        (
+            logging.WARNING,
+            f"replay camera: end of {tmp_path} after 2 frames (loop off): no more frames, no landmarks",
+        ),
+        (logging.INFO, f"replay camera: end of {tmp_path} after 2 frames, looping"),
+    ]
+    source.close()
+    looping.close()
+
+
+def test_the_camera_thread_shows_that_its_replay_ended(tmp_path):
+    write_frames(tmp_path, [5, 5, 5])
+    _, detector = rig((320, 240))
+    camera = LandmarkCamera(ReplaySource(tmp_path, fps=200), detector, idle_s=0.001).start()
+    try:
+        wait_for(lambda: camera.source_ended)
+        assert camera.frames == 3 and camera.detections == 3 and camera.running
+    finally:
+        camera.stop()
+    looping = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=200), detector).start()
+    try:
+        wait_for(lambda: looping.frames >= 7)
+        assert not looping.source_ended
+    finally:
+        looping.stop()
 
 
 class OneFrame:

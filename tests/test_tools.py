@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 cv2 = pytest.importorskip("cv2")
+pytestmark = pytest.mark.robot
 
 from hal.kobot import cvcompat  # noqa: E402
 from tools import calibrate, markers  # noqa: E402
@@ -75,13 +76,16 @@ def chessboard_images(folder: Path, cols: int = 9, rows: int = 6, square_m: floa
     s = np.array(
         [[pps / square_m, 0, border + pps - 0.5], [0, pps / square_m, border + pps - 0.5], [0, 0, 1]]
     )
-    centre = np.array([(cols - 1) * square_m / 2, (rows - 1) * square_m / 2, 0.0])
+    views_of(tex, s, np.array([(cols - 1) * square_m / 2, (rows - 1) * square_m / 2, 0.0]), folder)
+
+
+def views_of(tex: np.ndarray, s: np.ndarray, centre: np.ndarray, folder: Path) -> None:
+    """Six views through K_TRUE of a board texture; ``s`` maps board metres to texture pixels."""
     views = [(0, 0, 0.45), (25, 0, 0.5), (-25, 10, 0.5), (0, 30, 0.55), (10, -30, 0.5), (-20, -20, 0.6)]
     for k, (ax, ay, z) in enumerate(views):
         rot, _ = cv2.Rodrigues(np.radians([ax, ay, 5.0 * k]))
         t = np.array([0.01 * k, -0.01 * k, z]) - rot @ centre
-        h_board = K_TRUE @ np.column_stack([rot[:, 0], rot[:, 1], t])
-        h = h_board @ np.linalg.inv(s)
+        h = K_TRUE @ np.column_stack([rot[:, 0], rot[:, 1], t]) @ np.linalg.inv(s)
         img = cv2.warpPerspective(tex, h, (640, 480), flags=cv2.INTER_AREA, borderValue=128)
         cv2.imwrite(str(folder / f"view-{k:02d}.png"), img)
 
@@ -102,6 +106,37 @@ def test_calibrate_camera_recovers_the_focal_length(tmp_path: Path) -> None:
 
     k_small, dist = load_intrinsics(out, (320, 240))
     assert k_small[0, 0] == pytest.approx(k[0, 0] / 2) and len(dist) == 5
+
+
+def test_calibrate_camera_with_a_charuco_board(tmp_path: Path) -> None:
+    """The ChArUco path: board drawn and found through cvcompat on either aruco API."""
+    cols, rows, square, marker, pps, margin = 7, 5, 0.03, 0.022, 60, 40
+    board = cvcompat.charuco_board(cols, rows, square, marker, cvcompat.dictionary("DICT_4X4_50"))
+    tex = cvcompat.charuco_image(board, (cols * pps + 2 * margin, rows * pps + 2 * margin), margin)
+    # board metres (origin at the top-left square's corner, y down the image) -> texture pixels
+    s = np.array([[pps / square, 0, margin - 0.5], [0, pps / square, margin - 0.5], [0, 0, 1]])
+    images = tmp_path / "images"
+    images.mkdir()
+    views_of(tex, s, np.array([cols * square / 2, rows * square / 2, 0.0]), images)
+    out = tmp_path / "intrinsics.yaml"
+    args = ["camera", str(images), "--board", "charuco", "--cols", str(cols), "--rows", str(rows)]
+    args += ["--square-mm", "30", "--marker-mm", "22", "--out", str(out)]
+    assert calibrate.main(args) == 0
+    data = yaml.safe_load(out.read_text())
+    assert len(data["images"]) == 6 and data["rms_px"] < 0.5
+    k = np.array(data["camera_matrix"])
+    assert k[0, 0] == pytest.approx(520, rel=0.02) and k[1, 1] == pytest.approx(520, rel=0.02)
+    assert abs(k[0, 2] - 322) < 5 and abs(k[1, 2] - 236) < 5
+
+
+def test_calibrate_rejects_an_unknown_dictionary(tmp_path: Path, capsys) -> None:
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((48, 64), 128, np.uint8))
+    with pytest.raises(SystemExit) as exc:
+        calibrate.main(["camera", str(tmp_path), "--board", "charuco", "--dictionary", "DICT_9X9_1"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip() == (
+        "kobot-calibrate: error: --dictionary: unknown ArUco dictionary 'DICT_9X9_1'"
+    )
 
 
 def test_calibrate_camera_needs_boards(tmp_path: Path) -> None:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import getpass
-import json
 import os
 import re
 import socket
@@ -21,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hal.cliutil import strict_json
 from kobot_agent.link import DEFAULT_PORT, SENDER_RE, KeyFileError, LinkClient, LinkError, Target, load_key
 from tools.inventory import InventoryError, load_inventory
 
@@ -62,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     rows = [_row(name, t, r) for name, t, r in zip(names, targets, results, strict=True)]
     if opts.json:
-        print(json.dumps(rows))
+        print(strict_json(rows))
     else:
         print(_table(rows))
     failed = sum(not row["ok"] for row in rows)

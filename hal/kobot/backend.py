@@ -70,6 +70,8 @@ class CameraSettings:
     enabled: bool = True
     #: auto, picamera2, a device index, /dev/videoN, a GStreamer pipeline, an image folder or video
     source: str | int = "auto"
+    #: an image folder or video source starts over at its end (off: it ends, once, with a warning)
+    loop: bool = False
     size: tuple[int, int] = (320, 240)
     fps: float = 30.0
     #: 3x3 camera matrix at ``size``; or ``calibration``; neither: nominal Pi camera v2 (hfov_deg)
@@ -306,7 +308,10 @@ class KobotBackend:
         s = self.link.stats()
         out: dict[str, Any] = {"mcu_rx": s.frames_rx, "mcu_crc": s.crc_errors, "mcu_lost": s.frames_lost}
         if self.camera is not None:
-            out.update(cam_frames=self.camera.frames, cam_detections=self.camera.detections)
+            camera = self.camera
+            out.update(cam_frames=camera.frames, cam_detections=camera.detections)
+            out["cam_non_finite"] = getattr(camera.detector, "non_finite", 0)  # dropped NaN poses
+            out["cam_ended"] = camera.source_ended  # a replay source ran out (camera.loop off)
         return out
 
 
@@ -373,7 +378,7 @@ def _camera(cam: CameraSettings, detector: Any, source: FrameSource | None) -> L
 
     if source is None:
         try:
-            source = open_source(cam.source, cam.size, cam.fps)
+            source = open_source(cam.source, cam.size, cam.fps, loop=cam.loop)
         except (OSError, ImportError, RuntimeError) as exc:
             raise BackendFault(f"camera {cam.source!r}: {exc}") from None
     return LandmarkCamera(source, detector, max_age_s=cam.max_age_s).start()

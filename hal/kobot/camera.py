@@ -135,8 +135,11 @@ class VideoCaptureSource:
 class ReplaySource:
     """Recorded frames: an image folder (files in sorted name order) or a video file.
 
-    ``loop`` starts over at the end instead of returning None; ``fps`` paces the reads like a
-    live camera (None: as fast as they are asked for).  Each frame is stamped when it is read.
+    ``loop`` starts over at the end; without it the source ends: ``read()`` returns None from
+    then on, ``ended`` turns True and one warning says so (a replay that silently stopped
+    would look like a robot that sees no landmarks).  ``loops`` counts the restarts and
+    ``frames`` the frames delivered.  ``fps`` paces the reads like a live camera (None: as
+    fast as they are asked for).  Each frame is stamped when it is read.
     """
 
     def __init__(self, path: str | Path, loop: bool = False, fps: float | None = None) -> None:
@@ -145,6 +148,9 @@ class ReplaySource:
         self._cv2 = cv2
         self.path = Path(path)
         self.loop = loop
+        self.ended = False
+        self.loops = 0
+        self.frames = 0
         self._period = 1.0 / fps if fps else 0.0
         self._next_due = 0.0
         self._files: list[Path] = []
@@ -162,9 +168,18 @@ class ReplaySource:
             raise FileNotFoundError(self.path)
 
     def read(self) -> tuple[float, np.ndarray] | None:
+        if self.ended:
+            return None
         frame = self._next_frame()
         if frame is None:
+            self.ended = True
+            log.warning(
+                "replay camera: end of %s after %d frames (loop off): no more frames, no landmarks",
+                self.path,
+                self.frames,
+            )
             return None
+        self.frames += 1
         if self._period:
             now = time.monotonic()
             if self._next_due > now:
@@ -178,6 +193,7 @@ class ReplaySource:
             if self._index >= len(self._files):
                 if not self.loop:
                     return None
+                self._restarted()
                 self._index = 0
             path = self._files[self._index]
             self._index += 1
@@ -186,10 +202,16 @@ class ReplaySource:
                 raise OSError(f"cannot read image {path}")
             return frame
         ok, frame = self._cap.read()
-        if not ok and self.loop:
+        if not ok and self.loop and self.frames > 0:
+            self._restarted()
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
             ok, frame = self._cap.read()
         return _to_gray(cv2, frame) if ok and frame is not None else None
+
+    def _restarted(self) -> None:
+        self.loops += 1
+        if self.loops == 1:
+            log.info("replay camera: end of %s after %d frames, looping", self.path, self.frames)
 
     def close(self) -> None:
         if self._cap is not None:
@@ -237,7 +259,8 @@ class LandmarkCamera:
     ``latest()`` returns the newest frame's :class:`Detections`, or None when there is none
     younger than ``max_age_s`` (the camera stalled or has not started): the caller must not
     act on old sightings, as the robot has moved since.  Counters: ``frames`` read,
-    ``detections`` (sightings summed over frames), ``errors`` (exceptions in the loop).
+    ``detections`` (sightings summed over frames), ``errors`` (exceptions in the loop);
+    ``source_ended`` tells that a replay has run out.
     ``clock`` must be the sources' clock (``time.monotonic``); tests may pass another.
     """
 
@@ -283,6 +306,11 @@ class LandmarkCamera:
         """The fresh sightings only (empty when stale): what a sensor frame carries."""
         result = self.latest(now)
         return () if result is None else result.sightings
+
+    @property
+    def source_ended(self) -> bool:
+        """True once a replay source has reached its end (live sources never end)."""
+        return bool(getattr(self.source, "ended", False))
 
     @property
     def running(self) -> bool:
