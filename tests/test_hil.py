@@ -16,6 +16,8 @@ from hal.geometry import rotate, wrap_angle
 from sim_hal.hil import HilRun
 from sim_hal.scenario import load_scenario
 
+pytestmark = pytest.mark.robot
+
 
 def test_kobot_hil_runs_end_to_end_and_reports_its_counters() -> None:
     cmd = [sys.executable, "-m", "sim_hal.hil", "--scenario", "real-4", "--robots", "3"]

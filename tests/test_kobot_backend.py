@@ -25,6 +25,8 @@ from hal.kobot.drive import DiffDrive
 from hal.kobot.odometry import Odometry, count_delta, wrap_int32
 from hal.kobot.protocol import NO_RAB, RabReading
 
+pytestmark = pytest.mark.robot
+
 INT32_MAX = (1 << 31) - 1
 M_PER_REV = 2 * math.pi * 0.019
 

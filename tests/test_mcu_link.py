@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 serial = pytest.importorskip("serial")
+pytestmark = pytest.mark.robot
 
 from helpers import wait_until  # noqa: E402
 

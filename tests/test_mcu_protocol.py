@@ -30,6 +30,8 @@ from hal.kobot.protocol import (
     encode,
 )
 
+pytestmark = pytest.mark.robot
+
 u8, u16 = st.integers(0, 0xFF), st.integers(0, 0xFFFF)
 i16, i32 = st.integers(-(2**15), 2**15 - 1), st.integers(-(2**31), 2**31 - 1)
 rab = st.builds(RabReading, st.sampled_from(list(Kind)), u16)
