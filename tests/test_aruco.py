@@ -18,7 +18,7 @@ pytestmark = pytest.mark.robot
 from hal.frames import LandmarkSighting  # noqa: E402
 from hal.geometry import wrap_angle  # noqa: E402
 from hal.kobot import cvcompat  # noqa: E402
-from hal.kobot.aruco import CameraMount, LandmarkDetector, marker_object_points  # noqa: E402
+from hal.kobot.aruco import CameraMount, LandmarkDetector, bilinear, marker_object_points  # noqa: E402
 from hal.kobot.camera import LandmarkCamera, ReplaySource, open_source  # noqa: E402
 from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer  # noqa: E402
 
@@ -217,6 +217,17 @@ def test_a_nan_pose_is_dropped_and_counted(monkeypatch):
     far = np.full((3, 1), 1.5e308)  # finite, but the range overflows to inf
     monkeypatch.setattr(cv2, "solvePnP", lambda *a, **k: (True, np.zeros((3, 1)), far))
     assert detector.detect(frame) == [] and detector.non_finite == 2
+
+
+def test_edge_profiles_are_sampled_exactly():
+    """Bilinear samples of a ramp are the ramp, to 1e-9 (cv2.remap on 4.x rounds to 1/32 px)."""
+    yy, xx = np.mgrid[0:60, 0:80]
+    ramp = (2 * xx + 1 * yy).astype(np.uint8)  # 0..217: no overflow
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(0, 79, 500), rng.uniform(0, 59, 500)
+    assert np.abs(bilinear(ramp, x, y) - (2 * x + y)).max() < 1e-9
+    # outside the image the border is replicated
+    assert bilinear(ramp, np.array([-3.0, 90.0]), np.array([-1.0, 70.0])).tolist() == [0.0, 2 * 79 + 59]
 
 
 def test_empty_images_give_no_sightings():

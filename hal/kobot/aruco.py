@@ -236,14 +236,32 @@ def refine_corners(gray: np.ndarray, quad: np.ndarray, modules: int = 6, passes:
     Edges are fitted as straight lines in the raw image: lens distortion bends a 5 cm marker's
     edges by far less than it displaces the marker, and solvePnP undoes the displacement.
     """
-    import cv2
-
     for _ in range(passes):
-        quad = _refit_edges(cv2, gray, quad, modules)
+        quad = _refit_edges(gray, quad, modules)
     return quad
 
 
-def _refit_edges(cv2, gray: np.ndarray, quad: np.ndarray, modules: int) -> np.ndarray:
+def bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``gray`` sampled at (x, y) by exact bilinear interpolation, edges replicated (float64).
+
+    Not ``cv2.remap``: OpenCV 4.x rounds the sample positions to 1/32 pixel, which moves the
+    fitted edges by up to a hundredth of a pixel and a head-on marker's yaw by a degree.
+    """
+    h, w = gray.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    x0 = np.minimum(x.astype(np.intp), max(w - 2, 0))
+    y0 = np.minimum(y.astype(np.intp), max(h - 2, 0))
+    fx, fy = x - x0, y - y0
+    dx, dy = (1 if w > 1 else 0), (w if h > 1 else 0)
+    flat = np.ascontiguousarray(gray).ravel()
+    i = y0 * w + x0
+    a, b = flat[i].astype(np.float64), flat[i + dx].astype(np.float64)
+    c, d = flat[i + dy].astype(np.float64), flat[i + dy + dx].astype(np.float64)
+    return (a + (b - a) * fx) * (1.0 - fy) + (c + (d - c) * fx) * fy
+
+
+def _refit_edges(gray: np.ndarray, quad: np.ndarray, modules: int) -> np.ndarray:
     start, vec = quad, np.roll(quad, -1, axis=0) - quad
     length = np.hypot(vec[:, 0], vec[:, 1])
     if length.min() < 4.0:
@@ -256,19 +274,8 @@ def _refit_edges(cv2, gray: np.ndarray, quad: np.ndarray, modules: int) -> np.nd
     if vec[0, 0] * vec[1, 1] - vec[0, 1] * vec[1, 0] < 0:  # counter-clockwise after all
         normal = -normal
     base = start[:, None, :] + _ALONG[None, :, None] * vec[:, None, :]  # (4, M, 2)
-    pts = (base[:, :, None, :] + across[None, None, :, None] * normal[:, None, None, :]).astype(np.float32)
-    m = len(_ALONG)
-    prof = (
-        cv2.remap(
-            gray,
-            pts[..., 0].reshape(4 * m, -1),
-            pts[..., 1].reshape(4 * m, -1),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        .reshape(4, m, -1)
-        .astype(np.float64)
-    )
+    pts = base[:, :, None, :] + across[None, None, :, None] * normal[:, None, None, :]
+    prof = bilinear(gray, pts[..., 0], pts[..., 1])
     k = max(1, len(across) // 6)
     lo, hi = prof[..., :k].mean(axis=-1), prof[..., -k:].mean(axis=-1)
     ok = hi - lo > _MIN_CONTRAST
