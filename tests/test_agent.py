@@ -523,8 +523,14 @@ def test_nan_and_infinity_from_the_backend_never_reach_the_controller_and_are_co
     configure(robot, agent={"autostart": True})
     proc = start_agent(robot, program=(sys.executable, "-c", LYING_AGENT, str(Path(__file__).parent)))
     try:
+        kinds = ("landmark", "proximity", "odometry")
         seen = eventually(
-            lambda: (s := status(robot))["epoch"] > 0 and s["hal"]["nonfinite_dropped"] and s, 30
+            lambda: (
+                (s := status(robot))["epoch"] > 0
+                and all(s["hal"]["nonfinite_by_kind"].get(k) for k in kinds)
+                and s
+            ),
+            30,
         )
         assert seen, proc.poll()
         by_kind = seen["hal"]["nonfinite_by_kind"]

@@ -134,6 +134,7 @@ def sensitivity(
                         scalar(exp, c, results, summary_field(fld)),
                     )
                 )
+            values += learned_by_the_move(exp, results, c, f"{name} = {c.tag(key):g}")
     out = []
     big_p = [c for c in p_conds if c.tag("period") >= 10]
     big_a = [c for c in a_conds if c.tag("amp") >= 0.37]
@@ -275,6 +276,28 @@ def period(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value],
     return values, out
 
 
+def learned_by_the_move(exp: Experiment, results: Results, c: Any, label: str) -> list[Value]:
+    """How much a schedule has learned when the cue moves: updates per (robot, state), epsilon."""
+
+    def at_move(key: str) -> Any:
+        return lambda r: r.get("rla", {}).get("at_move", {}).get(key)
+
+    return [
+        Value(
+            f"{label}: updates per (robot, state) before the move (median)",
+            "-",
+            scalar(exp, c, results, at_move("updates_median")),
+            False,
+        ),
+        Value(
+            f"{label}: epsilon at the move (mean over robots and states)",
+            "-",
+            scalar(exp, c, results, at_move("eps_mean")),
+            False,
+        ),
+    ]
+
+
 def traces(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
     cyc, vd = exp.select(method="rla-cyclical")[0], exp.select(method="rla-vdbe")[0]
     g: dict[str, np.ndarray] = {}
@@ -290,6 +313,7 @@ def traces(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value],
                     False,
                 )
             )
+        values += learned_by_the_move(exp, results, c, name)
     m = {k: med(v) for k, v in g.items()}
     diff = lambda x: x[0] - x[1]  # noqa: E731
     out = [

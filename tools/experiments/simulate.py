@@ -12,10 +12,12 @@ import math
 import time
 from typing import Any
 
+import numpy as np
+
 from tools.experiments.grids import Run
 
 #: bump when the shape or meaning of a result changes: it is part of the cache key
-RESULT_VERSION = 1
+RESULT_VERSION = 2
 WINDOW_S = 500.0
 MAX_TRACE_POINTS = 2000
 
@@ -28,10 +30,14 @@ def simulate(run: Run) -> dict[str, Any]:
     scenario = load_scenario(run.scenario, [*run.overrides, ("duration", run.duration)])
     start = time.monotonic()
     swarm = Swarm(scenario, run.seed, trace=True)
+    change = swarm.change_time
+    at_move = None
+    if change is not None and scenario.controller.method == "rla":
+        swarm.run(change)  # up to the tick before the cue moves: how much was learned by then
+        at_move = _at_move(swarm)
     swarm.run(scenario.duration)
     summary = swarm.summary()
     summary["wall_seconds"] = time.monotonic() - start
-    change = swarm.change_time
     t, v = _windows(swarm.samples, WINDOW_S)
     out: dict[str, Any] = {
         "summary": summary,
@@ -41,7 +47,34 @@ def simulate(run: Run) -> dict[str, Any]:
     }
     if scenario.controller.method == "rla":
         out["rla"] = _rla_result(swarm, change, scenario.duration)
+        if at_move is not None:
+            out["rla"]["at_move"] = at_move
     return out
+
+
+def _at_move(swarm: Any) -> dict[str, float]:
+    """Right before the cue moves: updates per (robot, state) so far and each one's epsilon.
+
+    An update is a finished action with a reward (a robot met on the way gives none).
+    """
+    updates, eps = [], []
+    for c in swarm.controllers:
+        m = c.method
+        counts = [0] * len(m.state.q)
+        for _t, _epoch, row, _action, _e, _outcome, r in m.trace or ():
+            if not math.isnan(r):
+                counts[row] += 1
+        updates += counts
+        eps += [m.epsilon(row) for row in range(len(counts))]
+    q1, q2, q3 = (float(x) for x in np.percentile(updates, [25, 50, 75]))
+    return {
+        "updates_q1": q1,
+        "updates_median": q2,
+        "updates_q3": q3,
+        "updates_mean": float(np.mean(updates)),
+        "eps_mean": float(np.mean(eps)),
+        "eps_median": float(np.median(eps)),
+    }
 
 
 def _windows(samples: list[tuple[float, float]], width: float) -> tuple[list[float], list[float | None]]:
