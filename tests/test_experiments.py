@@ -313,7 +313,8 @@ def test_report_gives_intervals_and_verdicts_both_ways_and_inconclusive():
     line = next(ln for ln in text.splitlines() if ln.startswith("- steady NAS:") and "LBA's drop" in ln)
     assert "95 %" not in line and "[" in line and "needs > 0: **does not hold**" in line
     assert "abc1234" in text and "v1" in text and "5 trials per grid point" in text and "seeds 0..4" in text
-    assert "paper-static 62.2 deg" in text and "real-4 62.2, real-6 62.2 deg" in text
+    fov = load_scenario("paper-static").sensing.fov_deg  # the calibrated value (docs/model.md §7.3)
+    assert f"paper-static {fov:g} deg" in text and "real-4 62.2, real-6 62.2 deg" in text
 
 
 def test_report_says_where_the_two_readings_disagree():

@@ -51,9 +51,10 @@ def test_wall_is_an_obstacle_on_the_sensors_facing_it():
 
 
 def test_landmark_needs_range_field_of_view_and_the_marker_face():
-    # landmark 1 sits at (0, h/2) facing +x
+    # landmark 1 sits at (0, h/2) facing +x; the real camera's 62.2 deg (the paper preset's is wider)
     h2 = 5.65 / 2
-    _, senses = _world(1, (0.4, h2, math.pi))
+    pi_cam = {"sensing.fov_deg": 62.2}
+    _, senses = _world(1, (0.4, h2, math.pi), **pi_cam)
     (s,) = senses.frame(0, 0.0).landmarks
     assert (
         s.marker_id == 1 and math.isclose(s.range_m, 0.4) and math.isclose(s.bearing_rad, 0.0, abs_tol=1e-12)
@@ -61,12 +62,16 @@ def test_landmark_needs_range_field_of_view_and_the_marker_face():
     assert math.isclose(abs(s.yaw_rad), math.pi)  # its normal points back at the robot
     _, senses = _world(1, (0.51, h2, math.pi))  # out of range
     assert senses.frame(0, 0.0).landmarks == ()
-    _, senses = _world(1, (0.4, h2, math.pi + math.radians(32)))  # just outside the 62.2 deg view
+    _, senses = _world(1, (0.4, h2, math.pi + math.radians(32)), **pi_cam)  # just outside the view
     assert senses.frame(0, 0.0).landmarks == ()
-    _, senses = _world(1, (0.4, h2, math.pi + math.radians(30)))  # just inside
+    _, senses = _world(1, (0.4, h2, math.pi + math.radians(30)), **pi_cam)  # just inside
     assert len(senses.frame(0, 0.0).landmarks) == 1
-    _, senses = _world(1, (0.4, h2, 0.0))  # looking away
+    _, senses = _world(1, (0.4, h2, 0.0), **pi_cam)  # looking away
     assert senses.frame(0, 0.0).landmarks == ()
+    # a 360 deg view sees it whatever the heading, but only from the marker's face
+    _, senses = _world(1, (0.4, h2, 0.0), **{"sensing.fov_deg": 360.0})
+    (s,) = senses.frame(0, 0.0).landmarks
+    assert math.isclose(abs(s.bearing_rad), math.pi) and math.isclose(s.range_m, 0.4)
 
 
 def test_floor_sensors_average_to_the_intensity():
