@@ -4,6 +4,12 @@ Each parameter's default lives in exactly one dataclass field.  Values arrive
 from YAML documents and from dotted ``KEY=VALUE`` overrides; every value is
 checked against its field's type, and any problem raises :class:`ConfigError`
 naming the dotted key, the value and what was expected.
+
+Input is bounded before it is trusted: a YAML file is read up to :data:`MAX_FILE_BYTES`,
+aliases (``*name``, the billion-laughs bomb) are refused, nesting is at most
+:data:`MAX_DEPTH` levels, integers have at most 64 bits and 100 digits, strings at most
+:data:`MAX_STRING` characters, lists at most :data:`MAX_ITEMS` items, and an error message
+is one line that echoes at most :data:`MAX_ECHO` characters of any value.
 """
 
 from __future__ import annotations
@@ -11,49 +17,160 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import reprlib
+import stat
 import types
 import typing
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeVar
 
 import yaml
+from yaml.composer import ComposerError
+from yaml.constructor import ConstructorError
 
 T = TypeVar("T")
 _FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+#: a dotted key like ``agent.tick_s`` (the ``--set`` and inventory form)
+DOTTED_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+#: config, scenario and inventory files are refused above this size
+MAX_FILE_BYTES = 1 << 20
+#: mappings and lists nested deeper than this are refused
+MAX_DEPTH = 32
+#: the longest string value (PATH_MAX)
+MAX_STRING = 4096
+#: the longest list value
+MAX_ITEMS = 10_000
+#: integers are 64-bit: -2^63 .. 2^64 - 1 (a seed may use the full unsigned range)
+INT_MIN, INT_MAX = -(2**63), 2**64 - 1
+#: at most this many characters of a value are echoed in an error message
+MAX_ECHO = 60
+#: an error message is cut to this many characters
+MAX_MESSAGE = 600
+_MAX_DIGITS = 100
 
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or malformed (one-line message)."""
 
+    def __init__(self, message: str) -> None:
+        line = " ".join(str(message).split())
+        if len(line) > MAX_MESSAGE:
+            line = line[: MAX_MESSAGE - 3] + "..."
+        super().__init__(line)
+
+
+class _Echo(reprlib.Repr):
+    """``repr`` with every part bounded (a huge int is described, not converted to digits)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxstring = self.maxother = self.maxlong = MAX_ECHO
+        self.maxlevel, self.maxdict, self.maxlist, self.maxtuple = 3, 4, 6, 6
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 192:
+            return f"<an integer of {x.bit_length()} bits>"
+        return super().repr_int(x, level)
+
+
+_ECHO = _Echo()
+
+
+def show(value: Any) -> str:
+    """``repr(value)`` cut to about :data:`MAX_ECHO` characters, for error messages."""
+    try:
+        text = _ECHO.repr(value)
+    except Exception:  # a value whose repr fails is still reported
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= MAX_ECHO + 5 else text[:MAX_ECHO] + "..."
+
+
+# --- reading YAML ---------------------------------------------------------------------------
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader with no aliases, bounded nesting and bounded integers: no YAML bombs."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise ComposerError(None, None, "aliases (*name) are not allowed", mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_yaml_int(self, node: Any) -> int:
+        if sum(c.isalnum() for c in str(node.value)) > _MAX_DIGITS:
+            raise ConstructorError(None, None, f"a number longer than {_MAX_DIGITS} digits", node.start_mark)
+        return super().construct_yaml_int(node)
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+
+
+def parse_yaml(text: str, what: str) -> Any:
+    """The YAML document in ``text`` (bounded as the module docstring says); ConfigError if not YAML."""
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None)
+        where = f"line {mark.line + 1}" if mark else ""
+        detail = ": ".join(str(p) for p in (where, problem) if p)
+        raise ConfigError(f"{what}: not valid YAML" + (f" ({detail})" if detail else "")) from None
+    except (ValueError, RecursionError, MemoryError) as exc:
+        raise ConfigError(f"{what}: not valid YAML ({type(exc).__name__})") from None
+
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``"a.b=1.5"`` -> ``("a.b", 1.5)``; the value is read as YAML."""
+    """``"a.b=1.5"`` -> ``("a.b", 1.5)``; the value is read as YAML (text that is not YAML: a string)."""
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+        raise ConfigError(f"--set {show(text)}: expected KEY=VALUE")
+    if len(key) > 200 or not DOTTED_KEY.fullmatch(key):
+        raise ConfigError(f"--set {show(key)}: expected a dotted key like agent.tick_s")
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(f"{key}: the value is longer than {MAX_FILE_BYTES} bytes")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
+        value = parse_yaml(raw, key) if raw.strip() else ""
+    except ConfigError:  # not YAML (an alias, say): the text itself, which the key's type then checks
         value = raw
     return key, value
 
 
 def read_yaml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
     """The YAML mapping in ``path`` (empty file: {}); any problem is a one-line ConfigError."""
+    name = show(str(path))
     try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+        with open(path, "rb") as fh:
+            mode = os.fstat(fh.fileno()).st_mode
+            if stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode) or stat.S_ISDIR(mode):
+                raise ConfigError(f"{what} {name}: not a regular file")
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(f"{what} {str(path)!r}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark else ""
-        raise ConfigError(f"{what} {str(path)!r}: not valid YAML{where}") from None
+        raise ConfigError(f"{what} {name}: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(f"{what} {name}: larger than {MAX_FILE_BYTES // 1024} KiB")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {name}: not UTF-8 text") from None
+    data = parse_yaml(text, f"{what} {name}")
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{what} {str(path)!r}: expected a mapping at the top, got {type(data).__name__}")
+        raise ConfigError(f"{what} {name}: expected a mapping at the top, got {type(data).__name__}")
     return data
 
 
@@ -62,38 +179,57 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[tuple[str, Any]]) 
     data = _deepcopy(data)
     for key, value in overrides:
         node = data
-        parts = key.split(".")
+        parts = str(key).split(".")
         for part in parts[:-1]:
             child = node.get(part)
             if not isinstance(child, dict):
                 child = {} if child is None else child
                 if not isinstance(child, dict):
-                    raise ConfigError(f"{key}: {part!r} is not a section")
+                    raise ConfigError(f"{show(key)}: {show(part)} is not a section")
                 node[part] = child
             node = child
         node[parts[-1]] = value
     return data
 
 
+# --- building dataclass trees ---------------------------------------------------------------
+
+
+def required() -> Any:
+    """A field with no safe default: None until configured; :func:`missing` lists the unset ones."""
+    return dataclasses.field(default=None, metadata={"required": True})
+
+
+def missing(obj: Any, prefix: str = "") -> list[str]:
+    """The dotted keys of every :func:`required` field still None in a dataclass tree."""
+    out = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out += missing(value, f"{prefix}{f.name}.")
+        elif value is None and f.metadata.get("required"):
+            out.append(f"{prefix}{f.name}")
+    return out
+
+
 def build(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
     """Build dataclass ``cls`` from nested ``data``; unknown keys are errors."""
     data = {} if data is None else data
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{prefix or '(top)'}: expected a mapping, got {data!r}")
+        raise ConfigError(f"{prefix[:-1] or '(top)'}: got {show(data)}, expected a mapping")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:
-            where = f"{prefix}{key}"
             known = ", ".join(sorted(fields))
-            raise ConfigError(f"{where}: unknown key (known here: {known})")
+            raise ConfigError(f"{prefix}{_key(key)}: unknown key (known here: {known})")
     kwargs = {}
     for name in fields:
         if name in data:
             kwargs[name] = _coerce(hints[name], data[name], f"{prefix}{name}")
     try:
         return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{prefix}{exc}") from None
 
 
@@ -119,6 +255,32 @@ def keys(cls: type) -> list[str]:
     return out
 
 
+def field_notes(cls: type) -> dict[str, str]:
+    """Each field's meaning: the ``#:`` comment above it in the source, or its ``doc`` metadata."""
+    import inspect
+
+    notes = {f.name: f.metadata["doc"] for f in dataclasses.fields(cls) if "doc" in f.metadata}
+    try:
+        source = inspect.getsource(cls).splitlines()
+    except (OSError, TypeError):
+        return notes
+    pending: list[str] = []
+    for raw in source:
+        line = raw.strip()
+        if line.startswith("#:"):
+            pending.append(line[2:].strip())
+        elif ":" in line and pending and not line.startswith(("#", '"')):
+            notes[line.split(":", 1)[0].strip()] = " ".join(pending)
+            pending = []
+        else:
+            pending = []
+    return notes
+
+
+def _key(key: Any) -> str:
+    return key if isinstance(key, str) and len(key) <= MAX_ECHO else show(key)
+
+
 def _describe(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
@@ -128,6 +290,8 @@ def _describe(tp: Any) -> str:
     if origin in (tuple, list):
         args = typing.get_args(tp)
         return f"a list of {_describe(args[0])}" if args else "a list"
+    if tp is dict or origin is dict:
+        return "a mapping"
     if tp is type(None):
         return "null"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
@@ -147,22 +311,27 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
                 continue
         raise _bad(key, value, tp)
     if origin is typing.Literal:
-        if value in typing.get_args(tp):
+        if isinstance(value, str | int | bool | None) and value in typing.get_args(tp):
             return value
         raise _bad(key, value, tp)
     if tp is dict or origin is dict:
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{key}: got {value!r}, expected a mapping")
+            raise _bad(key, value, tp)
+        for k in value:
+            if not isinstance(k, str):
+                raise ConfigError(f"{key}: key {show(k)} is not a string")
         return dict(value)
     if origin in (tuple, list):
         if not isinstance(value, list | tuple):
             raise _bad(key, value, tp)
+        if len(value) > MAX_ITEMS:
+            raise ConfigError(f"{key}: {len(value)} items, expected at most {MAX_ITEMS}")
         args = typing.get_args(tp)
         if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
         if origin is tuple and args:
             if len(args) != len(value):
-                raise ConfigError(f"{key}: expected {len(args)} values, got {value!r}")
+                raise ConfigError(f"{key}: got {show(value)}, expected {len(args)} values")
             return tuple(
                 _coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
             )
@@ -176,32 +345,48 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
             return value
         raise _bad(key, value, tp)
     if tp is float:
-        if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
-            value = float(value)  # YAML 1.1 reads "1e9" (no dot) as a string
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if value != value or value in (float("inf"), float("-inf")):
-                raise _bad(key, value, tp)
-            return float(value)
-        raise _bad(key, value, tp)
+        return _float(value, key)
     if tp is int:
         if isinstance(value, int) and not isinstance(value, bool):
+            if not INT_MIN <= value <= INT_MAX:
+                raise ConfigError(f"{key}: got {show(value)}, expected an integer of at most 64 bits")
             return value
         raise _bad(key, value, tp)
     if tp is str:
         if isinstance(value, str):
+            if len(value) > MAX_STRING:
+                raise ConfigError(
+                    f"{key}: a string of {len(value)} characters, expected at most {MAX_STRING}"
+                )
+            if "\x00" in value:
+                raise ConfigError(f"{key}: got {show(value)}, expected a string without NUL characters")
             return value
         raise _bad(key, value, tp)
     return value
 
 
+def _float(value: Any, key: str) -> float:
+    if isinstance(value, str) and len(value) <= 400 and _FLOAT.fullmatch(value.strip()):
+        value = float(value)  # YAML 1.1 reads "1e9" (no dot) as a string
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond the float range
+            raise _bad(key, value, float) from None
+        if number != number or number in (float("inf"), float("-inf")):
+            raise _bad(key, value, float)
+        return number
+    raise _bad(key, value, float)
+
+
 def require(ok: bool, key: str, value: Any, expected: str) -> None:
     """For ``__post_init__`` checks: raise a ConfigError unless ``ok``."""
     if not ok:
-        raise ConfigError(f"{key}: got {value!r}, expected {expected}")
+        raise ConfigError(f"{key}: got {show(value)}, expected {expected}")
 
 
 def _bad(key: str, value: Any, tp: Any) -> ConfigError:
-    return ConfigError(f"{key}: got {value!r}, expected {_describe(tp)}")
+    return ConfigError(f"{key}: got {show(value)}, expected {_describe(tp)}")
 
 
 def _deepcopy(data: Any) -> Any:

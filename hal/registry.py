@@ -1,35 +1,76 @@
-"""Backends by name.  The runtime asks for ``"sim"`` or ``"kobot"`` and never imports
-a backend module itself; the module is imported only when its backend is opened."""
+"""Backends by name: each registers its factory and its settings dataclass side by side.
+
+The runtime asks for ``"sim"`` or ``"kobot"`` and never imports a backend module itself: the
+factory's module (cv2, serial, the simulator) is imported only when its backend is opened.
+The settings class lives in a light module of its own, imported to build the agent's config
+tree (``hal.<name>``), so every backend's keys are typed, documented and checked whichever
+backend is selected.  A settings class may define ``check()``: what must hold only when that
+backend runs (required calibration, a loadable scenario); it raises ConfigError.
+"""
 
 from __future__ import annotations
 
 import importlib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from hal.backend import Backend
+from hal.config import build
 
-#: name -> "module:factory"; each factory takes (settings mapping, **kwargs).
-BACKENDS: dict[str, str] = {
-    "sim": "sim_hal.backend:open_backend",
-    "kobot": "hal.kobot.backend:open_backend",
+
+@dataclass(frozen=True)
+class Registration:
+    """Where a backend's factory and settings class are ("module:name" each)."""
+
+    #: ``open_backend(settings, **kwargs)``: takes the settings object, returns a Backend
+    factory: str
+    #: the frozen dataclass of the ``hal.<name>`` config section
+    settings: str
+
+
+BACKENDS: dict[str, Registration] = {
+    "sim": Registration("sim_hal.backend:open_backend", "sim_hal.settings:SimSettings"),
+    "kobot": Registration("hal.kobot.backend:open_backend", "hal.kobot.settings:KobotSettings"),
 }
 
 
 class UnknownBackend(LookupError):
-    """No backend is registered under that name."""
+    """No backend is registered under that name, or it cannot be loaded here."""
 
 
-def open_backend(name: str, settings: Mapping[str, Any] | None = None, **kwargs: Any) -> Backend:
-    """Open the backend registered as ``name`` with its settings."""
-    try:
-        target = BACKENDS[name]
-    except KeyError:
-        known = ", ".join(sorted(BACKENDS))
-        raise UnknownBackend(f"unknown backend {name!r} (known: {known})") from None
-    module_name, _, factory = target.partition(":")
+def _resolve(target: str, name: str) -> Any:
+    module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise UnknownBackend(f"backend {name!r} cannot be loaded here: {exc}") from None
-    return getattr(module, factory)(dict(settings or {}), **kwargs)
+    return getattr(module, attr)
+
+
+def _registration(name: str) -> Registration:
+    try:
+        return BACKENDS[name]
+    except KeyError:
+        known = ", ".join(sorted(BACKENDS))
+        raise UnknownBackend(f"unknown backend {name!r} (known: {known})") from None
+
+
+def settings_class(name: str) -> type:
+    """The settings dataclass of backend ``name`` (its module imports no heavy package)."""
+    return _resolve(_registration(name).settings, name)
+
+
+def open_backend(name: str, settings: Any = None, **kwargs: Any) -> Backend:
+    """Open backend ``name`` with its settings (its dataclass, or a plain mapping to build it from).
+
+    The settings' ``check()`` runs first, so a missing required key is a ConfigError before
+    any device is touched.
+    """
+    registration = _registration(name)
+    cls = settings_class(name)
+    if settings is None or isinstance(settings, Mapping):
+        settings = build(cls, settings, f"hal.{name}.")
+    if hasattr(settings, "check"):
+        settings.check()
+    return _resolve(registration.factory, name)(settings, **kwargs)

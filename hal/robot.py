@@ -1,4 +1,11 @@
-"""The robot's body: the physical numbers every layer agrees on (Kobot, docs/model.md §2)."""
+"""The robot's body: the physical numbers every layer agrees on (Kobot, docs/model.md §2, §8).
+
+:data:`KOBOT` is the Kobot V2 as built, the one place each of its physical constants is
+written down.  The simulator (scenario defaults, world) and the real backend (``hal.kobot``
+settings: wheel geometry, wheel speed limit, camera, sensing ranges) take their defaults from
+it, so the two cannot drift apart.  :class:`RobotSpec` is the part the controller and the
+world use, a config section (``robot.body`` for the agent, ``robot`` in a scenario).
+"""
 
 from __future__ import annotations
 
@@ -9,12 +16,42 @@ from hal.config import require
 
 
 @dataclass(frozen=True)
+class Kobot:
+    """The Kobot V2's physical constants (docs/model.md §2 and §8)."""
+
+    #: body radius (m)
+    radius_m: float = 0.06
+    #: top wheel speed (m/s), which is also the top forward speed
+    max_speed_m_s: float = 0.14
+    #: top turn rate (rad/s)
+    max_turn_rate: float = 2.0 * math.pi
+    #: wheel separation (m)
+    axle_m: float = 0.110
+    #: wheel radius (m)
+    wheel_radius_m: float = 0.019
+    #: the camera's horizontal field of view (deg): the Pi camera v2
+    camera_hfov_deg: float = 62.2
+    #: landmarks are used up to this distance from the robot's centre (m; docs/model.md §8)
+    landmark_range_m: float = 0.5
+    #: the range-and-bearing ring's reach (m): farther counts as nothing (r_col)
+    proximity_range_m: float = 0.06
+
+    @property
+    def max_wheel_mm_s(self) -> float:
+        """The wheel speed limit in the microcontroller's unit (mm/s)."""
+        return self.max_speed_m_s * 1000.0
+
+
+KOBOT = Kobot()
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """A differential-drive disc robot: radius (m), top speed (m/s), top turn rate (rad/s)."""
 
-    radius: float = 0.06
-    max_speed: float = 0.14
-    max_turn_rate: float = 2.0 * math.pi
+    radius: float = KOBOT.radius_m
+    max_speed: float = KOBOT.max_speed_m_s
+    max_turn_rate: float = KOBOT.max_turn_rate
 
     def __post_init__(self) -> None:
         require(self.radius > 0, "radius", self.radius, "> 0")

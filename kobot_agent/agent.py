@@ -116,6 +116,7 @@ class Agent:
         learning = self.learning
         return {
             "robot_id": self.cfg.robot.id,
+            "backend": self.cfg.hal.backend,
             "state": self.state.value,
             "method": self.cfg.controller.method,
             "epoch": learning.epoch if learning is not None else 0,

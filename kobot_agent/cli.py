@@ -23,7 +23,7 @@ import numpy as np
 from hal.backend import BackendFault
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
-from hal.registry import UnknownBackend, open_backend
+from hal.registry import BACKENDS, UnknownBackend, open_backend
 from kobot_agent import __version__
 from kobot_agent.agent import Agent, StartupError, load_learning, state_store
 from kobot_agent.config import DEFAULT_CONFIG_PATH, AgentConfig, default_config_yaml, load_config
@@ -42,7 +42,9 @@ def build_parser() -> Parser:
         prog="kobot-agent", description="Run the aggregation controller on a robot or a simulated one."
     )
     p.add_argument("--config", type=Path, help=f"config file (default {DEFAULT_CONFIG_PATH} if it exists)")
-    p.add_argument("--hal", choices=("sim", "kobot"), help="backend (sets hal.backend)")
+    p.add_argument(
+        "--hal", choices=tuple(BACKENDS), help="backend (sets hal.backend; with --print-default-config too)"
+    )
     add_set_option(p, "override a config value by dotted key")
     p.add_argument("--speed", default="1", help="times real time, or 'max' (default 1)")
     p.add_argument("--duration", type=float, help="stop after this many seconds of robot time")
@@ -72,7 +74,11 @@ def config_from(args: Any) -> AgentConfig:
 def show_state(cfg: AgentConfig) -> int:
     """``--show-state``: the stored learning state's summary, read-only."""
     result = state_store(cfg).load(move_aside=False)
-    summary: dict[str, Any] = {"dir": cfg.state.dir, "status": result.status.value}
+    summary: dict[str, Any] = {
+        "dir": cfg.state.dir,
+        "backend": cfg.hal.backend,
+        "status": result.status.value,
+    }
     if result.status is not LoadStatus.LOADED:
         print(json.dumps(summary))
         return EXIT_NO_STATE if result.status is LoadStatus.NONE else 1
@@ -125,7 +131,7 @@ def check_state_dir(cfg: AgentConfig) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.print_default_config:
-        sys.stdout.write(default_config_yaml())
+        sys.stdout.write(default_config_yaml(args.hal))
         return 0
     setup_logging(args.log_level)
     try:

@@ -1,12 +1,16 @@
 """The agent's configuration: one YAML file plus ``--set KEY=VALUE`` overrides.
 
 On a robot the file is ``/etc/kobot-agent/config.yaml``; anywhere else pass
-``--config FILE``.  Each default is defined once, in the dataclasses below (and,
-for the controller, in :mod:`kobot_agent.params`).
+``--config FILE``.  Each default is defined once, in the dataclasses below (for the
+controller in :mod:`kobot_agent.params`, for each backend in the settings class it
+registers with :mod:`hal.registry`).  :func:`load_config` is the public way to read and
+check a config (the deploy tool validates a robot's config with it before copying).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,11 +18,17 @@ from typing import Any, Literal
 
 import yaml
 
-from hal.config import apply_overrides, build, read_yaml_file, require
+from hal.config import apply_overrides, build, field_notes, read_yaml_file, require
+from hal.registry import BACKENDS, settings_class
 from hal.robot import RobotSpec
+from kobot_agent.link.wire import DEFAULT_PORT
 from kobot_agent.params import ControllerParams
 
 DEFAULT_CONFIG_PATH = Path("/etc/kobot-agent/config.yaml")
+#: a robot id: a safe file name (the deploy tool makes a folder of it), 1-64 characters
+ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+#: the backend a config without hal.backend runs (a laptop twin; robots get kobot from the installer)
+DEFAULT_BACKEND = "sim"
 
 
 @dataclass(frozen=True)
@@ -30,7 +40,8 @@ class RobotSection:
     body: RobotSpec = field(default_factory=RobotSpec)
 
     def __post_init__(self) -> None:
-        require(bool(self.id.strip()), "id", self.id, "a non-empty robot id")
+        ok = ROBOT_ID.fullmatch(self.id) is not None
+        require(ok, "id", self.id, "1-64 characters of A-Za-z0-9._-, starting with a letter or digit")
 
 
 @dataclass(frozen=True)
@@ -49,18 +60,28 @@ class AgentSection:
     def __post_init__(self) -> None:
         require(0.001 <= self.tick_s <= 10, "tick_s", self.tick_s, "0.001..10 s")
         require(self.status_every_s > 0, "status_every_s", self.status_every_s, "> 0")
+        seed = self.seed
+        require(seed is None or 0 <= seed <= 2**64 - 1, "seed", seed, "null or 0..2^64 - 1")
 
 
-@dataclass(frozen=True)
-class HalSection:
-    """Which backend drives the robot and the settings of each backend."""
+def _hal_section() -> type:
+    """``hal``: the backend's name and one typed section per registered backend (hal.registry)."""
+    names = tuple(BACKENDS)
+    doc = (
+        "which backend drives the robot: sim (a simulated robot among simulated peers) or kobot"
+        " (the real robot; needs the hal.kobot calibration keys)"
+    )
+    fields: list[Any] = [("backend", Literal[names], field(default=DEFAULT_BACKEND, metadata={"doc": doc}))]
+    for name in names:
+        cls = settings_class(name)
+        fields.append((name, cls, field(default_factory=cls)))
+    section = dataclasses.make_dataclass("HalSection", fields, frozen=True)
+    section.__doc__ = "Which backend drives the robot and the settings of each backend."
+    section.__module__ = __name__
+    return section
 
-    #: sim (a simulated robot among simulated peers) or kobot (the real robot)
-    backend: Literal["sim", "kobot"] = "sim"
-    #: sim settings: scenario (paper-static), robots (10), seed (1), set ({dotted key: value})
-    sim: dict = field(default_factory=dict)
-    #: kobot settings: serial port, camera, calibration (docs/kobot-backend.md)
-    kobot: dict = field(default_factory=dict)
+
+HalSection = _hal_section()
 
 
 @dataclass(frozen=True)
@@ -71,7 +92,7 @@ class LinkSection:
     enabled: bool = False
     #: the address to listen on (0.0.0.0: every interface)
     bind: str = "0.0.0.0"
-    port: int = 47800
+    port: int = DEFAULT_PORT
     #: the shared fleet key; must not be readable by group or others (chmod 600)
     key_file: str = "/etc/kobot-agent/fleet.key"
 
@@ -109,31 +130,54 @@ class AgentConfig:
     state: StateSection = field(default_factory=StateSection)
 
 
-def load_config(path: str | Path | None, overrides: Iterable[tuple[str, Any]] = ()) -> AgentConfig:
-    """The config file at ``path`` (None: defaults only) with dotted overrides applied."""
+def load_config(
+    path: str | Path | None, overrides: Iterable[tuple[str, Any]] = (), *, complete: bool = True
+) -> AgentConfig:
+    """The config file at ``path`` (None: defaults only) with dotted overrides applied.
+
+    Every key is typed, the backends' sections included.  With ``complete`` (the default), the
+    selected backend's own check runs too: its required keys (the kobot backend's calibration)
+    must be set and, for sim, the scenario must load.  Any problem is a one-line ConfigError.
+    """
     data = read_yaml_file(path, "config file") if path is not None else {}
-    return build(AgentConfig, apply_overrides(data, overrides))
+    cfg = build(AgentConfig, apply_overrides(data, overrides))
+    if complete:
+        check_backend(cfg)
+    return cfg
 
 
-def default_config_yaml() -> str:
-    """The full default config as YAML, each section and key with its comment."""
+def check_backend(cfg: AgentConfig) -> None:
+    """The selected backend's settings check (ConfigError naming the key)."""
+    settings = getattr(cfg.hal, cfg.hal.backend)
+    check = getattr(settings, "check", None)
+    if check is not None:
+        check()
+
+
+def default_config_yaml(backend: str | None = None) -> str:
+    """The full default config as YAML, each section and key with its comment.
+
+    ``backend`` sets ``hal.backend`` (the robot installer writes the kobot one).
+    """
+    cfg = AgentConfig()
+    if backend is not None:
+        cfg = dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, backend=backend))
     lines = [
         "# kobot-agent configuration (defaults). On a robot: /etc/kobot-agent/config.yaml.",
         "# Any key can also be set with --set KEY=VALUE (the value is read as YAML).",
+        "# hal.backend kobot needs hal.kobot.odometry.ticks_per_rev and hal.kobot.floor (kobot-calibrate).",
     ]
-    _emit(AgentConfig(), lines, 0)
+    _emit(cfg, lines, 0)
     return "\n".join(lines) + "\n"
 
 
 def _emit(obj: Any, lines: list[str], depth: int) -> None:
-    import dataclasses
-
     pad = "  " * depth
-    notes = _field_notes(type(obj))
+    notes = field_notes(type(obj))
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value):
-            doc = (type(value).__doc__ or "").strip().splitlines()
+            doc = [notes[f.name]] if f.name in notes else (type(value).__doc__ or "").strip().splitlines()
             if doc:
                 lines.append(f"{pad}# {doc[0]}")
             lines.append(f"{pad}{f.name}:")
@@ -144,24 +188,3 @@ def _emit(obj: Any, lines: list[str], depth: int) -> None:
         text = yaml.safe_dump(value if not isinstance(value, tuple) else list(value), default_flow_style=True)
         text = text.strip().removesuffix("...").strip()
         lines.append(f"{pad}{f.name}: {text}")
-
-
-def _field_notes(cls: type) -> dict[str, str]:
-    """``#:`` comments written just above fields in a dataclass's source."""
-    import inspect
-
-    try:
-        source = inspect.getsource(cls).splitlines()
-    except (OSError, TypeError):
-        return {}
-    notes, pending = {}, []
-    for raw in source:
-        line = raw.strip()
-        if line.startswith("#:"):
-            pending.append(line[2:].strip())
-        elif ":" in line and pending and not line.startswith(("#", '"')):
-            notes[line.split(":", 1)[0].strip()] = " ".join(pending)
-            pending = []
-        else:
-            pending = []
-    return notes

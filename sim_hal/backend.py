@@ -12,14 +12,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from hal.commands import MotionCommand
-from hal.config import ConfigError, to_dict
+from hal.config import ConfigError, build, to_dict
 from hal.frames import SensorFrame
 from kobot_agent.params import ControllerParams
 from sim_hal.scenario import load_scenario
+from sim_hal.settings import PREFIX, SimSettings
 from sim_hal.swarm import Swarm
-
-#: settings the sim backend accepts, with their defaults
-DEFAULTS: dict[str, Any] = {"scenario": "paper-static", "robots": 10, "seed": 1, "set": {}}
 
 
 class SimBackend:
@@ -50,23 +48,24 @@ class SimBackend:
 
 
 def open_backend(
-    settings: Mapping[str, Any],
+    settings: SimSettings | Mapping[str, Any] | None,
     controller: ControllerParams | None = None,
     tick_s: float | None = None,
 ) -> SimBackend:
-    """Build the sim backend from its settings (see :data:`DEFAULTS`)."""
-    unknown = sorted(set(settings) - set(DEFAULTS))
-    if unknown:
-        raise ConfigError(f"hal.sim.{unknown[0]}: unknown key (known here: {', '.join(DEFAULTS)})")
-    merged = {**DEFAULTS, **settings}
-    overrides: list[tuple[str, Any]] = [("robots", merged["robots"])]
-    overrides += list(dict(merged["set"] or {}).items())
+    """Build the sim backend from its settings (a SimSettings or the plain ``hal.sim`` mapping)."""
+    if not isinstance(settings, SimSettings):
+        settings = build(SimSettings, settings, PREFIX)
+    settings.check()
+    overrides = settings.overrides()
     if tick_s is not None:
         overrides.append(("dt", tick_s))
     if controller is not None:
         overrides.append(("controller", to_dict(controller)))
-    scenario = load_scenario(str(merged["scenario"]), overrides)
-    seed = merged["seed"]
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ConfigError(f"hal.sim.seed: got {seed!r}, expected an integer")
-    return SimBackend(Swarm(scenario, seed, external=(SimBackend.ROBOT,)))
+    scenario = load_scenario(settings.scenario, overrides)
+    try:
+        swarm = Swarm(scenario, settings.seed, external=(SimBackend.ROBOT,))
+    except ConfigError:
+        raise
+    except ValueError as exc:  # the robots do not fit the arena
+        raise ConfigError(f"{PREFIX}robots: {exc}") from None
+    return SimBackend(swarm)

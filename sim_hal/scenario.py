@@ -16,7 +16,7 @@ from typing import Any, Literal
 import yaml
 
 from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require
-from hal.robot import RobotSpec
+from hal.robot import KOBOT, RobotSpec
 from kobot_agent.params import ControllerParams
 
 PRESETS = ("paper-static", "paper-dynamic", "real-4", "real-6")
@@ -70,9 +70,9 @@ class LandmarkConfig:
 class SensingConfig:
     """What a robot can perceive (docs/model.md §2)."""
 
-    r_col: float = 0.06
-    landmark_range: float = 0.5
-    fov_deg: float = 62.2
+    r_col: float = KOBOT.proximity_range_m
+    landmark_range: float = KOBOT.landmark_range_m
+    fov_deg: float = KOBOT.camera_hfov_deg
     floor_offset: float = 0.03
 
     def __post_init__(self) -> None:

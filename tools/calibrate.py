@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from hal.cliutil import Parser, fail
+from hal.kobot.settings import SerialSettings
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
 MIN_IMAGES = 3
@@ -218,8 +219,9 @@ def build_parser() -> Parser:
     cam.add_argument("--k3", action="store_true", help="also fit the third radial coefficient")
     cam.add_argument("--out", default="intrinsics.yaml")
     ir = sub.add_parser("ir", help="raw floor and brightest values of the floor IR sensors")
-    ir.add_argument("--port", default="/dev/ttyACM0")
-    ir.add_argument("--baud", type=int, default=115200)
+    serial = SerialSettings()  # the same defaults as the agent's hal.kobot.serial
+    ir.add_argument("--port", default=serial.port)
+    ir.add_argument("--baud", type=int, default=serial.baud)
     ir.add_argument("--floor-samples", dest="floor_samples", type=int, default=50)
     ir.add_argument("--bright-samples", dest="bright_samples", type=int, default=50)
     ir.add_argument("--settle-s", dest="settle_s", type=float, default=0.3, help="ignore reports this long")

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hal.cliutil import Parser, fail
-from hal.config import ConfigError, build
+from hal.config import ConfigError
 
 PAPERS_MM = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
 MARGIN_MM = 8.0
@@ -173,12 +173,11 @@ def build_parser() -> Parser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from hal.kobot.backend import LandmarkSettings
     from kobot_agent.config import load_config
 
     try:
-        cfg = load_config(args.config)
-        lm = build(LandmarkSettings, cfg.hal.kobot.get("landmarks"), "hal.kobot.landmarks.")
+        cfg = load_config(args.config, complete=False)  # the landmarks only: no calibration needed yet
+        lm = cfg.hal.kobot.landmarks
     except ConfigError as exc:
         fail(str(exc), "kobot-markers")
     ids = args.ids if args.ids is not None else list(lm.ids or cfg.controller.landmark_ids)

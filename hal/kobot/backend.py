@@ -11,12 +11,10 @@ when the backend is opened.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,164 +23,22 @@ import yaml
 
 from hal.backend import BackendFault
 from hal.commands import MotionCommand
-from hal.config import ConfigError, build, require
+from hal.config import ConfigError
 from hal.frames import NO_LANDMARKS, SensorFrame
-from hal.kobot.aruco import CameraMount
 from hal.kobot.calibration import FloorCalibration, intensity, rab_to_proximity
 from hal.kobot.drive import DiffDrive
 from hal.kobot.mcu import McuLink, McuLinkConfig
-from hal.kobot.odometry import DEFAULT_AXLE_M, DEFAULT_WHEEL_RADIUS_M, Odometry
+from hal.kobot.odometry import Odometry
+from hal.kobot.settings import DIST_LENGTHS as _DIST_LENGTHS
+from hal.kobot.settings import PREFIX, CameraSettings, KobotSettings, parse_settings
+from hal.robot import KOBOT
 
 if TYPE_CHECKING:
     from hal.kobot.camera import FrameSource, LandmarkCamera
 
 log = logging.getLogger(__name__)
 
-PREFIX = "hal.kobot."
-PI_CAMERA_V2_HFOV_DEG = 62.2
-_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)  # the lengths OpenCV accepts for distortion coefficients
-
-Row3 = tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class SerialSettings:
-    """The microcontroller's port (use a stable /dev/serial/by-id path) and data freshness."""
-
-    port: str = "/dev/ttyACM0"
-    baud: int = 115200
-    #: sensor data older than this (s) is a fault
-    max_age_s: float = 0.3
-    #: how long opening the backend waits for the handshake and a first report (s)
-    start_timeout_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        require(bool(self.port.strip()), "port", self.port, "a device path")
-        require(self.baud > 0, "baud", self.baud, "> 0")
-        require(0 < self.max_age_s <= 5, "max_age_s", self.max_age_s, "in (0, 5] s")
-        require(self.start_timeout_s > 0, "start_timeout_s", self.start_timeout_s, "> 0")
-
-
-@dataclass(frozen=True)
-class CameraSettings:
-    """Where frames come from and the camera model (intrinsics and mount)."""
-
-    enabled: bool = True
-    #: auto, picamera2, a device index, /dev/videoN, a GStreamer pipeline, an image folder or video
-    source: str | int = "auto"
-    size: tuple[int, int] = (320, 240)
-    fps: float = 30.0
-    #: 3x3 camera matrix at ``size``; or ``calibration``; neither: nominal Pi camera v2 (hfov_deg)
-    matrix: tuple[Row3, Row3, Row3] | None = None
-    distortion: tuple[float, ...] = ()
-    #: intrinsics YAML written by kobot-calibrate camera (rescaled to ``size`` if needed)
-    calibration: str | None = None
-    hfov_deg: float = PI_CAMERA_V2_HFOV_DEG
-    mount: CameraMount = field(default_factory=CameraMount)
-    #: sightings from frames older than this (s) are not used
-    max_age_s: float = 0.5
-
-    def __post_init__(self) -> None:
-        require(min(self.size) > 0, "size", self.size, "positive width and height")
-        require(self.fps > 0, "fps", self.fps, "> 0")
-        require(self.matrix is None or self.calibration is None, "calibration", self.calibration, "not both")
-        n = len(self.distortion)
-        require(n in _DIST_LENGTHS, "distortion", self.distortion, "4, 5, 8, 12 or 14 coefficients")
-        require(0 < self.hfov_deg < 180, "hfov_deg", self.hfov_deg, "in (0, 180)")
-        require(self.max_age_s > 0, "max_age_s", self.max_age_s, "> 0")
-
-
-@dataclass(frozen=True)
-class LandmarkSettings:
-    """The ArUco markers that are landmarks."""
-
-    marker_length_m: float = 0.05
-    dictionary: str = "DICT_4X4_50"
-    #: marker ids that are landmarks (null: the controller's landmark_ids)
-    ids: tuple[int, ...] | None = None
-    #: markers farther than this from the robot centre are ignored (docs/model.md §8)
-    max_range_m: float = 0.5
-
-    def __post_init__(self) -> None:
-        require(self.marker_length_m > 0, "marker_length_m", self.marker_length_m, "> 0")
-        ok = self.dictionary.startswith("DICT_")
-        require(ok, "dictionary", self.dictionary, "an ArUco dictionary name like DICT_4X4_50")
-        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
-
-
-@dataclass(frozen=True)
-class OdometrySettings:
-    """Wheel geometry and the encoders' resolution."""
-
-    #: encoder ticks per wheel revolution (required: it depends on encoder and gearbox)
-    ticks_per_rev: float | None = None
-    axle_m: float = DEFAULT_AXLE_M
-    wheel_radius_m: float = DEFAULT_WHEEL_RADIUS_M
-
-    def __post_init__(self) -> None:
-        tpr = self.ticks_per_rev
-        require(tpr is not None and tpr > 0, "ticks_per_rev", tpr, "> 0 (required)")
-        require(self.axle_m > 0, "axle_m", self.axle_m, "> 0")
-        require(self.wheel_radius_m > 0, "wheel_radius_m", self.wheel_radius_m, "> 0")
-
-
-@dataclass(frozen=True)
-class FloorSettings:
-    """Floor IR calibration (kobot-calibrate ir): raw values per sensor, front, back, left, right."""
-
-    #: raw readings on the plain floor (-> 0)
-    floor: tuple[float, float, float, float] | None = None
-    #: raw readings at the brightest spot of the cue (-> 255)
-    bright: tuple[float, float, float, float] | None = None
-
-    def __post_init__(self) -> None:
-        require(self.floor is not None, "floor", self.floor, "4 raw values (required)")
-        require(self.bright is not None, "bright", self.bright, "4 raw values (required)")
-        differ = all(f != b for f, b in zip(self.floor, self.bright, strict=True))  # type: ignore[arg-type]
-        require(differ, "bright", self.bright, "a value different from floor for every sensor")
-
-
-@dataclass(frozen=True)
-class RabSettings:
-    """The range-and-bearing ring: readings beyond ``max_range_m`` count as nothing (r_col)."""
-
-    max_range_m: float = 0.06
-
-    def __post_init__(self) -> None:
-        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
-
-
-@dataclass(frozen=True)
-class DriveSettings:
-    """Wheel speed limit (mm/s); commands are scaled down to it, curvature kept."""
-
-    max_wheel_mm_s: float = 140.0
-
-    def __post_init__(self) -> None:
-        ok = 0 < self.max_wheel_mm_s <= 500
-        require(ok, "max_wheel_mm_s", self.max_wheel_mm_s, "in (0, 500] (the link's limit)")
-
-
-@dataclass(frozen=True)
-class KobotSettings:
-    """The ``hal.kobot`` section of the agent's config."""
-
-    serial: SerialSettings = field(default_factory=SerialSettings)
-    camera: CameraSettings = field(default_factory=CameraSettings)
-    landmarks: LandmarkSettings = field(default_factory=LandmarkSettings)
-    odometry: OdometrySettings = field(default_factory=OdometrySettings)
-    floor: FloorSettings = field(default_factory=FloorSettings)
-    rab: RabSettings = field(default_factory=RabSettings)
-    drive: DriveSettings = field(default_factory=DriveSettings)
-
-
-def parse_settings(settings: Mapping[str, Any] | None) -> KobotSettings:
-    """Validated settings; any problem is a ConfigError naming ``hal.kobot.<key>``."""
-    if settings is not None and not isinstance(settings, Mapping):
-        raise ConfigError(f"{PREFIX[:-1]}: expected a mapping, got {settings!r}")
-    # every section built on its own, so that a missing required key is named with its section
-    sections = {f.name: {} for f in dataclasses.fields(KobotSettings)}
-    return build(KobotSettings, {**sections, **(settings or {})}, PREFIX)
+PI_CAMERA_V2_HFOV_DEG = KOBOT.camera_hfov_deg
 
 
 def nominal_matrix(size: tuple[int, int], hfov_deg: float = PI_CAMERA_V2_HFOV_DEG) -> np.ndarray:
@@ -311,14 +167,14 @@ class KobotBackend:
 
 
 def open_backend(
-    settings: Mapping[str, Any] | None,
+    settings: KobotSettings | Mapping[str, Any] | None,
     controller: Any = None,
     tick_s: float | None = None,
     *,
     source: FrameSource | None = None,
     clock: Callable[[], float] | None = None,
 ) -> KobotBackend:
-    """Open the robot from the ``hal.kobot`` settings.
+    """Open the robot from the ``hal.kobot`` settings (a KobotSettings or the plain mapping).
 
     ``controller`` (ControllerParams) supplies the landmark ids when the settings give none;
     ``tick_s`` is accepted for the registry's interface.  ``source`` replaces the configured

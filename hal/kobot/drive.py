@@ -9,13 +9,13 @@ its turns and drives by odometry, so it finishes them in the following ticks.
 from __future__ import annotations
 
 from hal.commands import MotionCommand
-from hal.kobot.odometry import DEFAULT_AXLE_M
+from hal.robot import KOBOT
 
 
 class DiffDrive:
     """Wheel speeds from body velocities and back, with a wheel speed limit."""
 
-    def __init__(self, axle_m: float = DEFAULT_AXLE_M, max_wheel_mm_s: float = 140.0) -> None:
+    def __init__(self, axle_m: float = KOBOT.axle_m, max_wheel_mm_s: float = KOBOT.max_wheel_mm_s) -> None:
         if axle_m <= 0 or max_wheel_mm_s <= 0:
             raise ValueError("axle_m and max_wheel_mm_s must be > 0")
         self.axle_m = float(axle_m)

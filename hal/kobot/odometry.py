@@ -13,15 +13,12 @@ import logging
 import math
 
 from hal.frames import Pose
+from hal.robot import KOBOT
 
 log = logging.getLogger(__name__)
 
 _WRAP = 1 << 32
 _HALF = 1 << 31
-
-#: Kobot V2 geometry (docs/model.md §8)
-DEFAULT_AXLE_M = 0.110
-DEFAULT_WHEEL_RADIUS_M = 0.019
 
 
 def count_delta(new: int, old: int) -> int:
@@ -40,8 +37,8 @@ class Odometry:
     def __init__(
         self,
         ticks_per_rev: float,
-        axle_m: float = DEFAULT_AXLE_M,
-        wheel_radius_m: float = DEFAULT_WHEEL_RADIUS_M,
+        axle_m: float = KOBOT.axle_m,
+        wheel_radius_m: float = KOBOT.wheel_radius_m,
         max_step_m: float = 1.0,
     ) -> None:
         if ticks_per_rev <= 0 or axle_m <= 0 or wheel_radius_m <= 0:
