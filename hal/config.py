@@ -7,7 +7,7 @@ naming the dotted key, the value and what was expected.
 
 Input is bounded before it is trusted: a YAML file is read up to :data:`MAX_FILE_BYTES`,
 aliases (``*name``, the billion-laughs bomb) are refused, nesting is at most
-:data:`MAX_DEPTH` levels, integers have at most 64 bits and 100 digits, strings at most
+:data:`MAX_DEPTH` levels, integers have at most 64 bits (a longer digit string stays text), strings at most
 :data:`MAX_STRING` characters, lists at most :data:`MAX_ITEMS` items, and an error message
 is one line that echoes at most :data:`MAX_ECHO` characters of any value.
 """
@@ -26,7 +26,6 @@ from typing import Any, TypeVar
 
 import yaml
 from yaml.composer import ComposerError
-from yaml.constructor import ConstructorError
 
 T = TypeVar("T")
 _FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
@@ -109,9 +108,10 @@ class _Loader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
-    def construct_yaml_int(self, node: Any) -> int:
-        if sum(c.isalnum() for c in str(node.value)) > _MAX_DIGITS:
-            raise ConstructorError(None, None, f"a number longer than {_MAX_DIGITS} digits", node.start_mark)
+    def construct_yaml_int(self, node: Any) -> int | str:
+        """An integer; one longer than 100 digits stays text, which no number key accepts."""
+        if len(str(node.value)) > _MAX_DIGITS:
+            return str(node.value)
         return super().construct_yaml_int(node)
 
 
@@ -366,11 +366,12 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
 
 
 def _float(value: Any, key: str) -> float:
+    number = value
     if isinstance(value, str) and len(value) <= 400 and _FLOAT.fullmatch(value.strip()):
-        value = float(value)  # YAML 1.1 reads "1e9" (no dot) as a string
-    if isinstance(value, int | float) and not isinstance(value, bool):
+        number = float(value)  # YAML 1.1 reads "1e9" (no dot) as a string
+    if isinstance(number, int | float) and not isinstance(number, bool):
         try:
-            number = float(value)
+            number = float(number)
         except OverflowError:  # an int beyond the float range
             raise _bad(key, value, float) from None
         if number != number or number in (float("inf"), float("-inf")):

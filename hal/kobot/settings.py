@@ -64,11 +64,11 @@ class CameraSettings:
     size: tuple[int, int] = (320, 240)
     #: frame rate asked of the camera (replays are paced at it)
     fps: float = 30.0
-    #: 3x3 camera matrix at ``size``; or ``calibration``; neither: nominal pinhole of ``hfov_deg``
+    #: 3x3 camera matrix at camera.size (or calibration; neither: a nominal pinhole of hfov_deg)
     matrix: tuple[Row3, Row3, Row3] | None = None
     #: OpenCV distortion coefficients (none, 4, 5, 8, 12 or 14)
     distortion: tuple[float, ...] = ()
-    #: intrinsics YAML written by kobot-calibrate camera (rescaled to ``size``); not with ``matrix``
+    #: intrinsics YAML written by kobot-calibrate camera (rescaled to camera.size); not with matrix
     calibration: str | None = None
     #: with neither matrix nor calibration: a nominal distortion-free pinhole of this horizontal
     #: field of view (deg), with a warning
