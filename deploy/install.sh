@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install, switch, roll back or inspect kobot-agent releases on one robot (run as root).
 #
-#   install.sh install --wheel W [--config C] [--key K] [--unit U] [--replace-config]
+#   install.sh install --wheel W [--config C] [--key K] [--unit U] [--link-port N] [--replace-config]
 #   install.sh rollback         swap the current and the previous release
 #   install.sh restore-config   put config.yaml.prev back (undoes --replace-config)
 #   install.sh status           current, previous, releases, free_kb, config
@@ -12,8 +12,12 @@
 # Only the current and the previous release are kept.  $KOBOT_ETC/config.yaml is never
 # overwritten unless --replace-config is given (the old one is kept as config.yaml.prev); a
 # differing new config is left beside it as config.yaml.new.  Running install twice with the
-# same inputs changes nothing.  Results go to stdout as key=value lines (read by
-# deploy/fleet); progress and errors go to stderr.
+# same inputs changes nothing.  Without --config a fresh robot gets the agent's defaults with
+# hal.backend: kobot (it then refuses to start until calibrated: never a silent simulator).  The
+# unit is rendered for this prefix, etc dir, service user and link port (--link-port, default the
+# unit's); paths and the user name are restricted to characters that neither sed nor systemd
+# reads specially.  Results go to stdout as key=value lines (read by deploy/fleet); progress and
+# errors go to stderr.
 #
 # Every absolute location can be overridden, so tests can install into a temporary prefix:
 #   KOBOT_PREFIX    /opt/kobot-agent      KOBOT_ETC       /etc/kobot-agent
@@ -29,6 +33,7 @@ PREFIX=${KOBOT_PREFIX:-/opt/kobot-agent}
 ETC=${KOBOT_ETC:-/etc/kobot-agent}
 UNIT_DIR=${KOBOT_UNIT_DIR:-/etc/systemd/system}
 SERVICE_USER=${KOBOT_USER:-kobot}
+SERVICE_GROUP=$SERVICE_USER # the user's primary group (useradd --user-group); see ensure_user
 SKIP_USER=${KOBOT_SKIP_USER:-0}
 SYSTEMCTL=${KOBOT_SYSTEMCTL:-systemctl}
 PYTHON=${KOBOT_PYTHON:-python3}
@@ -42,14 +47,23 @@ die() {
 }
 result() { printf '%s=%s\n' "$1" "$2"; }
 
-check_dir_var() { # NAME VALUE: an absolute path the unit file can carry
+check_dir_var() { # NAME VALUE: an absolute path the unit file can carry as it is
     case $2 in
     /*) ;;
     *) die "$1=$2: expected an absolute path" ;;
     esac
+    # systemd reads % (specifiers), $ (variables), quotes, backslashes and spaces in ExecStart=;
+    # sed reads & and |: only plain path characters are allowed
     case $2 in
-    *[[:space:]\|\\]*) die "$1=$2: no spaces, '|' or '\\' allowed" ;;
+    *[!A-Za-z0-9._/+@-]*) die "$1=$2: only letters, digits and . _ / + @ - are allowed in this path" ;;
     esac
+}
+
+check_user_var() { # a user name useradd, chown and the unit's User= all read the same way
+    case $SERVICE_USER in
+    "" | [!a-z_]* | *[!a-z0-9_-]*) die "KOBOT_USER=$SERVICE_USER: expected a user name like kobot (a-z, 0-9, _ and -)" ;;
+    esac
+    if [ ${#SERVICE_USER} -gt 32 ]; then die "KOBOT_USER=$SERVICE_USER: at most 32 characters"; fi
 }
 
 release_of() { # NAME: the version the symlink current/previous points at (empty if none)
@@ -74,7 +88,7 @@ install_file() { # SRC DEST MODE [OWNER:GROUP]: copy into DEST's directory, then
 
 owner() { # USER_PART: "root:kobot" style owner for chown, empty when KOBOT_SKIP_USER=1
     if [ "$SKIP_USER" = 1 ]; then return 0; fi
-    printf '%s:%s\n' "$1" "$SERVICE_USER"
+    printf '%s:%s\n' "$1" "$SERVICE_GROUP"
 }
 
 wheel_id() { # WHEEL: sha256 of its RECORD (the content hashes; unlike the zip, stable across rebuilds)
@@ -108,6 +122,7 @@ ensure_user() {
             usermod -a -G "$group" "$SERVICE_USER"
         fi
     done
+    SERVICE_GROUP=$(id -gn "$SERVICE_USER") # an existing user keeps its own primary group
 }
 
 install_release() { # the venv releases/$VERSION with the wheel in it, unless already there
@@ -178,7 +193,7 @@ install_config() {
             return 0
         fi
         src=$(mktemp)
-        "$PREFIX/current/bin/kobot-agent" --print-default-config >"$src"
+        "$PREFIX/current/bin/kobot-agent" --print-default-config --hal kobot >"$src"
     fi
     if [ ! -e "$dest" ]; then
         install_file "$src" "$dest" 0640 "$cfg_owner"
@@ -205,17 +220,25 @@ install_key() { # the fleet key: the agent refuses it unless only its owner can 
         result key unchanged
     else
         local key_owner=
-        if [ "$SKIP_USER" != 1 ]; then key_owner=$SERVICE_USER:$SERVICE_USER; fi
+        if [ "$SKIP_USER" != 1 ]; then key_owner=$SERVICE_USER:$SERVICE_GROUP; fi
         install_file "$KEY" "$ETC/fleet.key" 0600 "$key_owner"
         result key installed
     fi
 }
 
-install_unit() { # the unit, its paths rewritten to this prefix and etc dir; enabled
+install_unit() { # the unit for this prefix, etc dir, user and link port; enabled
     local dest=$UNIT_DIR/$UNIT_NAME rendered
     [ -f "$UNIT" ] || die "no unit file $UNIT (--unit FILE)"
     rendered=$(mktemp)
-    sed -e "s|/opt/kobot-agent/|$PREFIX/|g" -e "s|/etc/kobot-agent/|$ETC/|g" "$UNIT" >"$rendered"
+    # every value substituted here passed check_dir_var / check_user_var / the port check
+    local edits=(-e "s|/opt/kobot-agent/|$PREFIX/|g" -e "s|/etc/kobot-agent/|$ETC/|g")
+    edits+=(-e "s|^User=kobot\$|User=$SERVICE_USER|" -e "s|^Group=kobot\$|Group=$SERVICE_GROUP|")
+    if [ -n "$LINK_PORT" ]; then edits+=(-e "s|^SocketBindAllow=udp:[0-9]*\$|SocketBindAllow=udp:$LINK_PORT|"); fi
+    sed "${edits[@]}" "$UNIT" >"$rendered"
+    if [ "$(grep -c -e "^User=$SERVICE_USER\$" -e "^Group=$SERVICE_GROUP\$" "$rendered")" != 2 ]; then
+        rm -f "$rendered"
+        die "$UNIT: no User=kobot and Group=kobot lines to render for $SERVICE_USER"
+    fi
     if cmp -s "$rendered" "$dest"; then
         result unit unchanged
     else
@@ -298,17 +321,18 @@ do_status() {
 main() {
     local command=${1:-}
     [ $# -eq 0 ] || shift
-    WHEEL='' CONFIG='' KEY='' REPLACE_CONFIG=0
+    WHEEL='' CONFIG='' KEY='' REPLACE_CONFIG=0 LINK_PORT=''
     UNIT=$(dirname "$0")/$UNIT_NAME
     while [ $# -gt 0 ]; do
         case $1 in
-        --wheel | --config | --key | --unit)
+        --wheel | --config | --key | --unit | --link-port)
             [ $# -ge 2 ] || die "$1 needs a value"
             case $1 in
             --wheel) WHEEL=$2 ;;
             --config) CONFIG=$2 ;;
             --key) KEY=$2 ;;
             --unit) UNIT=$2 ;;
+            --link-port) LINK_PORT=$2 ;;
             esac
             shift 2
             ;;
@@ -322,6 +346,12 @@ main() {
     check_dir_var KOBOT_PREFIX "$PREFIX"
     check_dir_var KOBOT_ETC "$ETC"
     check_dir_var KOBOT_UNIT_DIR "$UNIT_DIR"
+    check_user_var
+    case $LINK_PORT in
+    "") ;;
+    *[!0-9]* | 0*) die "--link-port $LINK_PORT: expected a port 1..65535" ;;
+    *) if [ "${#LINK_PORT}" -gt 5 ] || [ "$LINK_PORT" -gt 65535 ]; then die "--link-port $LINK_PORT: expected a port 1..65535"; fi ;;
+    esac
     if [ "$command" != status ] && [ "$SKIP_USER" != 1 ] && [ "$(id -u)" != 0 ]; then
         die "run as root (or set KOBOT_SKIP_USER=1 for a test prefix)"
     fi

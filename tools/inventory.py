@@ -15,11 +15,13 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from hal.config import ConfigError, read_yaml_file
+from hal.config import DOTTED_KEY, ConfigError, read_yaml_file, show
+from kobot_agent.config import ROBOT_ID
 from kobot_agent.link import DEFAULT_PORT
 
-ID_RE = re.compile(r"[A-Za-z0-9._-]{1,64}")
-DOTTED_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+#: an id is a robot.id, which is also a safe folder name (deploy/fleet collect makes DEST/<id>)
+ID_RE = ROBOT_ID
+DOTTED_RE = DOTTED_KEY
 DEFAULTS: dict[str, Any] = {
     "ssh_port": 22,
     "ssh_user": "pi",
@@ -73,7 +75,7 @@ def parse_inventory(data: Any, source: str = "inventory") -> list[Robot]:
         raise InventoryError(f"{source}: expected a mapping with a 'robots' list")
     unknown = sorted(set(map(str, data)) - {"robots", "defaults"})
     if unknown:
-        raise InventoryError(f"{source}: unknown top-level key {unknown[0]!r} (known: defaults, robots)")
+        raise InventoryError(f"{source}: unknown top-level key {show(unknown[0])} (known: defaults, robots)")
     defaults = data.get("defaults") or {}
     if not isinstance(defaults, Mapping):
         raise InventoryError(f"{source}: defaults: expected a mapping")
@@ -101,7 +103,7 @@ def select(robots: Iterable[Robot], ids: Iterable[str]) -> list[Robot]:
     wanted = set(ids)
     missing = sorted(wanted - {r.id for r in robots})
     if missing:
-        raise InventoryError(f"no robot {missing[0]!r} in the inventory")
+        raise InventoryError(f"no robot {show(missing[0])} in the inventory")
     return [r for r in robots if r.id in wanted]
 
 
@@ -110,54 +112,61 @@ def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
         raise InventoryError(f"{where}: expected a mapping with id and host")
     rid = entry.get("id")
     if not isinstance(rid, str) or not ID_RE.fullmatch(rid):
-        raise InventoryError(f"{where}: id: got {rid!r}, expected 1-64 characters of A-Za-z0-9._-")
+        raise InventoryError(
+            f"{where}: id: got {show(rid)}, expected 1-64 characters of A-Za-z0-9._-, starting with a letter"
+            " or digit"
+        )
     where = f"{where} ({rid})"
     for key in entry:
         if key not in ENTRY_KEYS:
             raise InventoryError(f"{where}: {key}: unknown key (known: {', '.join(ENTRY_KEYS)})")
     host = entry.get("host")
     if not isinstance(host, str) or not host or any(c.isspace() for c in host):
-        raise InventoryError(f"{where}: host: got {host!r}, expected a host name or address")
+        raise InventoryError(f"{where}: host: got {show(host)}, expected a host name or address")
     values = {k: _check(where, k, entry[k]) if k in entry else v for k, v in base.items()}
     for key in MERGED:
         values[key] = {**base[key], **(values[key] if key in entry else {})}
     config = values["config"]
     robot_id = config.setdefault("robot.id", rid)
     if robot_id != rid:
-        raise InventoryError(f"{where}: config.robot.id: got {robot_id!r}, expected the entry's id {rid!r}")
+        raise InventoryError(
+            f"{where}: config.robot.id: got {show(robot_id)}, expected the entry's id {show(rid)}"
+        )
     return Robot(id=rid, host=host.strip("[]"), **{**values, "config": config})
 
 
 def _check(where: str, key: str, value: Any) -> Any:
     if key in ("ssh_port", "link_port"):
         if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 65535:
-            raise InventoryError(f"{where}: {key}: got {value!r}, expected a port 1..65535")
+            raise InventoryError(f"{where}: {key}: got {show(value)}, expected a port 1..65535")
     elif key == "ssh_user":
         if not isinstance(value, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", value):
-            raise InventoryError(f"{where}: {key}: got {value!r}, expected a user name")
+            raise InventoryError(f"{where}: {key}: got {show(value)}, expected a user name")
     elif key == "config":
         if not isinstance(value, Mapping):
-            raise InventoryError(f"{where}: config: got {value!r}, expected a mapping of dotted keys")
+            raise InventoryError(f"{where}: config: got {show(value)}, expected a mapping of dotted keys")
         for k in value:
             if not isinstance(k, str) or not DOTTED_RE.fullmatch(k):
-                raise InventoryError(f"{where}: config: key {k!r} is not a dotted key like agent.tick_s")
+                raise InventoryError(f"{where}: config: key {show(k)} is not a dotted key like agent.tick_s")
         return dict(value)
     elif key == "ssh_options":
         if not isinstance(value, list) or not all(
             isinstance(o, str) and SSH_OPTION_RE.fullmatch(o) for o in value
         ):
             raise InventoryError(
-                f"{where}: ssh_options: got {value!r}, expected a list of ssh -o options like Name=value"
+                f"{where}: ssh_options: got {show(value)}, expected a list of ssh -o options like Name=value"
             )
         return tuple(value)
     elif key == "install_env":
         if not isinstance(value, Mapping):
-            raise InventoryError(f"{where}: install_env: got {value!r}, expected a mapping NAME: value")
+            raise InventoryError(f"{where}: install_env: got {show(value)}, expected a mapping NAME: value")
         for name, v in value.items():
             if not isinstance(name, str) or not ENV_RE.fullmatch(name):
-                raise InventoryError(f"{where}: install_env: {name!r} is not a name like KOBOT_PREFIX")
+                raise InventoryError(f"{where}: install_env: {show(name)} is not a name like KOBOT_PREFIX")
             if not isinstance(v, str | int) or isinstance(v, bool):
-                raise InventoryError(f"{where}: install_env.{name}: got {v!r}, expected a string or integer")
+                raise InventoryError(
+                    f"{where}: install_env.{name}: got {show(v)}, expected a string or integer"
+                )
         return {name: str(v) for name, v in value.items()}
     elif key == "service_manager":
         if isinstance(value, Mapping):
@@ -169,6 +178,7 @@ def _check(where: str, key: str, value: Any) -> Any:
             return dict(value)
         if value != "systemd":
             raise InventoryError(
-                f"{where}: service_manager: got {value!r}, expected 'systemd' or a mapping action -> command"
+                f"{where}: service_manager: got {show(value)}, expected 'systemd' or a mapping"
+                " action -> command"
             )
     return value
