@@ -6,7 +6,8 @@ checked against its field's type, and any problem raises :class:`ConfigError`
 naming the dotted key, the value and what was expected.
 
 Input is bounded before it is trusted: a YAML file is read up to :data:`MAX_FILE_BYTES`,
-aliases (``*name``, the billion-laughs bomb) are refused, nesting is at most
+a document may expand to at most :data:`MAX_NODES` values with its aliases (``*name``)
+followed (the billion-laughs bomb is refused, a shared list is fine), nesting is at most
 :data:`MAX_DEPTH` levels, integers have at most 64 bits (a longer digit string stays text), strings at most
 :data:`MAX_STRING` characters, lists at most :data:`MAX_ITEMS` items, and an error message
 is one line that echoes at most :data:`MAX_ECHO` characters of any value.
@@ -36,6 +37,8 @@ DOTTED_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 MAX_FILE_BYTES = 1 << 20
 #: mappings and lists nested deeper than this are refused
 MAX_DEPTH = 32
+#: a YAML document expanding to more values than this, aliases followed, is refused
+MAX_NODES = 100_000
 #: the longest string value (PATH_MAX)
 MAX_STRING = 4096
 #: the longest list value
@@ -89,24 +92,45 @@ def show(value: Any) -> str:
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader with no aliases, bounded nesting and bounded integers: no YAML bombs."""
+    """SafeLoader with bounded expansion, nesting and integers: no YAML bombs.
+
+    Each composed node's expanded size (values, aliases followed) is counted once, so a
+    document whose aliases would multiply into more than MAX_NODES values is refused while it
+    is read, before anything copies it; an alias to a node still being read (a recursive
+    structure) is refused too.
+    """
 
     def __init__(self, stream: Any) -> None:
         super().__init__(stream)
         self._depth = 0
+        self._size: dict[int, int] = {}
 
     def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            mark = self.peek_event().start_mark
-            raise ComposerError(None, None, "aliases (*name) are not allowed", mark)
+        mark = self.peek_event().start_mark
+        alias = self.check_event(yaml.AliasEvent)
         self._depth += 1
         try:
             if self._depth > MAX_DEPTH:
-                mark = self.peek_event().start_mark
                 raise ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", mark)
-            return super().compose_node(parent, index)
+            node = super().compose_node(parent, index)
         finally:
             self._depth -= 1
+        size = self._size.get(id(node))
+        if size is None:
+            if alias:
+                raise ComposerError(None, None, "a recursive alias (a structure containing itself)", mark)
+            if isinstance(node, yaml.SequenceNode):
+                size = 1 + sum(self._size[id(child)] for child in node.value)
+            elif isinstance(node, yaml.MappingNode):
+                size = 1 + sum(self._size[id(k)] + self._size[id(v)] for k, v in node.value)
+            else:
+                size = 1
+            self._size[id(node)] = size
+        if size > MAX_NODES:
+            raise ComposerError(
+                None, None, f"expands to more than {MAX_NODES} values with its aliases (*name)", mark
+            )
+        return node
 
     def construct_yaml_int(self, node: Any) -> int | str:
         """An integer; one longer than 100 digits stays text, which no number key accepts."""

@@ -268,9 +268,9 @@ def _bombs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
         f"l{i}: &l{i} [{', '.join([f'*l{i - 1}'] * 10)}]\n" if i else 'l0: &l0 ["lol"]\n' for i in range(10)
     )
     cases = {
-        "six-level alias bomb (378 bytes)": (BOMB_6, "aliases (*name) are not allowed"),
-        "billion laughs": (laughs, "aliases (*name) are not allowed"),
-        "a merge key": ("base: &b {tick_s: 1}\nagent:\n  <<: *b\n", "aliases (*name) are not allowed"),
+        "six-level alias bomb (378 bytes)": (BOMB_6, "expands to more than 100000 values"),
+        "billion laughs": (laughs, "expands to more than 100000 values"),
+        "a recursive alias": ("agent: &a {tick_s: *a}\n", "a recursive alias"),
         "100000 nested lists": ("agent: " + "[" * 100_000 + "]" * 100_000 + "\n", "nested deeper than 32"),
         "a 10 MB scalar": ("robot:\n  id: " + "x" * 10_000_000 + "\n", "larger than 1024 KiB"),
         "a 10 MB robot.id line": ("robot: {id: '" + "y" * 10_000_000 + "'}\n", "larger than 1024 KiB"),
@@ -292,24 +292,34 @@ def test_yaml_bombs_and_huge_files_are_refused_fast_in_one_short_line(tmp_path: 
         assert time.monotonic() - t0 < 10, name
 
 
+def test_an_alias_shared_by_robots_is_fine(tmp_path: Path) -> None:
+    """Bounded expansion, not a ban: anchors for shared values (what yaml.safe_dump writes) load."""
+    config = tmp_path / "config.yaml"
+    config.write_text(
+        "controller:\n  landmark_ids: &ids [0, 1, 2, 3, 4, 5]\nhal:\n  kobot:\n    landmarks: {ids: *ids}\n"
+    )
+    p = agent("--config", config, "--speed", "max", "--duration", "2")
+    assert p.returncode == 0, p.stderr
+
+
 def test_a_bomb_as_scenario_or_inventory_is_refused_the_same_way(tmp_path: Path) -> None:
     bomb = tmp_path / "bomb.yaml"
     bomb.write_text(BOMB_6)
-    one_line_exit_2(agent("--set", f"hal.sim.scenario={bomb}"), "hal.sim.scenario", "aliases")
+    one_line_exit_2(agent("--set", f"hal.sim.scenario={bomb}"), "hal.sim.scenario", "expands to more than")
     sim = subprocess.run(
         [sys.executable, "-m", "sim_hal.cli", "--scenario", str(bomb), "--duration", "1"],
         capture_output=True,
         text=True,
         timeout=30,
     )
-    one_line_exit_2(sim, "aliases")
+    one_line_exit_2(sim, "expands to more than")
     fleet = subprocess.run(
         [sys.executable, str(ROOT / "deploy" / "fleet"), "--inventory", str(bomb), "status", "--dry-run"],
         capture_output=True,
         text=True,
         timeout=30,
     )
-    one_line_exit_2(fleet, "inventory", "aliases")
+    one_line_exit_2(fleet, "inventory", "expands to more than")
     huge = tmp_path / "huge.yaml"
     huge.write_text("robots:\n" + "  - {id: a, host: b}\n" * 60_000)
     fleet = subprocess.run(

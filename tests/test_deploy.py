@@ -237,6 +237,89 @@ def test_install_sh_is_idempotent_keeps_the_config_and_the_previous_release(
     assert (etc / "config.yaml").read_text() == "robot: {id: hand-edited}\n"
 
 
+@pytest.fixture(scope="module")
+def deps(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A PYTHONPATH folder with numpy, PyYAML and pyserial only (see the module docstring)."""
+    return _deps_dir(tmp_path_factory.mktemp("deps") / "site")
+
+
+def _fresh(root: Path, **env: str) -> dict[str, str]:
+    return {**install_env(root), **env}
+
+
+@pytest.mark.parametrize("bad", ["pre&fix", "pre%nfix", 'pre"fix', "pre$HOME", "pre fix", "pre\\fix"])
+@pytest.mark.parametrize("variable", ["KOBOT_PREFIX", "KOBOT_ETC"])
+def test_install_sh_refuses_a_path_the_unit_would_misread(
+    tmp_path: Path, wheels: dict[str, Path], variable: str, bad: str
+) -> None:
+    """Issue 12 item 8: & (sed), % (specifier), " and $ (systemd quoting and variables), spaces."""
+    root = tmp_path / "r"
+    root.mkdir()
+    env = _fresh(root, **{variable: str(root / bad)})
+    unit = ROOT / "deploy" / "kobot-agent.service"
+    out = install_sh(env, "install", "--wheel", wheels[V1], "--unit", unit, ok=False)
+    assert f"{variable}=" in out["stderr"] and "only letters, digits" in out["stderr"], out["stderr"]
+    assert len(out["stderr"].strip().splitlines()) == 1
+    assert not (root / bad).exists() and not (root / "unit").exists()
+
+
+def test_install_sh_keeps_the_service_user_key_owner_and_unit_consistent(
+    tmp_path: Path, wheels: dict[str, Path]
+) -> None:
+    """Issue 12 item 8: KOBOT_USER other than kobot reaches the unit's User=/Group= and the key."""
+    unit, key = ROOT / "deploy" / "kobot-agent.service", tmp_path / "fleet.key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    (tmp_path / "a").mkdir()
+    skip = _fresh(tmp_path / "a", KOBOT_USER="lab-robot")
+    install_sh(skip, "install", "--wheel", wheels[V1], "--key", key, "--unit", unit, "--link-port", "47999")
+    rendered = (tmp_path / "a" / "unit" / "kobot-agent.service").read_text()
+    assert re.search(r"^User=lab-robot$", rendered, re.M) and re.search(r"^Group=lab-robot$", rendered, re.M)
+    assert re.search(r"^SocketBindAllow=udp:47999$", rendered, re.M)
+    for bad in ("Kobot", "ko bot", "$(id)", "x" * 40):
+        out = install_sh({**skip, "KOBOT_USER": bad}, "install", "--wheel", wheels[V1], ok=False)
+        assert "KOBOT_USER" in out["stderr"], out["stderr"]
+    if os.geteuid() != 0 or not shutil.which("useradd"):
+        pytest.skip("creating a real service user needs root and useradd")
+    name = f"kobot-t{os.getpid() % 100000}"
+    (tmp_path / "b").mkdir()
+    real = {**_fresh(tmp_path / "b", KOBOT_USER=name), "KOBOT_SKIP_USER": "0"}
+    config = tmp_path / "config.yaml"
+    config.write_text("robot: {id: r1}\n")
+    try:
+        out = install_sh(
+            real, "install", "--wheel", wheels[V1], "--config", config, "--key", key, "--unit", unit
+        )
+        assert out["user"] == "created"
+        import grp
+        import pwd
+
+        user = pwd.getpwnam(name)
+        group = grp.getgrgid(user.pw_gid).gr_name
+        installed_key = (tmp_path / "b" / "etc" / "fleet.key").stat()
+        assert (installed_key.st_uid, installed_key.st_gid) == (user.pw_uid, user.pw_gid)
+        assert (tmp_path / "b" / "etc" / "config.yaml").stat().st_gid == user.pw_gid
+        rendered = (tmp_path / "b" / "unit" / "kobot-agent.service").read_text()
+        assert f"\nUser={name}\n" in rendered and f"\nGroup={group}\n" in rendered
+    finally:
+        subprocess.run(["userdel", name], capture_output=True, timeout=30)
+        subprocess.run(["groupdel", name], capture_output=True, timeout=30)
+
+
+def test_install_sh_without_a_config_installs_the_kobot_backend(
+    tmp_path: Path, wheels: dict[str, Path], deps: Path
+) -> None:
+    """Issue 11 item 3: a fresh robot's default config runs the real robot, never the simulator."""
+    env = {**install_env(tmp_path), "PYTHONPATH": str(deps)}
+    out = install_sh(env, "install", "--wheel", wheels[V1], "--unit", ROOT / "deploy" / "kobot-agent.service")
+    assert out["config"] == "installed"
+    config = tmp_path / "etc" / "config.yaml"
+    assert yaml.safe_load(config.read_text())["hal"]["backend"] == "kobot"
+    agent = tmp_path / "opt" / "current" / "bin" / "kobot-agent"
+    proc = subprocess.run([agent, "--config", config], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "hal.kobot.odometry.ticks_per_rev: missing" in proc.stderr, proc.stderr
+
+
 # --- deploy/fleet --dry-run ---------------------------------------------------------------------
 
 
@@ -255,7 +338,10 @@ def test_dry_run_prints_the_plan_and_connects_to_nothing(tmp_path: Path) -> None
     inventory.write_text(
         yaml.safe_dump(
             {
-                "defaults": {"ssh_options": ["ConnectTimeout=1"], "config": {"controller.method": "rla"}},
+                "defaults": {
+                    "ssh_options": ["ConnectTimeout=1"],
+                    "config": {"controller.method": "rla", "hal.backend": "sim"},
+                },
                 "robots": [
                     {"id": "kobot-01", "host": "192.0.2.1"},  # TEST-NET-1: never routed
                     {"id": "kobot-02", "host": "192.0.2.2", "ssh_port": 2222, "link_port": 47801},
@@ -306,6 +392,78 @@ def test_dry_run_prints_the_plan_and_connects_to_nothing(tmp_path: Path) -> None
     assert not calls.exists(), calls.read_text()  # ssh, scp and rsync were never run
     assert not dest.exists()
     assert not (source / "build").exists() and not list(source.glob("*.egg-info"))
+
+
+CALIBRATION = {
+    "hal.kobot.odometry.ticks_per_rev": 1440,
+    "hal.kobot.floor.floor": [61.0, 74.0, 52.0, 68.0],
+    "hal.kobot.floor.bright": [931.0, 902.0, 957.0, 944.0],
+}
+
+
+def dry_run(inventory: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    argv = [sys.executable, str(FLEET), "--inventory", str(inventory), "deploy", "--dry-run", *args]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=60)
+
+
+def test_dry_run_names_every_robot_with_an_invalid_config_and_exits_non_zero(tmp_path: Path) -> None:
+    """Issue 11 item 4: the whole config, backend keys and calibration, is checked before copying."""
+    no_ticks = {k: v for k, v in CALIBRATION.items() if "ticks" not in k}
+    robots = {
+        "good": CALIBRATION,
+        "typo": {**CALIBRATION, "hal.kobot.serial.prot": "/dev/serial0"},
+        "uncalibrated": no_ticks,
+        "lots": {**CALIBRATION, "hal.kobot.odometry.ticks_per_rev": "lots"},
+        "sim-typo": {"hal.backend": "sim", "hal.sim.robts": 3},
+        "sim-ok": {"hal.backend": "sim"},
+    }
+    inventory = tmp_path / "FLEET.yaml"
+    entries = [{"id": rid, "host": "192.0.2.1", "config": cfg} for rid, cfg in robots.items()]
+    inventory.write_text(yaml.safe_dump({"robots": entries}))
+    proc = dry_run(inventory)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    sections = dict(re.findall(r"^(\S+)  .*\n((?:    .*\n)+)", proc.stdout, re.M))
+    assert "INVALID" not in sections["good"] and "on the kobot backend" in sections["good"]
+    assert "INVALID: config: hal.kobot.serial.prot: unknown key" in sections["typo"]
+    assert "INVALID: config: hal.kobot.odometry.ticks_per_rev: missing" in sections["uncalibrated"]
+    assert "INVALID: config: hal.kobot.odometry.ticks_per_rev: got 'lots'" in sections["lots"]
+    assert "INVALID: config: hal.sim.robts: unknown key" in sections["sim-typo"]
+    assert "INVALID" not in sections["sim-ok"] and "on the sim backend" in sections["sim-ok"]
+    assert "invalid config for typo, uncalibrated, lots, sim-typo" in proc.stderr
+    # the real deploy stops those robots the same way, before building or connecting to anything
+    key = tmp_path / "fleet.key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    wheel = tmp_path / "kobot_agent-9.9.9-py3-none-any.whl"
+    wheel.write_bytes(b"not used")
+    argv = [sys.executable, str(FLEET), "--inventory", str(inventory), "deploy", "--key-file", str(key)]
+    real = subprocess.run(
+        [*argv, "--wheel", str(wheel), "--limit", "typo,uncalibrated", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    rows = json.loads(real.stdout.strip().splitlines()[-1])
+    assert real.returncode == 1 and [(r["robot"], r["result"]) for r in rows] == [
+        ("typo", "invalid"),
+        ("uncalibrated", "invalid"),
+    ], real.stdout + real.stderr
+    assert "hal.kobot.serial.prot" in rows[0]["message"] and "ticks_per_rev" in rows[1]["message"]
+
+
+def test_the_example_inventory_is_valid_calibrated_and_uses_the_walkthrough_serial_port() -> None:
+    example = ROOT / "deploy" / "FLEET.example.yaml"
+    proc = dry_run(example)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("on the kobot backend") == 3
+    text = example.read_text()
+    for key in ("hal.kobot.odometry.ticks_per_rev", "hal.kobot.floor.floor", "hal.kobot.floor.bright"):
+        assert key in text
+    assert "hal.kobot.serial.port: /dev/serial0" in text and "kobot-calibrate" in text
+    readme = (ROOT / "README.md").read_text().split("## Deploying to robots", 1)[1].split("\n## ", 1)[0]
+    assert "/dev/serial0" in readme and "kobot-calibrate ir" in readme
+    steps = [readme.index(word) for word in ("sudo apt install", "kobot-calibrate ir", "deploy --key-file")]
+    assert steps == sorted(steps), "install, calibrate, then deploy"
 
 
 # --- the rig: sshd "robots" on 127.0.0.1 --------------------------------------------------------
@@ -394,8 +552,18 @@ class Rig:
     robots: dict[str, RigRobot] = field(default_factory=dict)
     unreachable_port: int = 0
 
-    def inventory(self, ids: list[str], config: dict[str, dict[str, Any]] | None = None) -> Path:
-        """A FLEET.yaml for these robots (``robot-c`` is the one where no sshd listens)."""
+    def inventory(
+        self,
+        ids: list[str],
+        config: dict[str, dict[str, Any]] | None = None,
+        backend: str | None = "sim",
+        ids_as: dict[str, str] | None = None,
+    ) -> Path:
+        """A FLEET.yaml for these robots (``robot-c`` is the one where no sshd listens).
+
+        ``backend`` goes into the defaults as ``hal.backend`` (None: left out, so deploy/fleet's
+        default, kobot, applies); ``ids_as`` gives a robot another id in the file.
+        """
         entries = []
         for rid in ids:
             if rid == "robot-c":
@@ -405,7 +573,7 @@ class Rig:
             svc = f"sh {r.run}/service.sh"
             entries.append(
                 {
-                    "id": rid,
+                    "id": (ids_as or {}).get(rid, rid),
                     "host": "127.0.0.1",
                     "ssh_port": r.ssh_port,
                     "link_port": r.link_port,
@@ -441,6 +609,7 @@ class Rig:
                     "controller.method": "rla",
                     "link.bind": "127.0.0.1",
                     "state.save_every_s": 1.0,
+                    **({"hal.backend": backend} if backend else {}),
                 },
             },
             "robots": entries,
@@ -587,13 +756,19 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
 
 
 def _deps_dir(path: Path) -> Path:
-    """numpy and PyYAML from this interpreter's site, and nothing else (see the module docstring)."""
+    """numpy, PyYAML and pyserial from this interpreter's site, nothing else (the module docstring)."""
     path.mkdir()
-    for module in (numpy, yaml):
+    modules = [numpy, yaml]
+    with contextlib.suppress(ImportError):
+        import serial
+
+        modules.append(serial)
+    for module in modules:
         site = Path(module.__file__).resolve().parents[1]
         for entry in site.iterdir():
             top = entry.name.split("-")[0].split(".")[0].lower()
-            if top in {"numpy", "yaml", "_yaml", "pyyaml"} and not (path / entry.name).exists():
+            wanted = {"numpy", "yaml", "_yaml", "pyyaml", "serial", "pyserial"}
+            if top in wanted and not (path / entry.name).exists():
                 (path / entry.name).symlink_to(entry)
     return path
 
