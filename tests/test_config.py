@@ -329,3 +329,12 @@ def test_a_bomb_as_scenario_or_inventory_is_refused_the_same_way(tmp_path: Path)
         timeout=30,
     )
     one_line_exit_2(fleet, "larger than 1024 KiB")
+
+
+def test_the_backend_settings_tables_in_the_docs_are_generated_from_the_code() -> None:
+    from tools.docgen import main as docgen
+
+    assert docgen(["--check"]) == 0, "run python tools/docgen.py"
+    kobot = (ROOT / "docs" / "kobot-backend.md").read_text()
+    assert "| `odometry.ticks_per_rev` | **required** |" in kobot and "`serial.reconnect_window_s`" in kobot
+    assert "| `robots` | `10` |" in (ROOT / "docs" / "agent.md").read_text()

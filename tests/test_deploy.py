@@ -892,6 +892,29 @@ def test_a_running_agent_blocks_the_deploy_unless_forced(
 
 @needs_ssh
 @needs_root
+def test_an_active_agent_that_does_not_answer_status_blocks_the_deploy_unless_forced(
+    rig: Rig, wheels: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 12 item 7: no STATUS answer (here: the operator's key is another one) is not "idle"."""
+    port = rig.robots["robot-a"].link_port
+    counter = ["--counter-file", str(rig.tmp / "pytest.counter.json"), "--sender", "pytest@rig"]
+    kobot_fleet(["--key-file", str(rig.key_file), *counter, "--robot", f"127.0.0.1:{port}", "start"])
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["state"] == "RUNNING"
+    before = rig.robots["robot-a"].current()
+    wrong = tmp_path / "other.key"
+    wrong.write_text(os.urandom(32).hex())
+    wrong.chmod(0o600)
+    inventory = rig.inventory(["robot-a"])
+    code, rows, out = rig.fleet(inventory, "deploy", "--key-file", wrong, "--wheel", wheels[V1])
+    assert code == 1 and rows[0]["result"] == "refused", out
+    assert "does not answer STATUS" in rows[0]["message"] and "--force" in rows[0]["message"], rows
+    assert rig.robots["robot-a"].current() == before  # nothing installed, not restarted
+    assert rig.link_status(capsys, "robot-a")["robot-a"]["state"] == "RUNNING"
+    kobot_fleet(["--key-file", str(rig.key_file), *counter, "--robot", f"127.0.0.1:{port}", "stop"])
+
+
+@needs_ssh
+@needs_root
 def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> None:
     inventory = rig.inventory(["robot-a", "robot-b"])
     code, rows, out = rig.fleet(inventory, "restart", "--key-file", rig.key_file)
@@ -910,9 +933,85 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
 
 @needs_ssh
 @needs_root
+@pytest.mark.parametrize("rid", ["..", ".", "-rf"])
+def test_collect_refuses_an_id_that_is_not_a_plain_folder_name(rig: Rig, tmp_path: Path, rid: str) -> None:
+    """Issue 12 item 6: an inventory id of ".." made collect delete and write beside --dest."""
+    dest = tmp_path / "collected"
+    sentinel = tmp_path / "state" / "keep.txt"  # what DEST/../state would have replaced
+    sentinel.parent.mkdir()
+    sentinel.write_text("mine")
+    inventory = rig.inventory(["robot-a"], ids_as={"robot-a": rid})
+    code, rows, out = rig.fleet(inventory, "collect", "--dest", dest)
+    assert code == 2 and rows == [] and "id: got" in out, out
+    assert sentinel.read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["state"]
+
+
+@needs_ssh
+@needs_root
+def test_collect_does_not_write_through_a_symlink_out_of_dest(rig: Rig, tmp_path: Path) -> None:
+    dest, outside = tmp_path / "collected", tmp_path / "outside"
+    dest.mkdir()
+    outside.mkdir()
+    (dest / "robot-a").symlink_to(outside)
+    code, rows, out = rig.fleet(rig.inventory(["robot-a"]), "collect", "--dest", dest)
+    assert code == 1 and rows[0]["result"] == "invalid" and "leads outside" in rows[0]["message"], out
+    assert list(outside.iterdir()) == []
+
+
+@needs_ssh
+@needs_root
 def test_rollback_switches_back_to_the_previous_release(rig: Rig, capsys: pytest.CaptureFixture[str]) -> None:
     inventory = rig.inventory(["robot-a"])
     code, rows, out = rig.fleet(inventory, "rollback", "--key-file", rig.key_file)
     assert code == 0 and (rows[0]["result"], rows[0]["version"]) == ("ok", V1), out
     assert rig.robots["robot-a"].current() == (f"releases/{V1}", f"releases/{V2}")
     assert rig.link_status(capsys, "robot-a")["robot-a"]["version"] == V1
+
+
+@needs_ssh
+@needs_root
+def test_a_robot_asked_for_kobot_that_runs_sim_fails_its_health_check_and_is_rolled_back(
+    rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 11 items 3 and 4: its kept config still says sim, so the new release runs the simulator."""
+    robot = rig.robots["robot-a"]
+    assert robot.current() == (f"releases/{V1}", f"releases/{V2}")
+    assert yaml.safe_load((robot.etc / "config.yaml").read_text())["hal"]["backend"] == "sim"
+    kobot = {**CALIBRATION, "hal.kobot.serial.port": "/dev/null", "hal.kobot.camera.enabled": False}
+    inventory = rig.inventory(["robot-a"], {"robot-a": kobot}, backend=None)  # kobot: the default
+    code, rows, out = rig.fleet(inventory, "deploy", "--key-file", rig.key_file, "--wheel", wheels[V2])
+    assert code == 1 and rows[0]["result"] == "rolled-back", out
+    message = rows[0]["message"]
+    assert "the agent runs the sim backend, the inventory asks for kobot" in message, message
+    assert f"rolled back to {V1}" in message and "healthy again" in message, message
+    assert robot.current() == (f"releases/{V1}", f"releases/{V2}")
+    answer = rig.link_status(capsys, "robot-a")["robot-a"]
+    assert (answer["version"], answer["backend"]) == (V1, "sim")
+
+
+@needs_ssh
+@needs_root
+def test_a_robot_deployed_without_hal_backend_runs_the_kobot_backend(
+    rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 11 item 4: no hal.backend in the inventory: the real robot's backend, here against an
+    emulated microcontroller on a pty that the deployed agent opens as its serial port."""
+    pytest.importorskip("serial")
+    from hal.kobot.mcu_emulator import McuEmulator
+
+    robot = rig.robots["robot-b"]
+    with McuEmulator() as emu:
+        kobot = {**CALIBRATION, "hal.kobot.serial.port": emu.path, "hal.kobot.camera.enabled": False}
+        inventory = rig.inventory(["robot-b"], {"robot-b": kobot}, backend=None)
+        args = ["--key-file", rig.key_file, "--wheel", wheels[V2], "--replace-config"]
+        code, rows, out = rig.fleet(inventory, "deploy", *args)
+        assert code == 0 and rows[0]["result"] == "ok", out
+        assert "IDLE on kobot" in rows[0]["message"], rows
+        config = yaml.safe_load((robot.etc / "config.yaml").read_text())
+        assert config["hal"]["backend"] == "kobot"
+        unit = (robot.root / "unit" / "kobot-agent.service").read_text()
+        assert f"\nSocketBindAllow=udp:{robot.link_port}\n" in unit
+        answer = rig.link_status(capsys, "robot-b")["robot-b"]
+        assert (answer["version"], answer["backend"], answer["state"]) == (V2, "kobot", "IDLE")
+        code, rows, out = rig.fleet(inventory, "status", "--key-file", rig.key_file)
+        assert code == 0 and " kobot " in rows[0]["agent"], out
