@@ -61,7 +61,9 @@ check_dir_var() { # NAME VALUE: an absolute path the unit file can carry as it i
 
 check_user_var() { # a user name useradd, chown and the unit's User= all read the same way
     case $SERVICE_USER in
-    "" | [!a-z_]* | *[!a-z0-9_-]*) die "KOBOT_USER=$SERVICE_USER: expected a user name like kobot (a-z, 0-9, _ and -)" ;;
+    "" | [!a-z_]* | *[!a-z0-9_-]*)
+        die "KOBOT_USER=$SERVICE_USER: expected a user name like kobot (a-z, 0-9, _ and -)"
+        ;;
     esac
     if [ ${#SERVICE_USER} -gt 32 ]; then die "KOBOT_USER=$SERVICE_USER: at most 32 characters"; fi
 }
@@ -123,6 +125,9 @@ ensure_user() {
         fi
     done
     SERVICE_GROUP=$(id -gn "$SERVICE_USER") # an existing user keeps its own primary group
+    case $SERVICE_GROUP in
+    "" | *[!A-Za-z0-9_.-]*) die "$SERVICE_USER's primary group $SERVICE_GROUP: not a name the unit can carry" ;;
+    esac
 }
 
 install_release() { # the venv releases/$VERSION with the wheel in it, unless already there
@@ -233,7 +238,9 @@ install_unit() { # the unit for this prefix, etc dir, user and link port; enable
     # every value substituted here passed check_dir_var / check_user_var / the port check
     local edits=(-e "s|/opt/kobot-agent/|$PREFIX/|g" -e "s|/etc/kobot-agent/|$ETC/|g")
     edits+=(-e "s|^User=kobot\$|User=$SERVICE_USER|" -e "s|^Group=kobot\$|Group=$SERVICE_GROUP|")
-    if [ -n "$LINK_PORT" ]; then edits+=(-e "s|^SocketBindAllow=udp:[0-9]*\$|SocketBindAllow=udp:$LINK_PORT|"); fi
+    if [ -n "$LINK_PORT" ]; then
+        edits+=(-e "s|^SocketBindAllow=udp:[0-9]*\$|SocketBindAllow=udp:$LINK_PORT|")
+    fi
     sed "${edits[@]}" "$UNIT" >"$rendered"
     if [ "$(grep -c -e "^User=$SERVICE_USER\$" -e "^Group=$SERVICE_GROUP\$" "$rendered")" != 2 ]; then
         rm -f "$rendered"
@@ -349,8 +356,8 @@ main() {
     check_user_var
     case $LINK_PORT in
     "") ;;
-    *[!0-9]* | 0*) die "--link-port $LINK_PORT: expected a port 1..65535" ;;
-    *) if [ "${#LINK_PORT}" -gt 5 ] || [ "$LINK_PORT" -gt 65535 ]; then die "--link-port $LINK_PORT: expected a port 1..65535"; fi ;;
+    *[!0-9]* | 0* | ??????*) die "--link-port $LINK_PORT: expected a port 1..65535" ;;
+    *) if [ "$LINK_PORT" -gt 65535 ]; then die "--link-port $LINK_PORT: expected a port 1..65535"; fi ;;
     esac
     if [ "$command" != status ] && [ "$SKIP_USER" != 1 ] && [ "$(id -u)" != 0 ]; then
         die "run as root (or set KOBOT_SKIP_USER=1 for a test prefix)"

@@ -276,6 +276,9 @@ def test_install_sh_keeps_the_service_user_key_owner_and_unit_consistent(
     rendered = (tmp_path / "a" / "unit" / "kobot-agent.service").read_text()
     assert re.search(r"^User=lab-robot$", rendered, re.M) and re.search(r"^Group=lab-robot$", rendered, re.M)
     assert re.search(r"^SocketBindAllow=udp:47999$", rendered, re.M)
+    for port in ("0", "70000", "4x"):
+        refused = install_sh(skip, "install", "--wheel", wheels[V1], "--link-port", port, ok=False)
+        assert f"--link-port {port}: expected a port" in refused["stderr"]
     for bad in ("Kobot", "ko bot", "$(id)", "x" * 40):
         out = install_sh({**skip, "KOBOT_USER": bad}, "install", "--wheel", wheels[V1], ok=False)
         assert "KOBOT_USER" in out["stderr"], out["stderr"]
