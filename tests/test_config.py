@@ -338,3 +338,16 @@ def test_the_backend_settings_tables_in_the_docs_are_generated_from_the_code() -
     kobot = (ROOT / "docs" / "kobot-backend.md").read_text()
     assert "| `odometry.ticks_per_rev` | **required** |" in kobot and "`serial.reconnect_window_s`" in kobot
     assert "| `robots` | `10` |" in (ROOT / "docs" / "agent.md").read_text()
+
+
+def test_the_config_tree_imports_the_settings_modules_but_no_backend() -> None:
+    """The registry builds hal.kobot and hal.sim from light modules; cv2, serial and the simulator
+    are imported only when a backend is opened."""
+    code = (
+        "import sys, kobot_agent.config\n"
+        "heavy = ['cv2', 'serial', 'sim_hal.swarm', 'sim_hal.backend', 'hal.kobot.backend']\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+        "print('hal.kobot.settings' in sys.modules and 'sim_hal.settings' in sys.modules)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert p.stdout.split("\n")[:2] == ["[]", "True"], p.stdout + p.stderr
