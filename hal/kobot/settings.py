@@ -60,6 +60,9 @@ class CameraSettings:
     #: auto (picamera2 if importable, else device 0), picamera2, a device index, /dev/videoN,
     #: a GStreamer pipeline, an image folder or a video file (replayed)
     source: str | int = "auto"
+    #: a replayed folder or video starts over at its end (false: at its end one warning, no more
+    #: frames, and cam_ended=True in the status line)
+    loop: bool = False
     #: frame size [width, height] (pixels)
     size: tuple[int, int] = (320, 240)
     #: frame rate asked of the camera (replays are paced at it)
