@@ -12,26 +12,21 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 from hal.backend import Backend
 from hal.config import build
 
-
-@dataclass(frozen=True)
-class Registration:
-    """Where a backend's factory and settings class are ("module:name" each)."""
-
-    #: ``open_backend(settings, **kwargs)``: takes the settings object, returns a Backend
-    factory: str
-    #: the frozen dataclass of the ``hal.<name>`` config section
-    settings: str
-
-
-BACKENDS: dict[str, Registration] = {
-    "sim": Registration("sim_hal.backend:open_backend", "sim_hal.settings:SimSettings"),
-    "kobot": Registration("hal.kobot.backend:open_backend", "hal.kobot.settings:KobotSettings"),
+#: name -> "module:factory"; each factory takes (settings object, **kwargs) and returns a Backend
+BACKENDS: dict[str, str] = {
+    "sim": "sim_hal.backend:open_backend",
+    "kobot": "hal.kobot.backend:open_backend",
+}
+#: name -> "module:Class", the backend's settings dataclass (the ``hal.<name>`` config section),
+#: in a module that imports no cv2, serial or simulator
+SETTINGS: dict[str, str] = {
+    "sim": "sim_hal.settings:SimSettings",
+    "kobot": "hal.kobot.settings:KobotSettings",
 }
 
 
@@ -48,17 +43,16 @@ def _resolve(target: str, name: str) -> Any:
     return getattr(module, attr)
 
 
-def _registration(name: str) -> Registration:
-    try:
-        return BACKENDS[name]
-    except KeyError:
+def _known(name: str) -> None:
+    if name not in BACKENDS or name not in SETTINGS:
         known = ", ".join(sorted(BACKENDS))
-        raise UnknownBackend(f"unknown backend {name!r} (known: {known})") from None
+        raise UnknownBackend(f"unknown backend {name!r} (known: {known})")
 
 
 def settings_class(name: str) -> type:
     """The settings dataclass of backend ``name`` (its module imports no heavy package)."""
-    return _resolve(_registration(name).settings, name)
+    _known(name)
+    return _resolve(SETTINGS[name], name)
 
 
 def open_backend(name: str, settings: Any = None, **kwargs: Any) -> Backend:
@@ -67,10 +61,9 @@ def open_backend(name: str, settings: Any = None, **kwargs: Any) -> Backend:
     The settings' ``check()`` runs first, so a missing required key is a ConfigError before
     any device is touched.
     """
-    registration = _registration(name)
     cls = settings_class(name)
     if settings is None or isinstance(settings, Mapping):
         settings = build(cls, settings, f"hal.{name}.")
     if hasattr(settings, "check"):
         settings.check()
-    return _resolve(registration.factory, name)(settings, **kwargs)
+    return _resolve(BACKENDS[name], name)(settings, **kwargs)
