@@ -139,7 +139,8 @@ def test_each_shared_default_lives_in_one_place() -> None:
     assert kobot.rab.max_range_m == scenario.sensing.r_col == KOBOT.proximity_range_m
     assert kobot.odometry.axle_m == DiffDrive().axle_m == Odometry(100).axle_m == KOBOT.axle_m
     assert agent_cfg.link.port == INVENTORY["link_port"] == DEFAULT_PORT == 47800
-    # and the literals appear once in the code (docstrings, tests, benchmarks and docs aside)
+    # and the literals appear once in the code (docstrings, tests, benchmarks, docs and the
+    # experiments' sweep grids aside)
     homes = {
         62.2: {"hal/robot.py"},
         0.14: {"hal/robot.py"},
@@ -151,7 +152,10 @@ def test_each_shared_default_lives_in_one_place() -> None:
         115200: {"hal/kobot/mcu.py"},
     }
     found: dict[object, set[str]] = {literal: set() for literal in homes}
-    for path in (p for d in ("hal", "sim_hal", "kobot_agent", "tools") for p in (ROOT / d).rglob("*.py")):
+    sources = [p for d in ("hal", "sim_hal", "kobot_agent", "tools") for p in (ROOT / d).rglob("*.py")]
+    # the experiments' grids list values to sweep (62.2 among them) on purpose: data, not defaults
+    sources = [p for p in sources if "experiments" not in p.relative_to(ROOT).parts]
+    for path in sources:
         tree = ast.parse(path.read_text())
         docstrings = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)}
         for node in ast.walk(tree):
