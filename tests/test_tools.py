@@ -193,8 +193,10 @@ def test_calibrate_ir_records_floor_and_bright(monkeypatch: pytest.MonkeyPatch, 
     assert len(prompts) == 2 and "floor" in prompts[0] and "brightest" in prompts[1]
     snippet = yaml.safe_load(capsys.readouterr().out)
     floor = snippet["hal"]["kobot"]["floor"]
-    assert floor["floor"] == pytest.approx(FLOOR, abs=0.31) and floor["bright"] == pytest.approx(
-        BRIGHT, abs=0.31
+    # each reading is level +-3, alternating; on a loaded machine the sampler may miss a report,
+    # so the mean is within 3 of the level (the two levels are hundreds apart)
+    assert floor["floor"] == pytest.approx(FLOOR, abs=3.0) and floor["bright"] == pytest.approx(
+        BRIGHT, abs=3.0
     )
     from hal.kobot.backend import parse_settings  # the snippet is valid backend config
 
