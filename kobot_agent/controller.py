@@ -19,7 +19,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hal.commands import SILENT_CAMERA, SILENT_PROXIMITY, MotionCommand
+from hal.commands import SILENT_CAMERA, SILENT_FLOOR, MotionCommand, silent_sensor
 from hal.frames import CLEAR, PROXIMITY_BEARINGS_DEG, Kind, SensorFrame
 from hal.geometry import wrap_angle
 from hal.robot import RobotSpec
@@ -67,8 +67,13 @@ class Controller:
         self._touch_m = params.beeclust.touch_m
         self._turn_tolerance = math.radians(params.turn_tolerance_deg)
         self._drive_tolerance = params.drive_tolerance_m
+        # the sensors _react listens to: a walk or a drive goes on unchanged while they are silent
+        self._watch = 0
+        for k, (ahead, flank) in enumerate(zip(self._ahead, self._flank, strict=True)):
+            if ahead or flank:
+                self._watch |= silent_sensor(k)
         # walking holds while nothing is ahead to react to (and, for LBA/RLA, no landmark in view)
-        silent = SILENT_PROXIMITY | (SILENT_CAMERA if self.method.uses_landmarks else 0)
+        silent = self._watch | (SILENT_CAMERA if self.method.uses_landmarks else 0)
         self._cruise = MotionCommand(robot.max_speed, 0.0, 0.0, silent)
         self.reset()
 
@@ -83,6 +88,7 @@ class Controller:
         self._target: Target | None = None
         self._drive_from = (0.0, 0.0)
         self._drive_length = 0.0
+        self._drive_command = MotionCommand(self.robot.max_speed, 0.0)
         self._max_intensity = 0.0
 
     # -- the tick ---------------------------------------------------------------
@@ -108,6 +114,7 @@ class Controller:
             self.state = self._after_turn
             if self.state is State.DRIVE:
                 self._drive_from = (frame.odometry.x, frame.odometry.y)
+                self._drive_command = self._full_speed(now)
         return self._move(frame, now, rng)
 
     def _move(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:
@@ -130,7 +137,25 @@ class Controller:
                 if command is not None:
                     return command
             return self._cruise
-        return MotionCommand(min(self.robot.max_speed, left / self.tick_s), 0.0)
+        speed = left / self.tick_s
+        if speed >= self.robot.max_speed:
+            return self._drive_command
+        return MotionCommand(speed, 0.0)
+
+    def _full_speed(self, now: float) -> MotionCommand:
+        """The drive's full-speed command, starting at ``now``, with its promise.
+
+        Odometry advances at most ``max_speed`` m/s, so until ``hold_until`` more than one
+        tick's travel is surely left: the drive neither ends nor slows down.  It goes on
+        unchanged while the sensors _react listens to are silent and the floor reads 0
+        (a rising intensity would change ``_max_intensity``).
+        """
+        vmax = self.robot.max_speed
+        slow = max(vmax * self.tick_s, self._drive_tolerance)
+        until = now + (self._drive_length - slow - 1e-6) / vmax
+        if until <= now:
+            return MotionCommand(vmax, 0.0)
+        return MotionCommand(vmax, 0.0, until, self._watch | SILENT_FLOOR)
 
     def _react(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand | None:
         """BEECLUST's reactions to a robot or an obstacle ahead; None if nothing is ahead."""

@@ -114,6 +114,15 @@ class NasConfig:
 
 
 @dataclass(frozen=True)
+class SimConfig:
+    """How the simulator steps the world; the results are bit-identical either way."""
+
+    #: plain stepping: sense and step every robot every tick, ignore the controllers'
+    #: promises and never skip ahead (several times slower; the fast path is tested against it)
+    exact: bool = False
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One simulated experiment: the world, the swarm and the controller."""
 
@@ -129,6 +138,7 @@ class Scenario:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     nas: NasConfig = field(default_factory=NasConfig)
     controller: ControllerParams = field(default_factory=ControllerParams)
+    sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
         require(self.dt > 0, "dt", self.dt, "> 0")

@@ -2,14 +2,15 @@
 
 Only sensor-shaped information crosses this boundary: floor intensities,
 proximity kind and gap per sensor, landmark range/bearing/yaw, odometry.
-Nothing here reveals a true pose.
+Nothing here reveals a true pose.  Only robots that are not coasting are ever
+sensed (or sense), so the world's raw pose lists are exact for all it reads.
 """
 
 from __future__ import annotations
 
 import math
 
-from hal.commands import SILENT_CAMERA, SILENT_PROXIMITY
+from hal.commands import SILENT_CAMERA, SILENT_FLOOR, SILENT_PROXIMITY
 from hal.frames import (
     CLEAR,
     DARK_FLOOR,
@@ -60,24 +61,63 @@ class Senses:
         return tuple(out)
 
     def silent(self, i: int, sensors: int) -> bool:
-        """True when robot i's ``sensors`` would surely report nothing now (a cheap, safe test)."""
+        """True when robot i's ``sensors`` (``while_silent`` bits) surely report nothing now.
+
+        Exact for proximity sensors and the camera (the same arithmetic as :meth:`frame`);
+        the floor counts as silent only when the robot is clear of the cue's rim.
+        """
         w = self.world
-        c = w.cell_of[i]
-        if sensors & SILENT_PROXIMITY:
-            x, y, wr = w.xs[i], w.ys[i], self.wall_reach
-            if w.crowd[c] > 1 or x < wr or y < wr or x > w.width - wr or y > w.height - wr:
+        x = w._xs[i]
+        y = w._ys[i]
+        mask = sensors & SILENT_PROXIMITY
+        if mask:
+            c = w.cell_of[i]
+            if w.crowd[c] > 1 and self._robot_in(i, x, y, mask):
+                return False
+            wr = self.wall_reach
+            near = x < wr or y < wr or x > w.width - wr or y > w.height - wr
+            if near and self._walls(x, y, w.ths[i], mask) is not None:
                 return False
         if sensors & SILENT_CAMERA:
-            x, y = w.xs[i], w.ys[i]
-            if self._lm_cells[int(x / self._lm_cell) * self._lm_ny + int(y / self._lm_cell)]:
+            cand = self._lm_cells[int(x / self._lm_cell) * self._lm_ny + int(y / self._lm_cell)]
+            if cand and self._landmarks(x, y, w.ths[i], cand, True):
+                return False
+        if sensors & SILENT_FLOOR:
+            cue = w.cue
+            dx = x - cue.x
+            dy = y - cue.y
+            reach = cue.radius + self.floor_offset
+            if dx * dx + dy * dy <= reach * reach:
                 return False
         return True
+
+    def _robot_in(self, i: int, x: float, y: float, mask: int) -> bool:
+        """Whether a robot is in range of one of the proximity sensors in ``mask``."""
+        w = self.world
+        xs = w._xs
+        ys = w._ys
+        reach2 = self.robot_reach2
+        th = w.ths[i]
+        for cell in w.blocks[w.cell_of[i]]:
+            for j in cell:
+                if j == i:
+                    continue
+                ddx = xs[j] - x
+                ddy = ys[j] - y
+                if ddx * ddx + ddy * ddy > reach2:
+                    continue
+                if mask == SILENT_PROXIMITY:
+                    return True
+                k = int(((math.atan2(ddy, ddx) - th) % TAU + 0.5 * _SECTOR) // _SECTOR) % 8
+                if mask >> k & 1:
+                    return True
+        return False
 
     def frame(self, i: int, t: float) -> SensorFrame:
         """Robot i's sensor frame at time t."""
         w = self.world
-        x = w.xs[i]
-        y = w.ys[i]
+        x = w._xs[i]
+        y = w._ys[i]
         th = w.ths[i]
         # floor IR: four sensors around the centre
         cue = w.cue
@@ -101,8 +141,8 @@ class Senses:
         if x < wr or y < wr or x > w.width - wr or y > w.height - wr:
             readings = self._walls(x, y, th)
         if w.crowd[w.cell_of[i]] > 1:
-            xs = w.xs
-            ys = w.ys
+            xs = w._xs
+            ys = w._ys
             reach2 = self.robot_reach2
             for cell in w.blocks[w.cell_of[i]]:
                 for j in cell:
@@ -127,40 +167,63 @@ class Senses:
         landmarks = NO_LANDMARKS
         cand = self._lm_cells[int(x / self._lm_cell) * self._lm_ny + int(y / self._lm_cell)]
         if cand:
-            seen = []
-            for lm in cand:
-                lx = lm.x - x
-                ly = lm.y - y
-                d2 = lx * lx + ly * ly
-                if d2 > self.lm_range2 or lx * lm.nx + ly * lm.ny >= 0.0:
-                    continue
-                bearing = (math.atan2(ly, lx) - th + math.pi) % TAU - math.pi
-                if abs(bearing) > self.half_fov:
-                    continue
-                yaw = (math.atan2(lm.ny, lm.nx) - th + math.pi) % TAU - math.pi
-                seen.append(LandmarkSighting(lm.marker_id, math.sqrt(d2), bearing, yaw))
+            seen = self._landmarks(x, y, th, cand, False)
             if seen:
                 landmarks = tuple(seen)
-        return SensorFrame(t, floor, intensity, prox, landmarks, w.odometry[i])
+        return SensorFrame(t, floor, intensity, prox, landmarks, w._odometry[i])
 
-    def _walls(self, x: float, y: float, th: float) -> list[ProximityReading] | None:
-        """Per sensor, the wall its ray meets within r_col of the robot's surface."""
+    def _landmarks(
+        self, x: float, y: float, th: float, cand: tuple[Landmark, ...], first: bool
+    ) -> list[LandmarkSighting]:
+        """The sightings of ``cand`` from pose (x, y, th); with ``first``, stop at the first."""
+        seen = []
+        for lm in cand:
+            lx = lm.x - x
+            ly = lm.y - y
+            d2 = lx * lx + ly * ly
+            if d2 > self.lm_range2 or lx * lm.nx + ly * lm.ny >= 0.0:
+                continue
+            bearing = (math.atan2(ly, lx) - th + math.pi) % TAU - math.pi
+            if abs(bearing) > self.half_fov:
+                continue
+            yaw = (math.atan2(lm.ny, lm.nx) - th + math.pi) % TAU - math.pi
+            seen.append(LandmarkSighting(lm.marker_id, math.sqrt(d2), bearing, yaw))
+            if first:
+                break
+        return seen
+
+    def _walls(
+        self, x: float, y: float, th: float, mask: int = SILENT_PROXIMITY
+    ) -> list[ProximityReading] | None:
+        """Per sensor in ``mask``, the wall its ray meets within r_col of the robot's surface.
+
+        A wall farther than the reach from the centre can neither be met nor be the
+        nearest wall of a ray that meets one, so only the near walls are computed.
+        """
         w = self.world
         r = w.radius
         limit = r + self.r_col
+        width = w.width
+        height = w.height
+        near_x = x <= limit or width - x <= limit
+        near_y = y <= limit or height - y <= limit
         readings = None
         for k, a in enumerate(_SENSOR_ANGLES):
-            ux = math.cos(th + a)
-            uy = math.sin(th + a)
+            if not mask >> k & 1:
+                continue
             best = math.inf
-            if ux < -1e-12:
-                best = min(best, x / -ux)
-            elif ux > 1e-12:
-                best = min(best, (w.width - x) / ux)
-            if uy < -1e-12:
-                best = min(best, y / -uy)
-            elif uy > 1e-12:
-                best = min(best, (w.height - y) / uy)
+            if near_x:
+                ux = math.cos(th + a)
+                if ux < -1e-12:
+                    best = x / -ux
+                elif ux > 1e-12:
+                    best = (width - x) / ux
+            if near_y:
+                uy = math.sin(th + a)
+                if uy < -1e-12:
+                    best = min(best, y / -uy)
+                elif uy > 1e-12:
+                    best = min(best, (height - y) / uy)
             if best <= limit:
                 if readings is None:
                     readings = [NOTHING] * len(_SENSOR_ANGLES)

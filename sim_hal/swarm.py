@@ -1,15 +1,24 @@
 """The swarm runner: N robots, each with its own controller, in one world.
 
 Each tick every robot senses the same world state, its controller decides,
-then the world integrates all commands.  This is the runtime's tick (HAL read,
-controller, HAL drive) for N robots at once, without the runtime.  A robot
-whose controller promised to hold a command (a BEECLUST wait) is neither
-sensed nor stepped until then: it would ignore both, so results are the same.
+then the world integrates all commands in robot order.  This is the runtime's
+tick (HAL read, controller, HAL drive) for N robots at once, without the runtime.
+
+Two ways to step, with bit-identical results (tests/test_fast_path.py):
+
+- plain (``sim.exact: true``): every robot is sensed and stepped every tick;
+- fast (the default): the controllers' promises (``MotionCommand.hold_until``,
+  ``while_silent``) are kept instead of stepping, a waiting robot sleeps until
+  its wait ends, and a robot whose promise surely holds for a while *coasts*: the
+  look-ahead (``sim_hal.lookahead``) proves its next K moves free and unseen, and
+  the world catches it up lazily.  Ticks in which no robot is awake are jumped.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import heapq
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -17,11 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from hal.commands import STOP, MotionCommand
+from hal.commands import SILENT_FLOOR, STOP, MotionCommand
 from kobot_agent.controller import make_controller
+from sim_hal.lookahead import Lookahead, Motion
 from sim_hal.scenario import Scenario
 from sim_hal.sensing import Senses
 from sim_hal.world import World
+
+#: the longest coast planned at once (ticks); a longer walk is planned again at its end
+MAX_COAST = 1000
 
 
 class Swarm:
@@ -48,13 +61,19 @@ class Swarm:
         self.external = frozenset(external)
         n = scenario.robots
         self.commands: list[MotionCommand] = [STOP] * n
-        # external robots are never stepped here: their hold lasts forever
-        self._hold = [math.inf if i in self.external else -math.inf for i in range(n)]
         self.ticks = 0
         self.change_time = scenario.change_time
         self.cue_moved = False
         self.samples: list[tuple[float, float]] = []
         self._next_sample = 0.0
+        self.exact = scenario.sim.exact
+        # fast path: the robots stepped this tick (in order), the waiting ones' wake ticks and
+        # a calendar of (tick, robot) for the ends of waits and coasts
+        self._awake = list(range(n))
+        self._calendar: list[tuple[int, int]] = []
+        self._lookahead = Lookahead(self.world, self.senses)
+        self._can_coast = not self.world.noise.drift_active
+        self._change_tick = None if self.change_time is None else self._tick_at(self.change_time)
 
     def world_description(self) -> dict[str, Any]:
         """Arena, cue (start and now) and landmarks, for tools that draw learned actions."""
@@ -71,6 +90,16 @@ class Swarm:
         """Simulated time of the next tick (s)."""
         return self.ticks * self.scenario.dt
 
+    def _tick_at(self, t: float) -> int:
+        """The first tick whose start time (``tick * dt``, as the runner computes it) is >= t."""
+        dt = self.scenario.dt
+        k = max(0, math.ceil(t / dt))
+        while k > 0 and (k - 1) * dt >= t:
+            k -= 1
+        while k * dt < t:
+            k += 1
+        return k
+
     def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
         """Advance one tick; ``external`` gives this tick's commands of external robots."""
         t = self.ticks * self.scenario.dt
@@ -81,27 +110,116 @@ class Swarm:
             self.samples.append((t, self.world.nas()))
             self._next_sample += self.scenario.nas.interval_s
         commands = self.commands
-        hold = self._hold
-        frame = self.senses.frame
-        silent = self.senses.silent
-        controllers = self.controllers
-        rngs = self.rngs
-        for i, until in enumerate(hold):
-            if until <= t:
-                sensors = commands[i].while_silent
-                if sensors and silent(i, sensors):
-                    continue  # the controller promised this same command again
-                cmd = controllers[i].step(frame(i, t), t, rngs[i])
-                commands[i] = cmd
-                hold[i] = cmd.hold_until
         for i in self.external:
             commands[i] = external.get(i, STOP) if external else STOP
-        apply = self.world.apply
-        self.world.tick = self.ticks
-        for i, cmd in enumerate(commands):
+        if self.exact:
+            self._decide_all(t)
+            movers = range(len(commands))
+        else:
+            self._decide_awake(t)
+            movers = self._awake
+        world = self.world
+        apply = world.apply
+        for i in movers:
+            cmd = commands[i]
             if cmd.v or cmd.omega:
                 apply(i, cmd)
         self.ticks += 1
+        world.tick = self.ticks
+
+    def _decide_all(self, t: float) -> None:
+        """Plain stepping: sense and step every robot, whatever it promised."""
+        frame = self.senses.frame
+        commands = self.commands
+        rngs = self.rngs
+        external = self.external
+        for i, controller in enumerate(self.controllers):
+            if i not in external:
+                commands[i] = controller.step(frame(i, t), t, rngs[i])
+
+    def _decide_awake(self, t: float) -> None:
+        """The fast path's decisions: wake who is due, keep promises, send sleepers to sleep."""
+        world = self.world
+        tick = self.ticks
+        awake = self._awake
+        calendar = self._calendar
+        look = self._lookahead
+        while calendar and calendar[0][0] <= tick:
+            _, i = heapq.heappop(calendar)
+            if world.coast_end[i] >= 0:
+                more = look.extend(i)
+                if more:  # the promise still holds now: coast on along the same line
+                    world.coast_end[i] = tick + more
+                    look.set_motion(i, look.motions[i]._replace(until=tick + more))
+                    heapq.heappush(calendar, (tick + more, i))
+                    continue
+                world.settle(i)
+            look.set_motion(i, None)
+            bisect.insort(awake, i)
+        commands = self.commands
+        silent = self.senses.silent
+        frame = self.senses.frame
+        controllers = self.controllers
+        rngs = self.rngs
+        external = self.external
+        coasting = []
+        for i in tuple(awake):
+            if i in external:
+                continue
+            cmd = commands[i]
+            sensors = cmd.while_silent
+            until = cmd.hold_until
+            # a promise holds until hold_until (0: no end) and, with while_silent, while silent
+            kept = ((until == 0.0 or t < until) and silent(i, sensors)) if sensors else t < until
+            if not kept:
+                cmd = controllers[i].step(frame(i, t), t, rngs[i])
+                commands[i] = cmd
+                sensors = cmd.while_silent
+                until = cmd.hold_until
+            if sensors:
+                if self._can_coast and cmd.v > 0.0 and cmd.omega == 0.0:
+                    coasting.append(i)
+            elif until > t and cmd.v == 0.0 and cmd.omega == 0.0:
+                wake = self._tick_at(until)
+                look.set_motion(i, Motion(world._xs[i], world._ys[i], tick, 0.0, 0.0, wake))
+                awake.remove(i)
+                heapq.heappush(calendar, (wake, i))
+        if coasting:
+            self._start_coasts(coasting, tick)
+
+    def _start_coasts(self, robots: list[int], tick: int) -> None:
+        """Let ``robots`` coast as far as they surely can (in order: each one after the first knows
+        where the ones before it are going)."""
+        world = self.world
+        look = self._lookahead
+        dt = world.dt
+        for i in robots:
+            cmd = self.commands[i]
+            k = self._coast_ticks(i, cmd, tick)
+            if k < 2:
+                continue
+            v = cmd.v
+            s = (world.max_speed if v > world.max_speed else v) * dt
+            line = Motion(world._xs[i], world._ys[i], tick, s * world.ux[i], s * world.uy[i], tick + k)
+            k = look.start_line(i, line)
+            if k < 2:
+                continue
+            look.set_motion(i, line._replace(until=tick + k))
+            world.coast(i, v, k)
+            self._awake.remove(i)
+            heapq.heappush(self._calendar, (tick + k, i))
+
+    def _coast_ticks(self, i: int, cmd: MotionCommand, tick: int) -> int:
+        """How many ticks robot i can coast on ``cmd`` from ``tick`` (0 or 1: not worth it)."""
+        kmax = MAX_COAST
+        if cmd.hold_until:
+            # the promise covers the sensings of ticks up to the last one starting before hold_until
+            kmax = min(kmax, self._tick_at(cmd.hold_until) - tick)
+        if cmd.while_silent & SILENT_FLOOR and self._change_tick is not None and not self.cue_moved:
+            kmax = min(kmax, self._change_tick - tick)
+        if kmax < 2:
+            return 0
+        return self._lookahead.horizon(i, cmd.v, cmd.while_silent, kmax)
 
     def run(self, duration: float, progress: Callable[[float], None] | None = None) -> None:
         """Run until ``duration`` simulated seconds; ``progress(t)`` each wall second and at the end."""
@@ -112,10 +230,26 @@ class Swarm:
         while self.ticks < end:
             chunk = min(end, self.ticks + 2000)
             while self.ticks < chunk:
+                if not self._awake and not self.exact:
+                    self._sleep_until(chunk)
+                    if self.ticks >= chunk:
+                        break
                 step()
             if progress is not None and (time.monotonic() - last >= 1.0 or self.ticks >= end):
                 last = time.monotonic()
                 progress(self.t)
+
+    def _sleep_until(self, limit: int) -> None:
+        """Jump over the ticks in which nothing happens: nobody awake, no sample, no cue move."""
+        target = limit
+        if self._calendar:
+            target = min(target, self._calendar[0][0])
+        target = min(target, self._tick_at(self._next_sample))
+        if self._change_tick is not None and not self.cue_moved:
+            target = min(target, self._change_tick)
+        if target > self.ticks:
+            self.ticks = target
+            self.world.tick = target
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: NAS steady state and mean, sizes, and (dynamic) around the move."""
