@@ -39,6 +39,11 @@ class State(IntEnum):
     DRIVE = 3
 
 
+# module-level aliases: an Enum member lookup costs about 15 times a global's, and step() does dozens
+_WALK, _TURN, _WAIT, _DRIVE = State.WALK, State.TURN, State.WAIT, State.DRIVE
+_NONE, _ROBOT = Kind.NONE, Kind.ROBOT
+
+
 class Controller:
     """One robot's controller.  ``tick_s`` is the period it is stepped at."""
 
@@ -79,8 +84,8 @@ class Controller:
 
     def reset(self) -> None:
         """Forget the current behaviour (not what the method has learned)."""
-        self.state = State.WALK
-        self._after_turn = State.WALK
+        self.state = _WALK
+        self._after_turn = _WALK
         self._heading_goal = 0.0
         self._wait_end = 0.0
         self._hold = MotionCommand(0.0, 0.0)
@@ -97,29 +102,29 @@ class Controller:
         """One control step: the command for the tick starting at ``now``."""
         state = self.state
         if (
-            state is State.WALK
+            state is _WALK
             and frame.proximity is CLEAR
             and not (frame.landmarks and self.method.uses_landmarks)
         ):
             return self._cruise  # the common case, kept cheap for big swarms
-        if state is State.WAIT:
+        if state is _WAIT:
             if now < self._wait_end:
                 return self._hold
             self._escape_until = self._wait_end + self.params.beeclust.escape_s
-            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
-        if state is State.TURN:
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), _WALK)
+        if state is _TURN:
             left = wrap_angle(self._heading_goal - frame.odometry.theta)
             if abs(left) > self._turn_tolerance:
                 return self._turn_command(left)
             self.state = self._after_turn
-            if self.state is State.DRIVE:
+            if self.state is _DRIVE:
                 self._drive_from = (frame.odometry.x, frame.odometry.y)
                 self._drive_command = self._full_speed(now)
         return self._move(frame, now, rng)
 
     def _move(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:
         left = 0.0
-        if self.state is State.DRIVE:
+        if self.state is _DRIVE:
             if frame.intensity > self._max_intensity:
                 self._max_intensity = frame.intensity
             ox, oy = frame.odometry.x, frame.odometry.y
@@ -131,7 +136,7 @@ class Controller:
             command = self._react(frame, now, rng)
             if command is not None:
                 return command
-        if self.state is State.WALK:
+        if self.state is _WALK:
             if frame.landmarks and self.method.uses_landmarks:
                 command = self._consider_landmarks(frame, now, rng)
                 if command is not None:
@@ -163,11 +168,11 @@ class Controller:
         robot = obstacle = False
         for k, reading in enumerate(frame.proximity):
             kind = reading.kind
-            if kind is Kind.NONE or not (
+            if kind is _NONE or not (
                 self._ahead[k] or (self._flank[k] and reading.range_m < self._touch_m)
             ):
                 continue
-            if kind is Kind.ROBOT:
+            if kind is _ROBOT:
                 robot = True
                 rx += _COS[k]
                 ry += _SIN[k]
@@ -181,17 +186,17 @@ class Controller:
             self.method.encounter(frame, now)
             wait = self.params.beeclust.wait_s(frame.intensity)
             if wait > 0.0:
-                self.state = State.WAIT
+                self.state = _WAIT
                 self._wait_end = now + wait
                 self._hold = MotionCommand(0.0, 0.0, self._wait_end)
                 return self._hold
-            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), _WALK)
         if obstacle or robot:
             if self._target is not None:
                 self._end_action(Outcome.WALL if obstacle else Outcome.ROBOT, frame, now)
             away = math.atan2(oy, ox) if obstacle else math.atan2(ry, rx)
             away += math.pi + rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
-            return self._turn(frame, wrap_angle(away), State.WALK)
+            return self._turn(frame, wrap_angle(away), _WALK)
         return None
 
     def _consider_landmarks(
@@ -202,21 +207,21 @@ class Controller:
             self._target = decision
             self._drive_length = math.hypot(decision.x, decision.y)
             self._max_intensity = frame.intensity
-            return self._turn(frame, math.atan2(decision.y, decision.x), State.DRIVE)
+            return self._turn(frame, math.atan2(decision.y, decision.x), _DRIVE)
         if isinstance(decision, RandomTurn):
-            return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
+            return self._turn(frame, rng.uniform(-math.pi, math.pi), _WALK)
         return None
 
     def _end_action(self, outcome: Outcome, frame: SensorFrame, now: float) -> None:
         self._target = None
-        self.state = State.WALK
+        self.state = _WALK
         self.method.finish(outcome, frame, self._max_intensity, now)
 
     # -- turning ----------------------------------------------------------------
 
     def _turn(self, frame: SensorFrame, angle: float, then: State) -> MotionCommand:
         """Start turning by ``angle`` (by odometry), then go on in state ``then``."""
-        self.state = State.TURN
+        self.state = _TURN
         self._after_turn = then
         self._heading_goal = frame.odometry.theta + angle
         return self._turn_command(wrap_angle(angle))

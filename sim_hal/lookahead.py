@@ -109,8 +109,6 @@ class Lookahead:
         self.versions = [0] * n
         self.line_end = [0] * n
         self._bounds: list[dict[int, tuple[int, int]]] = [{} for _ in range(n)]
-        #: the robot that last kept each robot from coasting (checked first next time)
-        self._blocker = [-1] * n
         r = world.radius
         self.step_max = world.max_speed * world.dt
         #: closer than this at a tick's start, two robots might sense or touch each other
@@ -187,18 +185,18 @@ class Lookahead:
         self.motions[j] = motion
         self.versions[j] = self.versions[j] + 1 if motion is not None else -1
 
-    def start_line(self, i: int, line: Motion) -> int:
+    def start_line(self, i: int, line: Motion, provisional: frozenset[int] | set[int] = frozenset()) -> int:
         """Robot i sets off on ``line`` (its ``until``: where the arena, landmarks and cue end it);
-        how many ticks it may coast (0: fewer than 2)."""
-        now = self.world.tick
+        how many ticks it may coast (0: fewer than 2).  What is known of the robots in
+        ``provisional`` is not sure yet: nothing about them is kept."""
         self.line_end[i] = line.until
-        self._bounds[i] = {}
-        blocker = self._blocker[i]
-        if blocker >= 0 and self._clear(i, line, 2, (blocker,), None, 2) < 2:
-            return 0
-        k = self._clear(i, line, line.until - now, range(self.world.n), self._bounds[i], 2)
-        self._blocker[i] = self._last
+        bounds = self._bounds[i] = {}
+        k = self._clear(i, line, line.until - self.world.tick, range(self.world.n), bounds, 2, provisional)
         return k
+
+    def recheck(self, i: int, line: Motion, k: int, j: int) -> int:
+        """``k`` cut down so that robot i on ``line`` stays clear of robot j (as j is known now)."""
+        return self._clear(i, line, k, (j,), None, 2)
 
     def extend(self, i: int) -> int:
         """Coasting robot i is at the end of its coast: how many more ticks it may coast on its line."""
@@ -216,15 +214,16 @@ class Lookahead:
         others: range | tuple[int, ...],
         bounds: dict[int, tuple[int, int]] | None,
         least: int,
+        provisional: frozenset[int] | set[int] = frozenset(),
     ) -> int:
         """``k`` cut down so that robot i on ``line`` stays clear of each robot in ``others``
-        (0 if that leaves fewer than ``least`` ticks); ``bounds`` caches each pair's result."""
+        (0 if that leaves fewer than ``least`` ticks); ``bounds`` keeps each pair's result, but
+        for the robots in ``provisional``."""
         w = self.world
         now = w.tick
-        x = line.x + (now - line.t0) * line.dx
-        y = line.y + (now - line.t0) * line.dy
-        dx = line.dx
-        dy = line.dy
+        lx, ly, lt0, dx, dy, _ = line
+        x = lx + (now - lt0) * dx
+        y = ly + (now - lt0) * dy
         motions = self.motions
         versions = self.versions
         xs = w._xs
@@ -232,12 +231,18 @@ class Lookahead:
         touch2 = self.touch * self.touch
         smax = self.step_max
         sep = self.touch_free
+        sep2 = sep * sep
         closing = math.sqrt(dx * dx + dy * dy) + smax
-        self._last = -1
+        a = dx * dx + dy * dy - smax * smax
+        if a > 0.0:
+            a = 0.0
+        reach = sep + closing * k
+        reach2 = reach * reach
         for j in others:
             if j == i:
                 continue
-            if bounds is not None:
+            keep = bounds is not None and not (provisional and j in provisional)
+            if keep:
                 known_bound = bounds.get(j)
                 if known_bound is not None:
                     until, version = known_bound
@@ -246,8 +251,9 @@ class Lookahead:
                     if version == versions[j] and version >= 0:
                         k = until - now
                         if k < least:
-                            self._last = j
                             return 0
+                        reach = sep + closing * k
+                        reach2 = reach * reach
                         continue
             kj = k
             m = motions[j]
@@ -256,19 +262,17 @@ class Lookahead:
                 ry = y - ys[j]
                 known = 0
             else:
-                q = now - m.t0
-                rx = x - (m.x + q * m.dx)
-                ry = y - (m.y + q * m.dy)
-                known = m.until - now
+                mx, my, mt0, wx, wy, until = m
+                q = now - mt0
+                rx = x - (mx + q * wx)
+                ry = y - (my + q * wy)
+                known = until - now
                 if known < 0:
                     known = 0
             r2 = rx * rx + ry * ry
-            reach = sep + closing * kj
-            if r2 <= reach * reach:
+            if r2 <= reach2:
                 if known > 0:
                     # both known: apart at the start of each of those ticks ...
-                    wx = m.dx
-                    wy = m.dy
                     ex = dx - wx
                     ey = dy - wy
                     bad = _approach(rx, ry, ex, ey, touch2)
@@ -291,22 +295,22 @@ class Lookahead:
                         known = -1  # settled within the known stretch
                 if known >= 0:
                     # from tick `known` on it is free: |r + m d| - m smax > touch_free, every tick m
-                    c = r2 - sep * sep
+                    c = r2 - sep2
                     if c <= 0.0:
                         kj = known - 1
                     else:
-                        a = dx * dx + dy * dy - smax * smax
                         b = rx * dx + ry * dy - sep * smax
-                        den = math.sqrt(b * b - (a if a < 0.0 else 0.0) * c) - b
+                        den = math.sqrt(b * b - a * c) - b
                         if den > 0.0:
                             bad = known + math.ceil(c / den)
                             if bad <= kj:
                                 kj = bad - 1
-            if bounds is not None:
+            if keep:
                 bounds[j] = (now + kj, versions[j])
             if kj < k:
                 k = kj
-                self._last = j
                 if k < least:
                     return 0
+                reach = sep + closing * k
+                reach2 = reach * reach
         return k

@@ -25,6 +25,9 @@ from hal.frames import (
 from sim_hal.world import Landmark, World
 
 _SECTOR = 2.0 * math.pi / len(PROXIMITY_BEARINGS_DEG)
+_HALF_PI = 0.5 * math.pi
+_OBSTACLE = Kind.OBSTACLE
+_ROBOT = Kind.ROBOT
 _SENSOR_ANGLES = [math.radians(b) for b in PROXIMITY_BEARINGS_DEG]
 TAU = 2.0 * math.pi
 
@@ -160,7 +163,7 @@ class Senses:
                     if gap < 0.0:
                         gap = 0.0
                     if gap < readings[k].range_m:
-                        readings[k] = ProximityReading(Kind.ROBOT, gap)
+                        readings[k] = ProximityReading(_ROBOT, gap)
         if readings is not None:
             prox = tuple(readings)
         # camera: landmarks in range, in the field of view, robot in front of the marker
@@ -197,19 +200,35 @@ class Senses:
     ) -> list[ProximityReading] | None:
         """Per sensor in ``mask``, the wall its ray meets within r_col of the robot's surface.
 
-        A wall farther than the reach from the centre can neither be met nor be the
-        nearest wall of a ray that meets one, so only the near walls are computed.
+        Only the rays that point at a near enough wall are worked out (a wall farther than the
+        reach from the centre can neither be met nor be the nearest wall of a ray that meets one).
         """
         w = self.world
         r = w.radius
         limit = r + self.r_col
         width = w.width
         height = w.height
-        near_x = x <= limit or width - x <= limit
-        near_y = y <= limit or height - y <= limit
+        # rays within acos(distance / reach) of a wall's outward normal may meet it
+        rays = 0
+        near_x = near_y = False
+        if x <= limit:
+            rays |= _facing(th, math.pi, x / limit)
+            near_x = True
+        if width - x <= limit:
+            rays |= _facing(th, 0.0, (width - x) / limit)
+            near_x = True
+        if y <= limit:
+            rays |= _facing(th, -_HALF_PI, y / limit)
+            near_y = True
+        if height - y <= limit:
+            rays |= _facing(th, _HALF_PI, (height - y) / limit)
+            near_y = True
+        rays &= mask
+        if not rays:
+            return None
         readings = None
         for k, a in enumerate(_SENSOR_ANGLES):
-            if not mask >> k & 1:
+            if not rays >> k & 1:
                 continue
             best = math.inf
             if near_x:
@@ -227,5 +246,16 @@ class Senses:
             if best <= limit:
                 if readings is None:
                     readings = [NOTHING] * len(_SENSOR_ANGLES)
-                readings[k] = ProximityReading(Kind.OBSTACLE, max(best - r, 0.0))
+                readings[k] = ProximityReading(_OBSTACLE, max(best - r, 0.0))
         return readings
+
+
+def _facing(th: float, normal: float, ratio: float) -> int:
+    """Bits of the rays of a robot heading ``th`` within acos(ratio) (and a margin) of ``normal``."""
+    half = math.acos(ratio) + 1e-7
+    lo = math.ceil((normal - th - half) / _SECTOR)
+    hi = math.floor((normal - th + half) / _SECTOR)
+    bits = 0
+    for k in range(lo, hi + 1):
+        bits |= 1 << (k % 8)
+    return bits

@@ -35,6 +35,9 @@ from sim_hal.world import World
 
 #: the longest coast planned at once (ticks); a longer walk is planned again at its end
 MAX_COAST = 1000
+CROWD_SKIP = True
+MIN_COAST = 2
+RETRY = 2
 
 
 class Swarm:
@@ -72,6 +75,9 @@ class Swarm:
         self._awake = list(range(n))
         self._calendar: list[tuple[int, int]] = []
         self._lookahead = Lookahead(self.world, self.senses)
+        self._retry = [0] * n
+        #: per robot: the tick, position and command its static horizon holds for, and its end
+        self._statics: list[tuple | None] = [None] * n
         self._can_coast = not self.world.noise.drift_active
         self._change_tick = None if self.change_time is None else self._tick_at(self.change_time)
 
@@ -154,6 +160,7 @@ class Swarm:
                     heapq.heappush(calendar, (tick + more, i))
                     continue
                 world.settle(i)
+                self._retry[i] = tick + 1  # it was just checked: no better luck on a new line now
             look.set_motion(i, None)
             bisect.insort(awake, i)
         commands = self.commands
@@ -188,26 +195,73 @@ class Swarm:
             self._start_coasts(coasting, tick)
 
     def _start_coasts(self, robots: list[int], tick: int) -> None:
-        """Let ``robots`` coast as far as they surely can (in order: each one after the first knows
-        where the ones before it are going)."""
+        """Let ``robots`` coast as far as they surely can, planned together: each assumes the
+        others go straight as far as the arena lets them, and is planned again against any of
+        them that gets less."""
         world = self.world
         look = self._lookahead
         dt = world.dt
+        lines = {}
+        retry = self._retry
+        statics = self._statics
+        crowd = world.crowd
+        cell_of = world.cell_of
         for i in robots:
             cmd = self.commands[i]
-            k = self._coast_ticks(i, cmd, tick)
-            if k < 2:
-                continue
             v = cmd.v
             s = (world.max_speed if v > world.max_speed else v) * dt
-            line = Motion(world._xs[i], world._ys[i], tick, s * world.ux[i], s * world.uy[i], tick + k)
-            k = look.start_line(i, line)
-            if k < 2:
+            dx = s * world.ux[i]
+            dy = s * world.uy[i]
+            x = world._xs[i]
+            y = world._ys[i]
+            # on the line it was on last tick, one free step on: the arena still ends it there
+            known = statics[i]
+            if known is not None and known[0] == tick and known[1] == x and known[2] == y and known[3] is cmd:
+                end = known[4]
+            elif retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1):
                 continue
-            look.set_motion(i, line._replace(until=tick + k))
-            world.coast(i, v, k)
-            self._awake.remove(i)
-            heapq.heappush(self._calendar, (tick + k, i))
+            else:
+                end = tick + self._coast_ticks(i, cmd, tick)
+            k = end - tick
+            # (a short one may get longer on the same line: a wall behind falls out of reach)
+            statics[i] = (tick + 1, x + dx, y + dy, cmd, end) if k > 1 else None
+            if k > 1 and (retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1)):
+                continue
+            if k > 1:
+                lines[i] = Motion(world._xs[i], world._ys[i], tick, dx, dy, tick + k)
+                look.set_motion(i, lines[i])
+        provisional = set(lines)
+        plan = {}
+        shrunk = []
+        for i, line in lines.items():
+            provisional.discard(i)
+            k = look.start_line(i, line, provisional)
+            if k < MIN_COAST:
+                k = 0
+            plan[i] = k
+            if k < line.until - tick:
+                look.set_motion(i, line._replace(until=tick + k) if k > 1 else None)
+                shrunk.append(i)
+        # whoever was planned with one that got less than assumed is checked against it again
+        while shrunk and len(plan) > 1:
+            j = shrunk.pop()
+            for i, k in plan.items():
+                if i != j and k > 1:
+                    k2 = look.recheck(i, lines[i], k, j)
+                    if k2 < MIN_COAST:
+                        k2 = 0
+                    if k2 < k:
+                        plan[i] = k2
+                        look.set_motion(i, lines[i]._replace(until=tick + k2) if k2 > 1 else None)
+                        shrunk.append(i)
+        for i, k in plan.items():
+            if k < MIN_COAST:
+                retry[i] = tick + RETRY  # kept from coasting by another robot: not again next tick
+            else:
+                look.line_end[i] = lines[i].until
+                world.coast(i, self.commands[i].v, k)
+                self._awake.remove(i)
+                heapq.heappush(self._calendar, (tick + k, i))
 
     def _coast_ticks(self, i: int, cmd: MotionCommand, tick: int) -> int:
         """How many ticks robot i can coast on ``cmd`` from ``tick`` (0 or 1: not worth it)."""
