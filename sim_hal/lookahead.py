@@ -185,18 +185,21 @@ class Lookahead:
         self.motions[j] = motion
         self.versions[j] = self.versions[j] + 1 if motion is not None else -1
 
-    def start_line(self, i: int, line: Motion, provisional: frozenset[int] | set[int] = frozenset()) -> int:
-        """Robot i sets off on ``line`` (its ``until``: where the arena, landmarks and cue end it);
+    def start_line(self, i: int, line: Motion, end: int, provisional: frozenset[int] | set[int] = frozenset()) -> int:
+        """Robot i sets off on ``line``, which the arena, landmarks and cue end at tick ``end``;
         how many ticks it may coast (0: fewer than 2).  What is known of the robots in
         ``provisional`` is not sure yet: nothing about them is kept."""
-        self.line_end[i] = line.until
+        self.line_end[i] = end
         bounds = self._bounds[i] = {}
-        k = self._clear(i, line, line.until - self.world.tick, range(self.world.n), bounds, 2, provisional)
-        return k
+        return self._clear(i, line, end - self.world.tick, range(self.world.n), bounds, 2, provisional)
 
     def recheck(self, i: int, line: Motion, k: int, j: int) -> int:
         """``k`` cut down so that robot i on ``line`` stays clear of robot j (as j is known now)."""
         return self._clear(i, line, k, (j,), None, 2)
+
+    def limit(self, i: int, j: int, k: int) -> int:
+        """How many of its ``k`` remaining ticks coasting robot i stays clear of robot j."""
+        return self._clear(i, self.motions[i], k, (j,), self._bounds[i], 1)
 
     def extend(self, i: int) -> int:
         """Coasting robot i is at the end of its coast: how many more ticks it may coast on its line."""
@@ -245,15 +248,15 @@ class Lookahead:
             if keep:
                 known_bound = bounds.get(j)
                 if known_bound is not None:
+                    # worked out before, from what is still assumed of j
                     until, version = known_bound
-                    if until - now >= k:
-                        continue
                     if version == versions[j] and version >= 0:
-                        k = until - now
-                        if k < least:
-                            return 0
-                        reach = sep + closing * k
-                        reach2 = reach * reach
+                        if until - now < k:
+                            k = until - now
+                            if k < least:
+                                return 0
+                            reach = sep + closing * k
+                            reach2 = reach * reach
                         continue
             kj = k
             m = motions[j]

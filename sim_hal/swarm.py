@@ -35,6 +35,8 @@ from sim_hal.world import World
 
 #: the longest coast planned at once (ticks); a longer walk is planned again at its end
 MAX_COAST = 1000
+#: what is assumed of a coasting or waiting robot's future: that it goes on as it is
+FOREVER = 1 << 62
 CROWD_SKIP = True
 MIN_COAST = 2
 RETRY = 2
@@ -73,7 +75,8 @@ class Swarm:
         # fast path: the robots stepped this tick (in order), the waiting ones' wake ticks and
         # a calendar of (tick, robot) for the ends of waits and coasts
         self._awake = list(range(n))
-        self._calendar: list[tuple[int, int]] = []
+        self._calendar: list[tuple[int, int, int]] = []
+        self._serial = [0] * n
         self._lookahead = Lookahead(self.world, self.senses)
         self._retry = [0] * n
         #: per robot: the tick, position and command its static horizon holds for, and its end
@@ -150,18 +153,22 @@ class Swarm:
         awake = self._awake
         calendar = self._calendar
         look = self._lookahead
+        deviated = []
+        serial = self._serial
         while calendar and calendar[0][0] <= tick:
-            _, i = heapq.heappop(calendar)
+            _, i, n = heapq.heappop(calendar)
+            if n != serial[i]:
+                continue  # a coast that was cut short since
             if world.coast_end[i] >= 0:
                 more = look.extend(i)
                 if more:  # the promise still holds now: coast on along the same line
                     world.coast_end[i] = tick + more
-                    look.set_motion(i, look.motions[i]._replace(until=tick + more))
-                    heapq.heappush(calendar, (tick + more, i))
+                    self._schedule(i, tick + more)
                     continue
                 world.settle(i)
                 self._retry[i] = tick + 1  # it was just checked: no better luck on a new line now
             look.set_motion(i, None)
+            deviated.append(i)
             bisect.insort(awake, i)
         commands = self.commands
         silent = self.senses.silent
@@ -188,13 +195,52 @@ class Swarm:
                     coasting.append(i)
             elif until > t and cmd.v == 0.0 and cmd.omega == 0.0:
                 wake = self._tick_at(until)
-                look.set_motion(i, Motion(world._xs[i], world._ys[i], tick, 0.0, 0.0, wake))
+                look.set_motion(i, Motion(world._xs[i], world._ys[i], tick, 0.0, 0.0, FOREVER))
                 awake.remove(i)
-                heapq.heappush(calendar, (wake, i))
+                self._schedule(i, wake)
         if coasting:
-            self._start_coasts(coasting, tick)
+            deviated += self._start_coasts(coasting, tick)
+        while deviated:
+            deviated += self._recheck(deviated.pop(), tick)
 
-    def _start_coasts(self, robots: list[int], tick: int) -> None:
+    def _free_near(self, i: int) -> bool:
+        """Whether an awake robot (one that may go anywhere) is in robot i's grid block."""
+        motions = self._lookahead.motions
+        for cell in self.world.blocks[self.world.cell_of[i]]:
+            for j in cell:
+                if j != i and motions[j] is None:
+                    return True
+        return False
+
+    def _schedule(self, i: int, tick: int) -> None:
+        """Robot i's coast or wait ends at ``tick`` (any earlier entry of it is void)."""
+        self._serial[i] += 1
+        heapq.heappush(self._calendar, (tick, i, self._serial[i]))
+
+    def _recheck(self, j: int, tick: int) -> list[int]:
+        """Robot j no longer goes on as the coasting robots assumed: cut short every coast that
+        may now meet it; the robots that stopped coasting now."""
+        world = self.world
+        look = self._lookahead
+        ends = world.coast_end
+        stopped = []
+        for i in range(world.n):
+            end = ends[i]
+            if end > tick and i != j:
+                left = look.limit(i, j, end - tick)
+                if left < end - tick:
+                    if left < 1:
+                        world.settle(i)
+                        look.set_motion(i, None)
+                        self._serial[i] += 1
+                        bisect.insort(self._awake, i)
+                        stopped.append(i)
+                    else:
+                        ends[i] = tick + left
+                        self._schedule(i, tick + left)
+        return stopped
+
+    def _start_coasts(self, robots: list[int], tick: int) -> list[int]:
         """Let ``robots`` coast as far as they surely can, planned together: each assumes the
         others go straight as far as the arena lets them, and is planned again against any of
         them that gets less."""
@@ -202,6 +248,7 @@ class Swarm:
         look = self._lookahead
         dt = world.dt
         lines = {}
+        ends = {}
         retry = self._retry
         statics = self._statics
         crowd = world.crowd
@@ -218,50 +265,39 @@ class Swarm:
             known = statics[i]
             if known is not None and known[0] == tick and known[1] == x and known[2] == y and known[3] is cmd:
                 end = known[4]
-            elif retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1):
+            elif retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1 and self._free_near(i)):
                 continue
             else:
                 end = tick + self._coast_ticks(i, cmd, tick)
             k = end - tick
             # (a short one may get longer on the same line: a wall behind falls out of reach)
             statics[i] = (tick + 1, x + dx, y + dy, cmd, end) if k > 1 else None
-            if k > 1 and (retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1)):
+            if k > 1 and (retry[i] > tick or (CROWD_SKIP and crowd[cell_of[i]] > 1 and self._free_near(i))):
                 continue
             if k > 1:
-                lines[i] = Motion(world._xs[i], world._ys[i], tick, dx, dy, tick + k)
+                lines[i] = Motion(world._xs[i], world._ys[i], tick, dx, dy, FOREVER)
+                ends[i] = tick + k
                 look.set_motion(i, lines[i])
         provisional = set(lines)
-        plan = {}
-        shrunk = []
+        failed = []
+        started = []
         for i, line in lines.items():
             provisional.discard(i)
-            k = look.start_line(i, line, provisional)
-            if k < MIN_COAST:
-                k = 0
-            plan[i] = k
-            if k < line.until - tick:
-                look.set_motion(i, line._replace(until=tick + k) if k > 1 else None)
-                shrunk.append(i)
-        # whoever was planned with one that got less than assumed is checked against it again
-        while shrunk and len(plan) > 1:
-            j = shrunk.pop()
-            for i, k in plan.items():
-                if i != j and k > 1:
-                    k2 = look.recheck(i, lines[i], k, j)
-                    if k2 < MIN_COAST:
-                        k2 = 0
-                    if k2 < k:
-                        plan[i] = k2
-                        look.set_motion(i, lines[i]._replace(until=tick + k2) if k2 > 1 else None)
-                        shrunk.append(i)
-        for i, k in plan.items():
+            k = look.start_line(i, line, ends[i], provisional)
             if k < MIN_COAST:
                 retry[i] = tick + RETRY  # kept from coasting by another robot: not again next tick
-            else:
-                look.line_end[i] = lines[i].until
-                world.coast(i, self.commands[i].v, k)
-                self._awake.remove(i)
-                heapq.heappush(self._calendar, (tick + k, i))
+                look.set_motion(i, None)
+                failed.append(i)
+                continue
+            world.coast(i, self.commands[i].v, k)
+            self._awake.remove(i)
+            self._schedule(i, tick + k)
+            started.append(i)
+        # the ones planned before a robot that then could not coast assumed it would: check them
+        stopped = []
+        for j in failed:
+            stopped += self._recheck(j, tick)
+        return stopped
 
     def _coast_ticks(self, i: int, cmd: MotionCommand, tick: int) -> int:
         """How many ticks robot i can coast on ``cmd`` from ``tick`` (0 or 1: not worth it)."""
