@@ -168,9 +168,7 @@ class Controller:
         robot = obstacle = False
         for k, reading in enumerate(frame.proximity):
             kind = reading.kind
-            if kind is _NONE or not (
-                self._ahead[k] or (self._flank[k] and reading.range_m < self._touch_m)
-            ):
+            if kind is _NONE or not (self._ahead[k] or (self._flank[k] and reading.range_m < self._touch_m)):
                 continue
             if kind is _ROBOT:
                 robot = True

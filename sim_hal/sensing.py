@@ -2,8 +2,9 @@
 
 Only sensor-shaped information crosses this boundary: floor intensities,
 proximity kind and gap per sensor, landmark range/bearing/yaw, odometry.
-Nothing here reveals a true pose.  Only robots that are not coasting are ever
-sensed (or sense), so the world's raw pose lists are exact for all it reads.
+Nothing here reveals a true pose.  :meth:`Senses.silent` answers, exactly and
+cheaply, whether a robot's promised sensors (``MotionCommand.while_silent``)
+report nothing, so the swarm runner can skip its frame and its controller.
 """
 
 from __future__ import annotations
@@ -70,8 +71,8 @@ class Senses:
         the floor counts as silent only when the robot is clear of the cue's rim.
         """
         w = self.world
-        x = w._xs[i]
-        y = w._ys[i]
+        x = w.xs[i]
+        y = w.ys[i]
         mask = sensors & SILENT_PROXIMITY
         if mask:
             c = w.cell_of[i]
@@ -97,8 +98,8 @@ class Senses:
     def _robot_in(self, i: int, x: float, y: float, mask: int) -> bool:
         """Whether a robot is in range of one of the proximity sensors in ``mask``."""
         w = self.world
-        xs = w._xs
-        ys = w._ys
+        xs = w.xs
+        ys = w.ys
         reach2 = self.robot_reach2
         th = w.ths[i]
         for cell in w.blocks[w.cell_of[i]]:
@@ -119,8 +120,8 @@ class Senses:
     def frame(self, i: int, t: float) -> SensorFrame:
         """Robot i's sensor frame at time t."""
         w = self.world
-        x = w._xs[i]
-        y = w._ys[i]
+        x = w.xs[i]
+        y = w.ys[i]
         th = w.ths[i]
         # floor IR: four sensors around the centre
         cue = w.cue
@@ -144,8 +145,8 @@ class Senses:
         if x < wr or y < wr or x > w.width - wr or y > w.height - wr:
             readings = self._walls(x, y, th)
         if w.crowd[w.cell_of[i]] > 1:
-            xs = w._xs
-            ys = w._ys
+            xs = w.xs
+            ys = w.ys
             reach2 = self.robot_reach2
             for cell in w.blocks[w.cell_of[i]]:
                 for j in cell:
@@ -173,7 +174,7 @@ class Senses:
             seen = self._landmarks(x, y, th, cand, False)
             if seen:
                 landmarks = tuple(seen)
-        return SensorFrame(t, floor, intensity, prox, landmarks, w._odometry[i])
+        return SensorFrame(t, floor, intensity, prox, landmarks, w.odometry[i])
 
     def _landmarks(
         self, x: float, y: float, th: float, cand: tuple[Landmark, ...], first: bool

@@ -5,17 +5,12 @@ the cue's position, the landmarks.  Robots perceive it only through
 ``sim_hal.sensing``.  Kinematics follow Eq. 6 and resolve contact: a move is
 cut short where it would touch a wall or another robot, so bodies never
 overlap.  Neighbours are found through a uniform grid, never all pairs.
-
-A robot may *coast* (:meth:`World.coast`): the swarm runner has proved that
-its next ticks are free straight moves that touch nothing and that nobody
-senses, so the world stops integrating it tick by tick and catches it up
-lazily, with the very same additions, when anyone asks (``xs``, ``pose``,
-``nas``) or when the coast ends.  Coasting robots are out of the grid.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -24,6 +19,9 @@ from hal.commands import MotionCommand
 from hal.frames import Pose
 from sim_hal.noise import OdometryNoise
 from sim_hal.scenario import Scenario
+
+#: builds a Pose from a tuple without NamedTuple's Python-level __new__ (the same object, faster)
+_pose = tuple.__new__
 
 
 class Landmark(NamedTuple):
@@ -159,36 +157,23 @@ class World:
         ]
         #: per cell, how many bodies its 3 x 3 block holds (1: only the asking robot itself)
         self.crowd = [0] * len(self.cells)
-        #: true positions, exact for every robot that is not coasting (for a coasting one:
-        #: where its coast started); read ``xs`` and ``ys`` from outside the simulator
-        self._xs: list[float] = []
-        self._ys: list[float] = []
+        self.xs: list[float] = []
+        self.ys: list[float] = []
         self.ths: list[float] = []
         self.cell_of: list[int] = []
         self._place()
         #: cos and sin of each true heading, kept in step with ``ths``
         self.ux = [math.cos(t) for t in self.ths]
         self.uy = [math.sin(t) for t in self.ths]
-        #: each robot's odometry pose, in its own odometry frame (starts at the origin);
-        #: like ``_xs``, exact unless coasting
-        self._odometry = [Pose(0.0, 0.0, 0.0)] * self.n
+        #: each robot's odometry pose, in its own odometry frame (starts at the origin)
+        self.odometry = [Pose(0.0, 0.0, 0.0)] * self.n
         self._odo_cos = [1.0] * self.n
         self._odo_sin = [0.0] * self.n
         self._turning = [False] * self.n
-        #: the tick whose start the state shows (while integrating: the tick being integrated),
-        #: kept by the swarm runner; and the freeze check
+        #: the tick being integrated (set by the swarm runner) and the freeze check
         self.tick = 0
         self.blocked = BlockedMeter(self.n, self.dt)
         self._half_speed = 0.5 * self.max_speed
-        #: coasting robots: the tick the coast ends (-1: not coasting), the tick its stored
-        #: pose is from, and the per-tick increments of position and odometry
-        self.coast_end = [-1] * self.n
-        self.coast_from = [0] * self.n
-        self.coast_dx = [0.0] * self.n
-        self.coast_dy = [0.0] * self.n
-        self._coast_odx = [0.0] * self.n
-        self._coast_ody = [0.0] * self.n
-        self.coasting = 0
 
     # -- set-up -----------------------------------------------------------------
 
@@ -212,37 +197,26 @@ class World:
                 y = float(self.rng.uniform(r, self.height - r))
                 c = self.cell_index(x, y)
                 if all(
-                    (self._xs[j] - x) ** 2 + (self._ys[j] - y) ** 2 > sep2
+                    (self.xs[j] - x) ** 2 + (self.ys[j] - y) ** 2 > sep2
                     for d in self.block
                     for j in self.cells[c + d]
                 ):
                     break
             else:  # pragma: no cover - guarded by the density check above
                 raise ValueError("could not place the robots without overlap")
-            self._xs.append(x)
-            self._ys.append(y)
+            self.xs.append(x)
+            self.ys.append(y)
             self.ths.append(float(self.rng.uniform(-math.pi, math.pi)))
             self.cell_of.append(-1)
-            self._enter(len(self._xs) - 1, c)
+            self._enter(len(self.xs) - 1, c)
 
     def put(self, i: int, x: float, y: float, theta: float) -> None:
         """Place robot i at a true pose (set-up and tests; odometry is not told)."""
-        if self.coast_end[i] >= 0:
-            self.settle(i)
-        self._xs[i], self._ys[i], self.ths[i] = x, y, theta
+        self.xs[i], self.ys[i], self.ths[i] = x, y, theta
         self.ux[i], self.uy[i] = math.cos(theta), math.sin(theta)
         c = self.cell_index(x, y)
         if c != self.cell_of[i]:
             self._enter(i, c)
-
-    def _leave(self, i: int) -> None:
-        """Take robot i out of the grid."""
-        c = self.cell_of[i]
-        self.cells[c].remove(i)
-        crowd = self.crowd
-        for d in self.block:
-            crowd[c + d] -= 1
-        self.cell_of[i] = -1
 
     def _enter(self, i: int, c: int) -> None:
         """Move robot i's grid entry to cell c, keeping the block counts."""
@@ -272,107 +246,69 @@ class World:
 
     # -- ground truth -------------------------------------------------------------
 
-    @property
-    def xs(self) -> list[float]:
-        """True x of every robot now (coasting robots caught up)."""
-        self.sync()
-        return self._xs
-
-    @property
-    def ys(self) -> list[float]:
-        """True y of every robot now (coasting robots caught up)."""
-        self.sync()
-        return self._ys
-
-    @property
-    def odometry(self) -> list[Pose]:
-        """Every robot's odometry pose now (coasting robots caught up)."""
-        self.sync()
-        return self._odometry
-
     def nas(self) -> float:
         """Normalized aggregation size: robots whose centre is on the cue, over N."""
         cue = self.cue
-        if not self.coasting:
-            return sum(cue.contains(x, y) for x, y in zip(self._xs, self._ys, strict=True)) / self.n
-        inside = 0
-        cx, cy, r2 = cue.x, cue.y, cue.radius2
-        for i in range(self.n):
-            if self.coast_end[i] >= 0:
-                # where it is, up to rounding; only a robot on the rim needs the exact sums
-                k = self.tick - self.coast_from[i]
-                d2 = (self._xs[i] + k * self.coast_dx[i] - cx) ** 2 + (
-                    self._ys[i] + k * self.coast_dy[i] - cy
-                ) ** 2
-                if abs(d2 - r2) > 1e-6:
-                    inside += d2 < r2
-                    continue
-                self._catch_up(i)
-            inside += cue.contains(self._xs[i], self._ys[i])
-        return inside / self.n
+        return sum(cue.contains(x, y) for x, y in zip(self.xs, self.ys, strict=True)) / self.n
 
     def pose(self, i: int) -> Pose:
         """Robot i's true pose (simulation ground truth, never given to a controller)."""
-        if self.coast_end[i] >= 0:
-            self._catch_up(i)
-        return Pose(self._xs[i], self._ys[i], self.ths[i])
-
-    # -- coasting -------------------------------------------------------------------
-
-    def coast(self, i: int, v: float, ticks: int) -> None:
-        """Robot i drives forward at ``v`` for ``ticks`` ticks from ``tick``, never cut short.
-
-        The caller guarantees that each of these moves is free (no wall, no body within
-        reach) and that no other robot senses or touches robot i meanwhile; the world
-        then skips it until :meth:`settle`, which must come at ``tick + ticks`` at the latest.
-        """
-        if v <= 0.0 or ticks < 1 or self.noise.drift_active:
-            raise ValueError("only a forward drive without wheel slip can coast")
-        s = (self.max_speed if v > self.max_speed else v) * self.dt
-        self.coast_dx[i] = s * self.ux[i]  # the very increments _drive adds each tick
-        self.coast_dy[i] = s * self.uy[i]
-        self._coast_odx[i] = s * self._odo_cos[i]
-        self._coast_ody[i] = s * self._odo_sin[i]
-        self.coast_from[i] = self.tick
-        self.coast_end[i] = self.tick + ticks
-        self._turning[i] = False
-        self._leave(i)
-        self.coasting += 1
-
-    def _catch_up(self, i: int) -> None:
-        """Bring coasting robot i's stored pose to ``tick``, addition by addition."""
-        k = self.tick - self.coast_from[i]
-        if k > self.coast_end[i] - self.coast_from[i]:
-            raise RuntimeError(f"robot {i} coasted past the end of its coast")
-        x, y = self._xs[i], self._ys[i]
-        o = self._odometry[i]
-        ox, oy = o.x, o.y
-        dx, dy = self.coast_dx[i], self.coast_dy[i]
-        odx, ody = self._coast_odx[i], self._coast_ody[i]
-        for _ in range(k):
-            x += dx
-            y += dy
-            ox += odx
-            oy += ody
-        self._xs[i], self._ys[i] = x, y
-        self._odometry[i] = Pose(ox, oy, o.theta)
-        self.coast_from[i] = self.tick
-
-    def settle(self, i: int) -> None:
-        """End robot i's coast at ``tick``: its pose is exact again and it is back in the grid."""
-        self._catch_up(i)
-        self.coast_end[i] = -1
-        self.coasting -= 1
-        self._enter(i, self.cell_index(self._xs[i], self._ys[i]))
-
-    def sync(self) -> None:
-        """Catch every coasting robot up to ``tick`` (their coasts go on)."""
-        if self.coasting:
-            for i in range(self.n):
-                if self.coast_end[i] >= 0:
-                    self._catch_up(i)
+        return Pose(self.xs[i], self.ys[i], self.ths[i])
 
     # -- kinematics -----------------------------------------------------------------
+
+    def integrate(self, robots: Iterable[int], commands: list[MotionCommand]) -> None:
+        """Integrate ``commands[i]`` for each of ``robots``, in that order, over one tick.
+
+        The same as :meth:`apply` for each, with the commonest case inlined: a forward move
+        with nothing within reach (no wall, no other body in the robot's grid block), which
+        is exactly what :meth:`_drive` does then.
+        """
+        if self.noise.drift_active:
+            for i in robots:
+                command = commands[i]
+                if command.v or command.omega:
+                    self.apply(i, command)
+            return
+        xs = self.xs
+        ys = self.ys
+        ux = self.ux
+        uy = self.uy
+        crowd = self.crowd
+        cell_of = self.cell_of
+        odometry = self.odometry
+        odo_cos = self._odo_cos
+        odo_sin = self._odo_sin
+        turning = self._turning
+        vmax = self.max_speed
+        dt = self.dt
+        r = self.radius
+        width = self.width
+        height = self.height
+        k = self._per_cell
+        ny = self._ny
+        for i in robots:
+            command = commands[i]
+            v = command.v
+            if v > 0.0 and command.omega == 0.0:
+                s = (vmax if v > vmax else v) * dt
+                m = r + s
+                x = xs[i]
+                y = ys[i]
+                if m < x < width - m and m < y < height - m and crowd[cell_of[i]] == 1:
+                    turning[i] = False
+                    px = x + s * ux[i]
+                    py = y + s * uy[i]
+                    xs[i] = px
+                    ys[i] = py
+                    c = (int(px * k) + 1) * ny + int(py * k) + 1  # cell_index, inlined
+                    if c != cell_of[i]:
+                        self._enter(i, c)
+                    ox, oy, oth = odometry[i]
+                    odometry[i] = _pose(Pose, (ox + s * odo_cos[i], oy + s * odo_sin[i], oth))
+                    continue
+            if v or command.omega:
+                self.apply(i, command)
 
     def apply(self, i: int, command: MotionCommand) -> None:
         """Integrate robot i's command over one tick (Eq. 6), truncated at contact."""
@@ -395,9 +331,9 @@ class World:
                 true_turn += noise.turn_error(i)
             self._turning[i] = True
             self._set_heading(i, self.ths[i] + true_turn)
-            o = self._odometry[i]
+            o = self.odometry[i]
             theta = o.theta + turn
-            self._odometry[i] = Pose(o.x, o.y, theta)
+            self.odometry[i] = Pose(o.x, o.y, theta)
             self._odo_cos[i] = math.cos(theta)
             self._odo_sin[i] = math.sin(theta)
 
@@ -410,8 +346,8 @@ class World:
     def _drive(self, i: int, v: float) -> None:
         vmax = self.max_speed
         s = (vmax if v > vmax else -vmax if v < -vmax else v) * self.dt
-        x = self._xs[i]
-        y = self._ys[i]
+        x = self.xs[i]
+        y = self.ys[i]
         ux = self.ux[i]
         uy = self.uy[i]
         if s < 0.0:
@@ -428,16 +364,16 @@ class World:
             return
         px = x + s * ux
         py = y + s * uy
-        self._xs[i] = px
-        self._ys[i] = py
+        self.xs[i] = px
+        self.ys[i] = py
         k = self._per_cell
         c = (int(px * k) + 1) * self._ny + int(py * k) + 1  # cell_index, inlined
         if c != self.cell_of[i]:
             self._enter(i, c)
         if v < 0.0:
             s = -s
-        o = self._odometry[i]
-        self._odometry[i] = Pose(o.x + s * self._odo_cos[i], o.y + s * self._odo_sin[i], o.theta)
+        ox, oy, oth = self.odometry[i]
+        self.odometry[i] = _pose(Pose, (ox + s * self._odo_cos[i], oy + s * self._odo_sin[i], oth))
         noise = self.noise
         if noise.drift_active:
             self._set_heading(i, self.ths[i] + noise.slip(i, s))
@@ -457,8 +393,8 @@ class World:
 
     def _contact_limit(self, i: int, x: float, y: float, ux: float, uy: float, s: float) -> float:
         """The longest move up to ``s`` along (ux, uy) before robot i touches another robot."""
-        xs = self._xs
-        ys = self._ys
+        xs = self.xs
+        ys = self.ys
         r = self.radius
         d2 = 4.0 * r * r
         reach = s + 2.0 * r
