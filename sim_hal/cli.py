@@ -51,7 +51,12 @@ def build_parser() -> Parser:
     p.add_argument("--tau-e", dest="tau_e", type=int, help="LBA error threshold")
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
     p.add_argument("--noise-model", dest="noise_model", choices=("paper", "independent", "drift"))
-    add_set_option(p, "override any scenario or controller parameter by dotted key")
+    add_set_option(
+        p,
+        "override any scenario or controller parameter by dotted key (docs/scenarios.md); "
+        "sim.exact=true steps every robot every tick, ignoring the controllers' promises "
+        "(slower, bit-identical results)",
+    )
     p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
     p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 
-from hal.frames import CLEAR, DARK_FLOOR, Kind
+from hal.commands import SILENT_CAMERA, SILENT_FLOOR, SILENT_PROXIMITY, silent_sensor
+from hal.frames import CLEAR, DARK_FLOOR, NOTHING, PROXIMITY_BEARINGS_DEG, Kind, ProximityReading
 from sim_hal.scenario import load_scenario
 from sim_hal.sensing import Senses
 from sim_hal.world import World
@@ -88,3 +89,67 @@ def test_odometry_starts_at_its_own_origin_not_the_true_pose():
     _, senses = _world(1, (2.0, 3.0, 1.0))
     odo = senses.frame(0, 0.0).odometry
     assert (odo.x, odo.y, odo.theta) == (0.0, 0.0, 0.0)
+
+
+def test_wall_rays_are_exactly_the_eight_ray_formula():
+    """The near-wall shortcut (only rays that can point at a near wall) gives the same floats."""
+    world, senses = _world(1, (1.0, 1.0, 0.0))
+    limit = world.radius + senses.r_col
+    rng = np.random.default_rng(5)
+
+    def every_ray(x, y, th):
+        readings = None
+        for k, b in enumerate(PROXIMITY_BEARINGS_DEG):
+            ux, uy = math.cos(th + math.radians(b)), math.sin(th + math.radians(b))
+            best = math.inf
+            if ux < -1e-12:
+                best = min(best, x / -ux)
+            elif ux > 1e-12:
+                best = min(best, (world.width - x) / ux)
+            if uy < -1e-12:
+                best = min(best, y / -uy)
+            elif uy > 1e-12:
+                best = min(best, (world.height - y) / uy)
+            if best <= limit:
+                readings = readings or [NOTHING] * 8
+                readings[k] = ProximityReading(Kind.OBSTACLE, max(best - world.radius, 0.0))
+        return readings
+
+    hits = 0
+    for _ in range(20000):
+        x = float(rng.choice([rng.uniform(0.06, 0.13), rng.uniform(world.width - 0.13, world.width - 0.06)]))
+        y = float(rng.choice([rng.uniform(0.06, 0.13), rng.uniform(0.2, 5.0)]))
+        # headings at and around the diagonals, where a ray grazes the edge of the reach
+        th = float(rng.integers(-8, 9)) * math.pi / 4 + float(
+            rng.choice([0.0, 1e-12, -1e-12, rng.uniform(-1, 1)])
+        )
+        expected = every_ray(x, y, th)
+        assert senses._walls(x, y, th) == expected, (x, y, th)
+        hits += expected is not None
+    assert hits > 10000
+
+
+def test_silent_is_exactly_the_frame_reporting_nothing():
+    """Senses.silent answers for exactly the sensors asked about, as the frame would report them."""
+    sc = load_scenario("paper-static", [("robots", 40), ("arena.width", 1.6), ("arena.height", 2.4)])
+    rng = np.random.default_rng(2)
+    masks = [SILENT_PROXIMITY, SILENT_CAMERA, silent_sensor(0) | silent_sensor(1) | silent_sensor(7)]
+    masks += [silent_sensor(k) for k in range(8)]
+    checked = silent_seen = 0
+    for trial in range(60):
+        world = World(sc, np.random.default_rng(trial))
+        senses = Senses(world)
+        for i in range(world.n):
+            world.put(i, world.xs[i], world.ys[i], float(rng.uniform(-math.pi, math.pi)))
+        for i in range(world.n):
+            frame = senses.frame(i, 0.0)
+            for bits in masks:
+                quiet = all(frame.proximity[k].kind is Kind.NONE for k in range(8) if bits >> k & 1)
+                quiet = quiet and not (bits & SILENT_CAMERA and frame.landmarks)
+                assert senses.silent(i, bits) == quiet, (trial, i, bits)
+                checked += 1
+                silent_seen += quiet
+            # the floor: silent only where it surely reads 0
+            if senses.silent(i, SILENT_FLOOR):
+                assert frame.intensity == 0.0 and frame.floor_raw == DARK_FLOOR
+    assert checked > 20000 and 0 < silent_seen < checked

@@ -111,3 +111,34 @@ def test_overcrowded_arena_is_refused():
     sc = load_scenario("paper-static", [("robots", 500), ("arena.width", 1.0), ("arena.height", 1.0)])
     with pytest.raises(ValueError, match="do not fit"):
         World(sc, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("noise", ["paper", "drift"])
+def test_integrate_is_apply_robot_by_robot(noise):
+    """World.integrate (with its inlined free move) gives the very floats of apply() in order."""
+    sc = load_scenario(
+        "paper-static",
+        [
+            ("robots", 25),
+            ("arena.width", 1.5),
+            ("arena.height", 2.0),
+            ("noise.model", noise),
+            ("noise.sigma_deg", 10),
+        ],
+    )
+    a = World(sc, np.random.default_rng(3))
+    b = World(sc, np.random.default_rng(3))
+    rng = np.random.default_rng(4)
+    for tick in range(3000):
+        commands = []
+        for _ in range(a.n):
+            kind = rng.integers(4)
+            v = (0.14, float(rng.uniform(0.0, 0.2)), 0.0, float(rng.uniform(-0.2, 0.2)))[kind]
+            commands.append(MotionCommand(v, 0.0 if kind < 2 else float(rng.uniform(-7, 7))))
+        a.tick = b.tick = tick
+        a.integrate(range(a.n), commands)
+        for i, cmd in enumerate(commands):
+            if cmd.v or cmd.omega:
+                b.apply(i, cmd)
+    assert (a.xs, a.ys, a.ths, a.odometry) == (b.xs, b.ys, b.ths, b.odometry)
+    assert (a.cell_of, a.crowd, a.blocked.blocked_s) == (b.cell_of, b.crowd, b.blocked.blocked_s)
