@@ -287,15 +287,24 @@ class World:
         height = self.height
         k = self._per_cell
         ny = self._ny
+        full = vmax * dt  # the step of a full-speed move, and the box it is free in
+        lo = r + full
+        x_hi = width - lo
+        y_hi = height - lo
         for i in robots:
             command = commands[i]
             v = command.v
             if v > 0.0 and command.omega == 0.0:
-                s = (vmax if v > vmax else v) * dt
-                m = r + s
                 x = xs[i]
                 y = ys[i]
-                if m < x < width - m and m < y < height - m and crowd[cell_of[i]] == 1:
+                if v >= vmax:
+                    s = full
+                    free = lo < x < x_hi and lo < y < y_hi
+                else:
+                    s = v * dt
+                    m = r + s
+                    free = m < x < width - m and m < y < height - m
+                if free and crowd[cell_of[i]] == 1:
                     turning[i] = False
                     px = x + s * ux[i]
                     py = y + s * uy[i]
