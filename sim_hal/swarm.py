@@ -1,15 +1,25 @@
 """The swarm runner: N robots, each with its own controller, in one world.
 
 Each tick every robot senses the same world state, its controller decides,
-then the world integrates all commands.  This is the runtime's tick (HAL read,
-controller, HAL drive) for N robots at once, without the runtime.  A robot
-whose controller promised to hold a command (a BEECLUST wait) is neither
-sensed nor stepped until then: it would ignore both, so results are the same.
+then the world integrates all commands in robot order.  This is the runtime's
+tick (HAL read, controller, HAL drive) for N robots at once, without the runtime.
+
+Two ways to step, with bit-identical results (tests/test_fast_path.py):
+
+- plain (``sim.exact: true``): every robot is sensed and stepped every tick,
+  whatever its controller promised;
+- fast (the default): a controller's promise (``MotionCommand.hold_until``,
+  ``while_silent``, docs/controller.md) is kept instead of stepping it while it
+  surely holds, which ``Senses.silent`` tells exactly and cheaply; a waiting
+  robot sleeps in a calendar until its wait ends; ticks in which nobody is
+  awake are jumped.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import heapq
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -48,13 +58,15 @@ class Swarm:
         self.external = frozenset(external)
         n = scenario.robots
         self.commands: list[MotionCommand] = [STOP] * n
-        # external robots are never stepped here: their hold lasts forever
-        self._hold = [math.inf if i in self.external else -math.inf for i in range(n)]
         self.ticks = 0
         self.change_time = scenario.change_time
         self.cue_moved = False
         self.samples: list[tuple[float, float]] = []
         self._next_sample = 0.0
+        self.exact = scenario.sim.exact
+        #: fast path: the robots that are not asleep (in order), and (tick, robot) wake-ups
+        self._awake = list(range(n))
+        self._calendar: list[tuple[int, int]] = []
 
     def world_description(self) -> dict[str, Any]:
         """Arena, cue (start and now) and landmarks, for tools that draw learned actions."""
@@ -71,6 +83,16 @@ class Swarm:
         """Simulated time of the next tick (s)."""
         return self.ticks * self.scenario.dt
 
+    def _tick_at(self, t: float) -> int:
+        """The first tick whose start time (``tick * dt``, as :meth:`step` computes it) is >= t."""
+        dt = self.scenario.dt
+        k = max(0, math.ceil(t / dt))
+        while k > 0 and (k - 1) * dt >= t:
+            k -= 1
+        while k * dt < t:
+            k += 1
+        return k
+
     def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
         """Advance one tick; ``external`` gives this tick's commands of external robots."""
         t = self.ticks * self.scenario.dt
@@ -81,27 +103,62 @@ class Swarm:
             self.samples.append((t, self.world.nas()))
             self._next_sample += self.scenario.nas.interval_s
         commands = self.commands
-        hold = self._hold
-        frame = self.senses.frame
-        silent = self.senses.silent
-        controllers = self.controllers
-        rngs = self.rngs
-        for i, until in enumerate(hold):
-            if until <= t:
-                sensors = commands[i].while_silent
-                if sensors and silent(i, sensors):
-                    continue  # the controller promised this same command again
-                cmd = controllers[i].step(frame(i, t), t, rngs[i])
-                commands[i] = cmd
-                hold[i] = cmd.hold_until
         for i in self.external:
             commands[i] = external.get(i, STOP) if external else STOP
-        apply = self.world.apply
+        if self.exact:
+            self._decide_all(t)
+            movers = range(len(commands))
+        else:
+            self._decide_awake(t)
+            movers = self._awake
         self.world.tick = self.ticks
-        for i, cmd in enumerate(commands):
-            if cmd.v or cmd.omega:
-                apply(i, cmd)
+        self.world.integrate(movers, commands)
         self.ticks += 1
+
+    def _decide_all(self, t: float) -> None:
+        """Plain stepping: sense and step every robot, whatever it promised."""
+        frame = self.senses.frame
+        commands = self.commands
+        rngs = self.rngs
+        external = self.external
+        for i, controller in enumerate(self.controllers):
+            if i not in external:
+                commands[i] = controller.step(frame(i, t), t, rngs[i])
+
+    def _decide_awake(self, t: float) -> None:
+        """The fast path's decisions: wake who is due, keep promises, put waiting robots to sleep."""
+        awake = self._awake
+        calendar = self._calendar
+        tick = self.ticks
+        while calendar and calendar[0][0] <= tick:
+            bisect.insort(awake, heapq.heappop(calendar)[1])
+        commands = self.commands
+        silent = self.senses.silent
+        frame = self.senses.frame
+        controllers = self.controllers
+        rngs = self.rngs
+        external = self.external
+        asleep = False
+        for i in awake:
+            if external and i in external:
+                continue
+            cmd = commands[i]
+            sensors = cmd.while_silent
+            until = cmd.hold_until
+            # a promise holds until hold_until (0: no end) and, with while_silent, while silent
+            if sensors:
+                if (until == 0.0 or t < until) and silent(i, sensors):
+                    continue
+            elif t < until:
+                continue
+            cmd = controllers[i].step(frame(i, t), t, rngs[i])
+            commands[i] = cmd
+            if _sleeping(cmd, t):
+                # a wait: nothing to sense, step or move until it ends
+                heapq.heappush(calendar, (self._tick_at(cmd.hold_until), i))
+                asleep = True
+        if asleep:
+            self._awake = [i for i in awake if i in external or not _sleeping(commands[i], t)]
 
     def run(self, duration: float, progress: Callable[[float], None] | None = None) -> None:
         """Run until ``duration`` simulated seconds; ``progress(t)`` each wall second and at the end."""
@@ -112,10 +169,23 @@ class Swarm:
         while self.ticks < end:
             chunk = min(end, self.ticks + 2000)
             while self.ticks < chunk:
+                if not self._awake and not self.exact:
+                    self._sleep_until(chunk)
+                    if self.ticks >= chunk:
+                        break
                 step()
             if progress is not None and (time.monotonic() - last >= 1.0 or self.ticks >= end):
                 last = time.monotonic()
                 progress(self.t)
+
+    def _sleep_until(self, limit: int) -> None:
+        """Jump over ticks in which nothing happens: everybody asleep, no NAS sample, no cue move."""
+        target = min(limit, self._tick_at(self._next_sample))
+        if self._calendar:
+            target = min(target, self._calendar[0][0])
+        if self.change_time is not None and not self.cue_moved:
+            target = min(target, self._tick_at(self.change_time))
+        self.ticks = max(self.ticks, target)
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: NAS steady state and mean, sizes, and (dynamic) around the move."""
@@ -153,6 +223,11 @@ class Swarm:
         """Mean NAS over the second half of [start, end): samples at (start + end) / 2 <= t < end."""
         mid = (start + end) / 2
         return _mean([v for t, v in self.samples if mid <= t < end])
+
+
+def _sleeping(cmd: MotionCommand, t: float) -> bool:
+    """Whether ``cmd`` is a wait that lasts beyond ``t`` (its robot sleeps through it)."""
+    return not cmd.while_silent and cmd.hold_until > t and not cmd.v and not cmd.omega
 
 
 def _mean(values: list[float]) -> float:

@@ -10,6 +10,7 @@ overlap.  Neighbours are found through a uniform grid, never all pairs.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -18,6 +19,9 @@ from hal.commands import MotionCommand
 from hal.frames import Pose
 from sim_hal.noise import OdometryNoise
 from sim_hal.scenario import Scenario
+
+#: builds a Pose from a tuple without NamedTuple's Python-level __new__ (the same object, faster)
+_pose = tuple.__new__
 
 
 class Landmark(NamedTuple):
@@ -253,6 +257,68 @@ class World:
 
     # -- kinematics -----------------------------------------------------------------
 
+    def integrate(self, robots: Iterable[int], commands: list[MotionCommand]) -> None:
+        """Integrate ``commands[i]`` for each of ``robots``, in that order, over one tick.
+
+        The same as :meth:`apply` for each, with the commonest case inlined: a forward move
+        with nothing within reach (no wall, no other body in the robot's grid block), which
+        is exactly what :meth:`_drive` does then.
+        """
+        if self.noise.drift_active:
+            for i in robots:
+                command = commands[i]
+                if command.v or command.omega:
+                    self.apply(i, command)
+            return
+        xs = self.xs
+        ys = self.ys
+        ux = self.ux
+        uy = self.uy
+        crowd = self.crowd
+        cell_of = self.cell_of
+        odometry = self.odometry
+        odo_cos = self._odo_cos
+        odo_sin = self._odo_sin
+        turning = self._turning
+        vmax = self.max_speed
+        dt = self.dt
+        r = self.radius
+        width = self.width
+        height = self.height
+        k = self._per_cell
+        ny = self._ny
+        full = vmax * dt  # the step of a full-speed move, and the box it is free in
+        lo = r + full
+        x_hi = width - lo
+        y_hi = height - lo
+        for i in robots:
+            command = commands[i]
+            v = command.v
+            if v > 0.0 and command.omega == 0.0:
+                x = xs[i]
+                y = ys[i]
+                if v >= vmax:
+                    s = full
+                    free = lo < x < x_hi and lo < y < y_hi
+                else:
+                    s = v * dt
+                    m = r + s
+                    free = m < x < width - m and m < y < height - m
+                if free and crowd[cell_of[i]] == 1:
+                    turning[i] = False
+                    px = x + s * ux[i]
+                    py = y + s * uy[i]
+                    xs[i] = px
+                    ys[i] = py
+                    c = (int(px * k) + 1) * ny + int(py * k) + 1  # cell_index, inlined
+                    if c != cell_of[i]:
+                        self._enter(i, c)
+                    ox, oy, oth = odometry[i]
+                    odometry[i] = _pose(Pose, (ox + s * odo_cos[i], oy + s * odo_sin[i], oth))
+                    continue
+            if v or command.omega:
+                self.apply(i, command)
+
     def apply(self, i: int, command: MotionCommand) -> None:
         """Integrate robot i's command over one tick (Eq. 6), truncated at contact."""
         v = command.v
@@ -315,8 +381,8 @@ class World:
             self._enter(i, c)
         if v < 0.0:
             s = -s
-        o = self.odometry[i]
-        self.odometry[i] = Pose(o.x + s * self._odo_cos[i], o.y + s * self._odo_sin[i], o.theta)
+        ox, oy, oth = self.odometry[i]
+        self.odometry[i] = _pose(Pose, (ox + s * self._odo_cos[i], oy + s * self._odo_sin[i], oth))
         noise = self.noise
         if noise.drift_active:
             self._set_heading(i, self.ths[i] + noise.slip(i, s))
