@@ -179,7 +179,131 @@ FAULTS: list[Fault] = [
         "one line naming the key, exit 2",
         "tests/test_agent.py::test_bad_config_is_one_line_naming_the_key_exit_2",
     ),
+    Fault(
+        "config",
+        "a misspelled or malformed backend key (hal.kobot.serial.prot, ticks_per_rev: lots), "
+        "whichever backend is selected",
+        "one line naming the key, exit 2",
+        "tests/test_config.py::test_a_bad_backend_key_exits_2_naming_it_whichever_backend_runs",
+    ),
+    Fault(
+        "config",
+        "the kobot backend selected without its calibration (ticks_per_rev, floor IR)",
+        "exit 2 naming each missing key; the sim backend does not need them",
+        "tests/test_config.py::test_the_kobot_backend_names_missing_calibration_and_sim_does_not_need_it",
+    ),
+    Fault(
+        "config",
+        "values that crashed or hung: 400-digit floats, agent.seed=-1, hal.sim.set=[1], "
+        "hal.sim.robots=100000000",
+        "one line naming the key, exit 2, at once",
+        "tests/test_config.py::test_config_values_that_crashed_or_hung_exit_2_naming_the_key",
+    ),
+    Fault(
+        "config",
+        "bad values in a config file",
+        "one line naming the key, exit 2",
+        "tests/test_config.py::test_bad_values_in_a_config_file_exit_2_naming_the_key",
+    ),
+    Fault(
+        "config",
+        "YAML bombs (nested aliases, billion laughs, recursion), 100000-deep nesting, a 10 MB scalar",
+        "refused within seconds in one short line, nothing echoed at length",
+        "tests/test_config.py::test_yaml_bombs_and_huge_files_are_refused_fast_in_one_short_line",
+    ),
+    Fault(
+        "config",
+        "the same bombs as a scenario or an inventory file",
+        "refused the same way",
+        "tests/test_config.py::test_a_bomb_as_scenario_or_inventory_is_refused_the_same_way",
+    ),
+    Fault(
+        "config",
+        "random config documents and --set values (fuzzed)",
+        "a valid config or one ConfigError line, never another exception or a hang",
+        "tests/test_config_fuzz.py::test_random_config_documents_load_or_fail_in_one_line",
+    ),
+    Fault(
+        "config",
+        "random --set values (fuzzed)",
+        "a valid config or one ConfigError line",
+        "tests/test_config_fuzz.py::test_random_set_values_load_or_fail_in_one_line",
+    ),
+    # -- deploy -----------------------------------------------------------------------------
+    Fault(
+        "deploy",
+        "an inventory with a misspelled hal.kobot key, a missing ticks_per_rev, a bad value",
+        "each robot named with its key before anything is copied; the dry run exits 1, "
+        "a deploy marks them invalid and touches nothing",
+        "tests/test_deploy.py::test_dry_run_names_every_robot_with_an_invalid_config_and_exits_non_zero",
+    ),
+    Fault(
+        "deploy",
+        "a robot asked for kobot that runs sim",
+        "health check fails, the robot is rolled back",
+        "tests/test_deploy.py::test_a_robot_asked_for_kobot_that_runs_sim_fails_its_health_check_and_is_rolled_back",
+    ),
+    Fault(
+        "deploy",
+        "hal.backend left out of the inventory",
+        "the robot runs the kobot backend (no silent simulator)",
+        "tests/test_deploy.py::test_a_robot_deployed_without_hal_backend_runs_the_kobot_backend",
+    ),
+    Fault(
+        "deploy",
+        "an inventory id of '..', '.' or '-rf' given to collect",
+        "refused, nothing written outside --dest",
+        "tests/test_deploy.py::test_collect_refuses_an_id_that_is_not_a_plain_folder_name",
+    ),
+    Fault(
+        "deploy",
+        "a symlink out of --dest where collect writes",
+        "not followed, nothing written outside",
+        "tests/test_deploy.py::test_collect_does_not_write_through_a_symlink_out_of_dest",
+    ),
+    Fault(
+        "deploy",
+        "a RUNNING robot that does not answer STATUS (wrong key, lost datagrams)",
+        "its deploy is refused with the reason unless --force",
+        "tests/test_deploy.py::test_an_active_agent_that_does_not_answer_status_blocks_the_deploy_unless_forced",
+    ),
+    Fault(
+        "deploy",
+        'an install prefix containing & % " $, a space or a backslash',
+        "install.sh refuses it in one line",
+        "tests/test_deploy.py::test_install_sh_refuses_a_path_the_unit_would_misread",
+    ),
+    Fault(
+        "deploy",
+        "KOBOT_USER other than kobot",
+        "the unit's User=, the key's and the config's owner agree",
+        "tests/test_deploy.py::test_install_sh_keeps_the_service_user_key_owner_and_unit_consistent",
+    ),
     # -- unit -------------------------------------------------------------------------------
+    Fault(
+        "unit",
+        "a persistent start-time fault (crash loop)",
+        "the start limit stops the restarts; the motors stay off",
+        "tests/test_unit_file.py::test_a_crash_loop_hits_the_start_limit_and_leaves_the_motors_off",
+    ),
+    Fault(
+        "unit",
+        "memory or thread growth",
+        "MemoryMax= and TasksMax= at >= 3x the measured agent (kobot backend, camera, learning)",
+        "tests/test_unit_file.py::test_memory_and_task_limits_leave_headroom_over_the_measured_agent",
+    ),
+    Fault(
+        "unit",
+        "traffic to other ports or from outside the local networks",
+        "the link's socket and peers are restricted (SocketBindAllow=, IPAddressAllow=)",
+        "tests/test_unit_file.py::test_the_link_socket_and_peers_are_restricted",
+    ),
+    Fault(
+        "unit",
+        "a weakened sandbox",
+        "systemd-analyze security exposure <= 2.0, verify clean",
+        "tests/test_unit_file.py::test_security_exposure_at_most_2",
+    ),
     Fault(
         "unit",
         "the log at --speed max",
