@@ -1,38 +1,25 @@
 """A picture of the world: arena, cue, landmarks and robots, as a PNG.
 
-Rasterised with numpy and written with zlib, so a snapshot needs no plotting
-package.  One pixel is ``1 / scale`` metres; y points up as in the arena.
+Rasterised with numpy and written by the project's one PNG writer (hal/png.py), so a
+snapshot needs no plotting package.  One pixel is ``1 / scale`` metres; y points up as in the arena.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-import zlib
-from pathlib import Path
 
 import numpy as np
 
+from hal.png import write_png
 from sim_hal.world import World
+
+__all__ = ["render", "write_png"]
 
 WHITE = (255, 255, 255)
 WALL = (40, 40, 40)
 ROBOT = (200, 40, 40)
 HEADING = (255, 230, 120)
 LANDMARK = (30, 90, 220)
-
-
-def write_png(path: str | Path, rgb: np.ndarray) -> None:
-    """Write an (h, w, 3) uint8 image as an 8-bit RGB PNG."""
-    h, w, _ = rgb.shape
-    raw = b"".join(b"\x00" + rgb[row].tobytes() for row in range(h))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
-
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    Path(path).write_bytes(png)
 
 
 def render(world: World, scale: float = 120.0) -> np.ndarray:
