@@ -12,13 +12,26 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail, strict_json
+from hal.cliutil import (
+    Parser,
+    add_set_option,
+    check_output_dir,
+    check_output_file,
+    csv_line,
+    fail,
+    rounded,
+    strict_json,
+)
 from hal.config import ConfigError, parse_override
+from kobot_agent import __version__
 from kobot_agent.methods.base import Outcome
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
 
 OUTCOMES = {int(o): o.name.lower() for o in Outcome}
+#: the CSV files' columns (numbers rounded by hal.cliutil's policy, by column name)
+NAS_COLUMNS = ("t", "nas")
+TRACE_COLUMNS = ("robot", "t", "epoch", "landmark", "action", "epsilon", "outcome", "reward")
 
 #: shorthand flags and the dotted key each one sets
 SHORTHANDS = {
@@ -37,7 +50,9 @@ SHORTHANDS = {
 
 
 def build_parser() -> Parser:
-    p = Parser(prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.")
+    p = Parser(
+        prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.", version=__version__
+    )
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
     p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
     p.add_argument("--robots", type=int, help="swarm size N")
@@ -50,12 +65,20 @@ def build_parser() -> Parser:
     p.add_argument("--epsilon", type=float, help="constant schedule epsilon")
     p.add_argument("--tau-e", dest="tau_e", type=int, help="LBA error threshold")
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
-    p.add_argument("--noise-model", dest="noise_model", choices=("paper", "independent", "drift"))
+    p.add_argument(
+        "--noise-model",
+        dest="noise_model",
+        choices=("paper", "independent", "drift"),
+        help="odometry noise model",
+    )
     add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
     p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    for action in p._actions:  # a shorthand's default is its key's value in the scenario
+        if action.dest in SHORTHANDS:
+            action.help = f"{action.help} (sets {SHORTHANDS[action.dest]}; default: the scenario's)"
     return p
 
 
@@ -76,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-sim")
     if args.snapshot is not None and args.snapshot.suffix.lower() != ".png":
         fail(f"--snapshot {args.snapshot}: expected a .png file name", "kobot-sim")
+    check_outputs(args)
     tty = sys.stderr.isatty()
 
     def progress(t: float) -> None:
@@ -104,12 +128,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def check_outputs(args: Any) -> None:
+    """Refuse an unwritable ``--out`` or ``--snapshot`` in one line, before the run."""
+    if args.out is not None:
+        check_output_dir(args.out, "--out", "kobot-sim")
+    if args.snapshot is not None:
+        check_output_file(args.snapshot, "--snapshot", "kobot-sim")
+
+
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:
-    """One JSON object on one line, or one ``key: value`` line per figure."""
+    """One JSON object on one line, or one ``key: value`` line per figure (numbers rounded alike)."""
     if as_json:
         print(strict_json(summary))
     else:
-        for key, value in summary.items():
+        for key, value in rounded(summary).items():
             print(f"{key:>26}: {value}")
 
 
@@ -118,8 +150,8 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
     learning state and the trace of every finished action (epsilon and reward)."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "nas.csv", "w", encoding="utf-8") as fh:
-        fh.write("t,nas\n")
-        fh.writelines(f"{t:.3f},{v:.4f}\n" for t, v in swarm.samples)
+        fh.write(",".join(NAS_COLUMNS) + "\n")
+        fh.writelines(csv_line(NAS_COLUMNS, sample) for sample in swarm.samples)
     (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")
     (out / "world.json").write_text(strict_json(swarm.world_description(), indent=2) + "\n")
     methods = [c.method for c in swarm.controllers]
@@ -130,10 +162,10 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
     for i, m in enumerate(methods):
         (learning / f"robot-{i:03d}.json").write_text(json.dumps(m.learning_state().to_dict()) + "\n")
     with open(out / "trace.csv", "w", encoding="utf-8") as fh:
-        fh.write("robot,t,epoch,landmark,action,epsilon,outcome,reward\n")
+        fh.write(",".join(TRACE_COLUMNS) + "\n")
         for i, m in enumerate(methods):
             for t, epoch, row, action, eps, outcome, reward in m.trace or ():
-                fh.write(f"{i},{t:.3f},{epoch},{row},{action},{eps:.6f},{OUTCOMES[outcome]},{reward:g}\n")
+                fh.write(csv_line(TRACE_COLUMNS, (i, t, epoch, row, action, eps, OUTCOMES[outcome], reward)))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -29,9 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, fail
+from hal.cliutil import Parser, check_output_file, fail, require_module
 from hal.kobot import cvcompat
 from hal.kobot.settings import SerialSettings
+from kobot_agent import __version__
+
+PROG = "kobot-calibrate"
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
 MIN_IMAGES = 3
@@ -85,11 +88,11 @@ def calibrate_camera(args: Any) -> int:
         sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES) if folder.is_dir() else []
     )
     if not files:
-        fail(f"{folder}: no images", "kobot-calibrate")
+        fail(f"{folder}: no images", PROG)
     try:
         find_board = board_finder(cv2, args)
     except ValueError as exc:  # an unknown dictionary
-        fail(f"--dictionary: {exc}", "kobot-calibrate")
+        fail(f"--dictionary: {exc}", PROG)
     objs, imgs, size, used = [], [], None, []
     for path in files:
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
@@ -101,7 +104,7 @@ def calibrate_camera(args: Any) -> int:
         elif size != (gray.shape[1], gray.shape[0]):
             fail(
                 f"{path.name} is {gray.shape[1]}x{gray.shape[0]}, the others {size[0]}x{size[1]}",
-                "kobot-calibrate",
+                PROG,
             )
         points = find_board(gray)
         print(f"  {path.name}: {'board found' if points else 'no board'}", file=sys.stderr)
@@ -112,7 +115,7 @@ def calibrate_camera(args: Any) -> int:
     if len(objs) < MIN_IMAGES:
         fail(
             f"the board was found in {len(objs)} images, need at least {MIN_IMAGES}",
-            "kobot-calibrate",
+            PROG,
             code=1,
         )
     flags = 0 if args.k3 else cv2.CALIB_FIX_K3
@@ -202,9 +205,9 @@ def calibrate_ir(args: Any) -> int:
         link.start(timeout=3.0)
         floor, bright = record_ir(link, args, prompt)
     except (BackendFault, TimeoutError) as exc:
-        fail(str(exc), "kobot-calibrate", code=1)
+        fail(str(exc), PROG, code=1)
     except (EOFError, KeyboardInterrupt):
-        fail("aborted", "kobot-calibrate", code=1)
+        fail("aborted", PROG, code=1)
     finally:
         link.close()
     print(ir_snippet(floor, bright), end="")
@@ -220,27 +223,46 @@ def calibrate_ir(args: Any) -> int:
 
 
 def build_parser() -> Parser:
-    p = Parser(prog="kobot-calibrate", description="Calibrate the kobot camera or floor IR sensors.")
+    p = Parser(prog=PROG, description="Calibrate the kobot camera or floor IR sensors.", version=__version__)
     sub = p.add_subparsers(dest="what", required=True)
     cam = sub.add_parser("camera", help="intrinsics from chessboard or ChArUco images")
     cam.add_argument("images", help="folder of calibration images")
-    cam.add_argument("--board", choices=("chessboard", "charuco"), default="chessboard")
+    cam.add_argument("--board", choices=("chessboard", "charuco"), default="chessboard", help="board type")
     cam.add_argument("--cols", type=int, default=9, help="inner corners (chessboard) or squares (ChArUco)")
-    cam.add_argument("--rows", type=int, default=6)
-    cam.add_argument("--square-mm", dest="square_mm", type=float, default=25.0)
-    cam.add_argument("--marker-mm", dest="marker_mm", type=float, default=18.0, help="ChArUco marker edge")
+    cam.add_argument("--rows", type=int, default=6, help="inner corners (chessboard) or squares (ChArUco)")
+    cam.add_argument("--square-mm", dest="square_mm", type=float, default=25.0, help="square edge (mm)")
+    cam.add_argument(
+        "--marker-mm", dest="marker_mm", type=float, default=18.0, help="ChArUco marker edge (mm)"
+    )
     cam.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco marker dictionary")
     cam.add_argument("--k3", action="store_true", help="also fit the third radial coefficient")
-    cam.add_argument("--out", default="intrinsics.yaml")
+    cam.add_argument("--out", default="intrinsics.yaml", help="the intrinsics file to write")
     ir = sub.add_parser("ir", help="raw floor and brightest values of the floor IR sensors")
     serial = SerialSettings()  # the same defaults as the agent's hal.kobot.serial
-    ir.add_argument("--port", default=serial.port)
-    ir.add_argument("--baud", type=int, default=serial.baud)
-    ir.add_argument("--floor-samples", dest="floor_samples", type=int, default=50)
-    ir.add_argument("--bright-samples", dest="bright_samples", type=int, default=50)
-    ir.add_argument("--settle-s", dest="settle_s", type=float, default=0.3, help="ignore reports this long")
-    ir.add_argument("--min-contrast", dest="min_contrast", type=float, default=20.0)
-    ir.add_argument("--non-interactive", dest="non_interactive", action="store_true")
+    ir.add_argument("--port", default=serial.port, help="the microcontroller's serial port")
+    ir.add_argument("--baud", type=int, default=serial.baud, help="serial baud rate")
+    ir.add_argument(
+        "--floor-samples", dest="floor_samples", type=int, default=50, help="reports averaged on the floor"
+    )
+    ir.add_argument(
+        "--bright-samples", dest="bright_samples", type=int, default=50, help="reports averaged on the cue"
+    )
+    ir.add_argument(
+        "--settle-s", dest="settle_s", type=float, default=0.3, help="ignore reports this long (s)"
+    )
+    ir.add_argument(
+        "--min-contrast",
+        dest="min_contrast",
+        type=float,
+        default=20.0,
+        help="fewest counts between floor and bright that pass",
+    )
+    ir.add_argument(
+        "--non-interactive",
+        dest="non_interactive",
+        action="store_true",
+        help="do not wait for Enter: wait --settle-s after each instruction",
+    )
     return p
 
 
@@ -248,10 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.what == "camera":
         if min(args.cols, args.rows) < 2 or args.square_mm <= 0:
-            fail("--cols and --rows >= 2 and --square-mm > 0", "kobot-calibrate")
+            fail("--cols and --rows >= 2 and --square-mm > 0", PROG)
+        require_module("cv2", "kobot-calibrate camera", PROG)
+        check_output_file(args.out, "--out", PROG)
         return calibrate_camera(args)
     if min(args.floor_samples, args.bright_samples) < 1 or args.settle_s < 0:
-        fail("--floor-samples and --bright-samples >= 1, --settle-s >= 0", "kobot-calibrate")
+        fail("--floor-samples and --bright-samples >= 1, --settle-s >= 0", PROG)
+    require_module("serial", "kobot-calibrate ir", PROG)
     return calibrate_ir(args)
 
 

@@ -11,22 +11,25 @@ marks at the corners of its card, and its id, dictionary and size printed under 
 has a 100 mm scale bar.  Print at 100 % ("actual size"), then measure the bar.
 
 Ids, size and dictionary default to the agent's config (``--config``): ``controller.landmark_ids``
-and ``hal.kobot.landmarks``.  No dependency beyond OpenCV and zlib: the PDF is written by hand.
+and ``hal.kobot.landmarks``.  No dependency beyond OpenCV and zlib: the PDF is written by hand,
+the PNG by the project's one PNG writer (hal/png.py).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import sys
 import zlib
 from pathlib import Path
 
 import numpy as np
 
-from hal.cliutil import Parser, fail
+from hal.cliutil import Parser, check_output_file, fail, require_module
 from hal.config import ConfigError
+from hal.png import write_png
+from kobot_agent import __version__
 
+PROG = "kobot-markers"
 PAPERS_MM = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
 MARGIN_MM = 8.0
 GUTTER_MM = 5.0
@@ -109,21 +112,6 @@ def _scale_bar(cv2, page: np.ndarray, dpi: float, margin: int) -> None:
     _text(cv2, page, label, x, y + tick, pw - 2 * margin, mm_to_px(6.0, dpi))
 
 
-def write_png(path: Path, gray: np.ndarray, dpi: float) -> None:
-    """An 8-bit grayscale PNG that records its resolution (pHYs), so viewers print it to size."""
-    h, w = gray.shape
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
-
-    ppm = round(dpi / 0.0254)
-    raw = np.hstack([np.zeros((h, 1), np.uint8), gray]).tobytes()  # filter type 0 per row
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
-    png += chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    path.write_bytes(png)
-
-
 def write_pdf(path: Path, pages: list[np.ndarray], paper_mm: tuple[float, float]) -> None:
     """A PDF with each page image filling a page of ``paper_mm`` (grayscale, Flate)."""
     wpt, hpt = (v / 25.4 * 72.0 for v in paper_mm)
@@ -162,39 +150,50 @@ def write_pdf(path: Path, pages: list[np.ndarray], paper_mm: tuple[float, float]
 
 
 def build_parser() -> Parser:
-    p = Parser(prog="kobot-markers", description="Write a printable sheet of the landmark markers.")
+    from hal.kobot.settings import LandmarkSettings
+
+    lm = LandmarkSettings()  # what the config gives when it does not say
+    p = Parser(prog=PROG, description="Write a printable sheet of the landmark markers.", version=__version__)
     p.add_argument("--config", type=Path, help="agent config to take ids, size and dictionary from")
     p.add_argument("--ids", type=int, nargs="+", help="marker ids (default: controller.landmark_ids)")
-    p.add_argument("--size-mm", type=float, help="edge of the black square in mm (default 50)")
-    p.add_argument("--dictionary", help="ArUco dictionary (default DICT_4X4_50)")
-    p.add_argument("--dpi", type=float, default=300.0)
-    p.add_argument("--paper", choices=sorted(PAPERS_MM), default="a4")
-    p.add_argument("--out", type=Path, default=Path("markers"), help="output path without suffix")
+    p.add_argument(
+        "--size-mm",
+        type=float,
+        help=f"edge of the black square in mm (default: the config's, {lm.marker_length_m * 1000:g})",
+    )
+    p.add_argument("--dictionary", help=f"ArUco dictionary (default: the config's, {lm.dictionary})")
+    p.add_argument("--dpi", type=float, default=300.0, help="print resolution")
+    p.add_argument("--paper", choices=sorted(PAPERS_MM), default="a4", help="paper size")
+    p.add_argument(
+        "--out", type=Path, default=Path("markers"), help="output path without suffix (OUT.png, OUT.pdf)"
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    require_module("cv2", PROG, PROG)
     from kobot_agent.config import load_config
 
     try:
         cfg = load_config(args.config, complete=False)  # the landmarks only: no calibration needed yet
         lm = cfg.hal.kobot.landmarks
     except ConfigError as exc:
-        fail(str(exc), "kobot-markers")
+        fail(str(exc), PROG)
     ids = args.ids if args.ids is not None else list(lm.ids or cfg.controller.landmark_ids)
     size_mm = args.size_mm if args.size_mm is not None else lm.marker_length_m * 1000.0
     dictionary = args.dictionary or lm.dictionary
     if not ids or len(set(ids)) != len(ids) or size_mm <= 0 or args.dpi < 72:
-        fail("need distinct ids, a positive --size-mm and --dpi >= 72", "kobot-markers")
+        fail("need distinct ids, a positive --size-mm and --dpi >= 72", PROG)
+    out = args.out
+    for name in (out.with_suffix(".png"), out.with_suffix(".pdf")):
+        check_output_file(name, "--out", PROG)
     try:
         pages = render_pages(ids, size_mm, dictionary, args.dpi, args.paper)
     except (AttributeError, ValueError) as exc:  # unknown dictionary, id out of range, too big
-        fail(f"{dictionary}, ids {ids}, {size_mm} mm: {exc}", "kobot-markers")
+        fail(f"{dictionary}, ids {ids}, {size_mm} mm: {exc}", PROG)
     except Exception as exc:  # cv2.error: an id the dictionary does not have
-        fail(f"{dictionary}, ids {ids}: {' '.join(str(exc).split())[:200]}", "kobot-markers")
-    out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
+        fail(f"{dictionary}, ids {ids}: {' '.join(str(exc).split())[:200]}", PROG)
     names = [out.with_suffix(".png") if i == 0 else Path(f"{out}-{i + 1}.png") for i in range(len(pages))]
     for name, page in zip(names, pages, strict=True):
         write_png(name, page, args.dpi)

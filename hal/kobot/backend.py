@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from hal.backend import BackendFault
+from hal.cliutil import not_installed
 from hal.commands import MotionCommand
 from hal.config import ConfigError
 from hal.frames import NO_LANDMARKS, SensorFrame
@@ -194,8 +195,8 @@ def open_backend(
         detector = _detector(cfg, ids)
     try:
         import serial  # noqa: F401  # the link imports it on its own thread, where failing is silent
-    except ImportError as exc:
-        raise ConfigError(f"{PREFIX}serial: pyserial is not installed ({exc})") from None
+    except ImportError:
+        raise ConfigError(f"{PREFIX}serial: {not_installed('serial', 'the kobot backend')}") from None
     s = cfg.serial
     link = McuLink(McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s))
     reply = link.start(timeout=s.start_timeout_s)
@@ -219,8 +220,8 @@ def _detector(cfg: KobotSettings, ids: tuple[int, ...] | None) -> Any:
         return LandmarkDetector(
             k, dist, lm.marker_length_m, lm.dictionary, lm.max_range_m, ids, cfg.camera.mount
         )
-    except ImportError as exc:
-        raise ConfigError(f"{PREFIX}camera: OpenCV is not installed ({exc})") from None
+    except ImportError:
+        raise ConfigError(f"{PREFIX}camera: {not_installed('cv2', 'the kobot backend')}") from None
     except ValueError as exc:
         if isinstance(exc, ConfigError):
             raise

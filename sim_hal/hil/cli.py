@@ -7,19 +7,31 @@ import time
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
+from kobot_agent import __version__
 from sim_hal.cli import print_summary
 from sim_hal.hil.run import HilRun
 from sim_hal.scenario import PRESETS, load_scenario
 
 
 def build_parser() -> Parser:
-    p = Parser(prog="kobot-hil", description="Run a swarm whose robot 0 goes through the real kobot backend.")
+    p = Parser(
+        prog="kobot-hil",
+        description="Run a swarm whose robot 0 goes through the real kobot backend.",
+        version=__version__,
+    )
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
-    p.add_argument("--robots", type=int, help="swarm size N (robot 0 on the kobot path)")
-    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds (default 300)")
+    p.add_argument(
+        "--robots", type=int, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
+    )
+    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="random seed")
     p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
-    p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
+    p.add_argument(
+        "--noise-deg",
+        dest="noise_deg",
+        type=float,
+        help="odometry noise sigma_n (deg; default: the scenario's)",
+    )
     add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")

@@ -27,6 +27,7 @@ from typing import Any
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError
+from kobot_agent import __version__
 from tools.experiments import grids
 from tools.experiments.export import write_csv
 from tools.experiments.progress import Progress
@@ -38,7 +39,7 @@ SWEEP_ONLY = ("methods", "overrides", "duration", "scenario")
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n")[0])
+    p = Parser(prog=PROG, description=__doc__.split("\n")[0], version=__version__)
     p.add_argument(
         "experiment",
         choices=(*NAMES, "all", "fov", "sweep"),
