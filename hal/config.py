@@ -328,11 +328,15 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         return build(tp, value, key + ".")
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
+        specific = []
         for arg in typing.get_args(tp):
             try:
                 return _coerce(arg, value, key)
-            except ConfigError:
-                continue
+            except ConfigError as exc:
+                if str(exc) != str(_bad(key, value, arg)):  # the right type, but too long, too big...
+                    specific.append(exc)
+        if len(specific) == 1:
+            raise specific[0]
         raise _bad(key, value, tp)
     if origin is typing.Literal:
         if isinstance(value, str | int | bool | None) and value in typing.get_args(tp):

@@ -6,7 +6,9 @@
     kobot-agent [--config FILE] --show-state
 
 Exit status: 0 after a clean stop (SIGTERM, SIGINT, --duration), 1 when a tick
-failed (motors stopped first), 2 for bad configuration or usage.
+failed (motors stopped first), 2 for bad configuration or usage.  Learning state goes to
+``state.dir``, or when that is null to systemd's ``$STATE_DIRECTORY``, /var/lib/kobot-agent
+as root, else the user's ``$XDG_STATE_HOME/kobot-agent`` (docs/agent.md#state-directory).
 """
 
 from __future__ import annotations
@@ -25,7 +27,13 @@ from hal.config import ConfigError, parse_override
 from hal.registry import BACKENDS, UnknownBackend, open_backend
 from kobot_agent import __version__
 from kobot_agent.agent import Agent, StartupError, load_learning, state_store
-from kobot_agent.config import DEFAULT_CONFIG_PATH, AgentConfig, default_config_yaml, load_config
+from kobot_agent.config import (
+    DEFAULT_CONFIG_PATH,
+    AgentConfig,
+    default_config_yaml,
+    load_config,
+    with_state_dir,
+)
 from kobot_agent.learning import LearningState, StateMismatch
 from kobot_agent.logsetup import setup_logging
 from kobot_agent.runtime import Runtime, parse_speed
@@ -38,15 +46,23 @@ EXIT_NO_STATE = 3
 
 def build_parser() -> Parser:
     p = Parser(
-        prog="kobot-agent", description="Run the aggregation controller on a robot or a simulated one."
+        prog="kobot-agent",
+        description="Run the aggregation controller on a robot or a simulated one.",
+        version=__version__,
     )
-    p.add_argument("--config", type=Path, help=f"config file (default {DEFAULT_CONFIG_PATH} if it exists)")
+    p.add_argument("--config", type=Path, help=f"config file (default: {DEFAULT_CONFIG_PATH} if it exists)")
     p.add_argument(
-        "--hal", choices=tuple(BACKENDS), help="backend (sets hal.backend; with --print-default-config too)"
+        "--hal",
+        choices=tuple(BACKENDS),
+        help="backend (sets hal.backend, also for --print-default-config; default: the config's, sim)",
     )
     add_set_option(p, "override a config value by dotted key")
-    p.add_argument("--speed", default="1", help="times real time, or 'max' (default 1)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of robot time")
+    p.add_argument("--speed", default="1", help="times real time, or 'max'")
+    p.add_argument(
+        "--duration",
+        type=float,
+        help="stop after this many seconds of robot time (default: run until stopped)",
+    )
     p.add_argument(
         "--print-default-config", action="store_true", help="print the default config (YAML) and exit"
     )
@@ -55,19 +71,24 @@ def build_parser() -> Parser:
         action="store_true",
         help="print the stored learning state's summary as JSON; exit 0 valid, 3 none, 1 unloadable",
     )
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    p.add_argument("--version", action="version", version=f"kobot-agent {__version__}")
+    p.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="least severe logged",
+    )
     return p
 
 
-def config_from(args: Any) -> AgentConfig:
+def config_from(args: Any) -> tuple[AgentConfig, str]:
+    """The config the command line asks for, ``state.dir`` resolved; and why that directory."""
     overrides = [parse_override(text) for text in args.overrides]
     if args.hal is not None:
         overrides.insert(0, ("hal.backend", args.hal))
     path = args.config
     if path is None and DEFAULT_CONFIG_PATH.exists():
         path = DEFAULT_CONFIG_PATH
-    return load_config(path, overrides)
+    return with_state_dir(load_config(path, overrides))
 
 
 def show_state(cfg: AgentConfig) -> int:
@@ -120,14 +141,19 @@ def open_link(cfg: AgentConfig, runtime: Runtime) -> Any:
     return LinkServer(cfg.link.bind, cfg.link.port, key, counters, runtime.handle, robot_id=cfg.robot.id)
 
 
-def check_state_dir(cfg: AgentConfig) -> None:
+def check_state_dir(cfg: AgentConfig, why: str = "state.dir") -> None:
+    """The resolved state directory exists (made 0700 if not) and is writable, or a ConfigError
+    that names where the directory came from and how to choose another."""
     directory = Path(cfg.state.dir)
+    origin = "" if why == "state.dir" else f" (from {why}; set state.dir to choose another)"
     try:
         directory.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError as exc:
-        raise ConfigError(f"state.dir: {cfg.state.dir!r} cannot be created ({exc.strerror})") from None
+        raise ConfigError(
+            f"state.dir: {cfg.state.dir!r} cannot be created ({exc.strerror}){origin}"
+        ) from None
     if not os.access(directory, os.W_OK | os.X_OK):
-        raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable")
+        raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable{origin}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         speed = parse_speed(args.speed)
         if args.duration is not None and args.duration < 0:
             raise ValueError(f"--duration {args.duration}: expected >= 0")
-        cfg = config_from(args)
+        cfg, state_why = config_from(args)
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-agent")
     if args.show_state:
@@ -148,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     learning_method = cfg.controller.method != "beeclust"
     try:
         if learning_method:
-            check_state_dir(cfg)
+            check_state_dir(cfg, state_why)
         learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
         backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
@@ -171,14 +197,14 @@ def main(argv: list[str] | None = None) -> int:
         from kobot_agent.link import LinkError
 
         try:
-            check_state_dir(cfg)
+            check_state_dir(cfg, state_why)
             runtime.link = open_link(cfg, runtime)
         except (LinkError, ConfigError, OSError) as exc:
             backend.close()
             fail(f"link: {exc}", "kobot-agent")
     runtime.install_signal_handlers()
     log.info(
-        "kobot-agent %s robot=%s backend=%s method=%s state=%s tick=%.3fs link=%s",
+        "kobot-agent %s robot=%s backend=%s method=%s state=%s tick=%.3fs link=%s state_dir=%s (%s)",
         __version__,
         cfg.robot.id,
         cfg.hal.backend,
@@ -186,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         agent.state.value,
         cfg.agent.tick_s,
         f"{cfg.link.bind}:{runtime.link.address[1]}" if runtime.link else "off",
+        cfg.state.dir,
+        state_why,
     )
     try:
         code = runtime.run(args.duration)

@@ -10,8 +10,9 @@ check a config (the deploy tool validates a robot's config with it before copyin
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -21,10 +22,13 @@ import yaml
 from hal.config import apply_overrides, build, field_notes, read_yaml_file, require
 from hal.registry import BACKENDS, settings_class
 from hal.robot import RobotSpec
+from kobot_agent.files import user_state_home
 from kobot_agent.link.wire import DEFAULT_PORT
 from kobot_agent.params import ControllerParams
 
 DEFAULT_CONFIG_PATH = Path("/etc/kobot-agent/config.yaml")
+#: the state directory of the robot's service (the unit's StateDirectory=kobot-agent) and of root
+SYSTEM_STATE_DIR = "/var/lib/kobot-agent"
 #: a robot id: a safe file name (the deploy tool makes a folder of it), 1-64 characters
 ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 #: the backend a config without hal.backend runs (a laptop twin; robots get kobot from the installer)
@@ -52,7 +56,7 @@ class AgentSection:
     autostart: bool = True
     #: the control period (s); the paper's kinematics use 0.512
     tick_s: float = 0.512
-    #: a status line every this many seconds of robot time
+    #: a status line every this many seconds of robot time, at most one per second of wall time
     status_every_s: float = 300.0
     #: the controller's random seed (null: fresh entropy at every start)
     seed: int | None = None
@@ -93,7 +97,8 @@ class LinkSection:
     #: the address to listen on (0.0.0.0: every interface)
     bind: str = "0.0.0.0"
     port: int = DEFAULT_PORT
-    #: the shared fleet key; must not be readable by group or others (chmod 600)
+    #: the shared fleet key: a regular file owned by the agent's user (or root), no group or other
+    #: permission bits (chmod 600)
     key_file: str = "/etc/kobot-agent/fleet.key"
 
     def __post_init__(self) -> None:
@@ -108,13 +113,14 @@ class LinkSection:
 class StateSection:
     """Where learning state is kept, and how often it may be saved."""
 
-    #: learning state and link counters live here (systemd's StateDirectory)
-    dir: str = "/var/lib/kobot-agent"
+    #: learning state and link counters live here; null: systemd's $STATE_DIRECTORY, else
+    #: /var/lib/kobot-agent for root, else $XDG_STATE_HOME/kobot-agent (~/.local/state/kobot-agent)
+    dir: str | None = None
     #: save after learning updates at most this often (s)
     save_every_s: float = 5.0
 
     def __post_init__(self) -> None:
-        require(bool(self.dir.strip()), "dir", self.dir, "a directory path")
+        require(self.dir is None or bool(self.dir.strip()), "dir", self.dir, "a directory path or null")
         require(self.save_every_s >= 0, "save_every_s", self.save_every_s, ">= 0")
 
 
@@ -128,6 +134,35 @@ class AgentConfig:
     hal: HalSection = field(default_factory=HalSection)
     link: LinkSection = field(default_factory=LinkSection)
     state: StateSection = field(default_factory=StateSection)
+
+
+def resolve_state_dir(
+    configured: str | None, environ: Mapping[str, str] | None = None, euid: int | None = None
+) -> tuple[str, str]:
+    """(directory, why) for the learning state and link counters (docs/agent.md#state-directory).
+
+    First match wins: an explicit ``state.dir`` (config file or ``--set``; ``~`` expanded), then
+    systemd's ``$STATE_DIRECTORY`` (the unit's ``StateDirectory=``; the first of several), then
+    /var/lib/kobot-agent when running as root, then the user's XDG state directory
+    (``$XDG_STATE_HOME/kobot-agent``, by default ``~/.local/state/kobot-agent``).
+    """
+    environ = os.environ if environ is None else environ
+    euid = os.geteuid() if euid is None else euid
+    if configured is not None:
+        return os.path.expanduser(configured), "state.dir"
+    systemd = environ.get("STATE_DIRECTORY", "").split(":")[0]
+    if systemd:
+        return systemd, "$STATE_DIRECTORY"
+    if euid == 0:
+        return SYSTEM_STATE_DIR, "root"
+    why = "$XDG_STATE_HOME" if os.path.isabs(environ.get("XDG_STATE_HOME", "")) else "~/.local/state"
+    return str(user_state_home(environ) / "kobot-agent"), why
+
+
+def with_state_dir(cfg: AgentConfig, environ: Mapping[str, str] | None = None) -> tuple[AgentConfig, str]:
+    """``cfg`` with ``state.dir`` resolved here and now (:func:`resolve_state_dir`), and why."""
+    directory, why = resolve_state_dir(cfg.state.dir, environ)
+    return dataclasses.replace(cfg, state=dataclasses.replace(cfg.state, dir=directory)), why
 
 
 def load_config(

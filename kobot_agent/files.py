@@ -3,6 +3,7 @@
 A new file is written under a temporary name in the same directory, flushed and
 fsynced, renamed over the old one, and the directory is fsynced, so the name
 always points at either the old content or the new, never at half of it.
+:func:`user_state_home` says where a user's (not a service's) state files go.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import contextlib
 import json
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -45,3 +47,14 @@ def write_atomic(path: str | os.PathLike[str], data: bytes, mode: int = 0o600) -
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
     """``obj`` as compact JSON, written with :func:`write_atomic`."""
     write_atomic(path, json.dumps(obj, separators=(",", ":")).encode())
+
+
+def user_state_home(environ: Mapping[str, str] | None = None) -> Path:
+    """The user's state directory by the XDG Base Directory spec: ``$XDG_STATE_HOME`` when it is
+    an absolute path, else ``~/.local/state`` (``$HOME``, else the password database)."""
+    environ = os.environ if environ is None else environ
+    xdg = environ.get("XDG_STATE_HOME", "")
+    if os.path.isabs(xdg):
+        return Path(xdg)
+    home = environ.get("HOME") or str(Path.home())
+    return Path(home) / ".local" / "state"

@@ -1,8 +1,9 @@
 """kobot-fleet: send one signed link command to every robot at once and show the signed replies.
 
-    kobot-fleet --key-file K (--robot HOST:PORT ... | --inventory FLEET.yaml)
+    kobot-fleet --key-file K (--robot HOST:PORT ... | --inventory FLEET.yaml [--limit IDS])
                 [--timeout S] [--json] start|stop|status|reset-learning
 
+``--limit ID,...`` (repeatable) picks robots of the inventory by id, as deploy/fleet's does.
 Prints a table, or with ``--json`` one JSON list on the last line of stdout (one object
 per robot: the reply's fields plus ``robot``, ``host``, ``port``, ``ok``, ``error``).
 Exit 0 when every robot answered ok, 1 when any did not, 2 on bad usage (also a bad
@@ -13,16 +14,13 @@ to a ``--robot HOST:PORT`` go to the id that robot names in a STATUS asked first
 from __future__ import annotations
 
 import argparse
-import getpass
-import os
 import re
-import socket
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from hal.cliutil import strict_json
+from hal.cliutil import Parser, rounded, strict_json
+from kobot_agent import __version__
 from kobot_agent.link import (
     DEFAULT_PORT,
     SENDER_RE,
@@ -31,9 +29,11 @@ from kobot_agent.link import (
     LinkClient,
     LinkError,
     Target,
+    default_counter_file,
+    default_sender,
     load_key,
 )
-from tools.inventory import InventoryError, load_inventory
+from tools.inventory import InventoryError, add_limit_option, limited, load_inventory
 
 COMMANDS = ("start", "stop", "status", "reset-learning")
 COLUMNS = ("robot", "address", "state", "method", "epoch", "rejected", "uptime", "error")
@@ -43,7 +43,7 @@ class UsageError(Exception):
     """Bad command line or input file: one line on stderr, exit 2."""
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(Parser):
     def error(self, message: str) -> Any:  # one line, no usage dump, no SystemExit
         raise UsageError(message)
 
@@ -56,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         targets, names = _targets(opts)
         if not 0 < opts.timeout <= 600:
             raise UsageError(f"--timeout {opts.timeout:g}: expected seconds in (0, 600]")
-        sender = opts.sender or _default_sender()
+        sender = opts.sender or default_sender()
         if not SENDER_RE.fullmatch(sender):
             raise UsageError(f"--sender {sender!r}: expected 1-64 characters of A-Za-z0-9._@:-")
     except SystemExit as exc:  # --help
@@ -64,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, KeyFileError, InventoryError) as exc:
         print(f"kobot-fleet: error: {exc}", file=sys.stderr)
         return 2
-    counter_file = opts.counter_file or _default_counter_file(sender)
+    counter_file = opts.counter_file or default_counter_file(sender)
     try:
         client = LinkClient(key, sender, counter_file)
         results = client.request_many(targets, opts.command, opts.timeout)
@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (LinkError, OSError) as exc:
         print(f"kobot-fleet: error: {exc}", file=sys.stderr)
         return 1
-    rows = [_row(name, t, r) for name, t, r in zip(names, targets, results, strict=True)]
+    rows = rounded([_row(name, t, r) for name, t, r in zip(names, targets, results, strict=True)])
     if opts.json:
         print(strict_json(rows))
     else:
@@ -86,24 +86,32 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="kobot-fleet", description="Send a signed link command to every robot.")
+    p = _Parser(
+        prog="kobot-fleet", description="Send a signed link command to every robot.", version=__version__
+    )
     p.add_argument("--key-file", required=True, metavar="K", help="fleet key file (mode 0600)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--robot", action="append", metavar="HOST:PORT", help="a robot (repeatable)")
     where.add_argument("--inventory", metavar="FLEET.yaml", help="every robot in the inventory")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="wait for replies (default 2)")
+    add_limit_option(p)
+    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="wait for replies (s)")
     p.add_argument("--json", action="store_true", help="one JSON list on the last line of stdout")
-    p.add_argument("--sender", help="sender id (default USER@HOST)")
-    p.add_argument("--counter-file", help="persisted counter floor (default under XDG_STATE_HOME)")
-    p.add_argument("command", choices=COMMANDS)
+    p.add_argument("--sender", help="sender id (default: USER@HOST)")
+    p.add_argument(
+        "--counter-file",
+        help="persisted counter floor (default: $XDG_STATE_HOME/kobot-fleet/SENDER.counter.json)",
+    )
+    p.add_argument("command", choices=COMMANDS, help="the link command")
     return p
 
 
 def _targets(opts: argparse.Namespace) -> tuple[list[Target], list[str | None]]:
     """(targets, inventory ids or None): inventory requests are addressed to their robot id."""
     if opts.inventory:
-        robots = load_inventory(opts.inventory)
+        robots = limited(load_inventory(opts.inventory), opts.limit)
         return [Target(r.host, r.link_port, r.id) for r in robots], [r.id for r in robots]
+    if opts.limit:
+        raise UsageError("--limit picks robots of an --inventory by id; with --robot, list only those")
     targets = [_parse_robot(text) for text in opts.robot]
     return targets, [None] * len(targets)
 
@@ -114,19 +122,6 @@ def _parse_robot(text: str) -> Target:
     if not m or not 1 <= port <= 65535:
         raise UsageError(f"--robot {text!r}: expected HOST:PORT (or [IPV6]:PORT), port 1..65535")
     return Target(m.group(1) or m.group(3), port)
-
-
-def _default_sender() -> str:
-    try:
-        user = getpass.getuser()
-    except (KeyError, OSError):
-        user = "fleet"
-    return re.sub(r"[^A-Za-z0-9._@:-]", "-", f"{user}@{socket.gethostname()}")[:64]
-
-
-def _default_counter_file(sender: str) -> Path:
-    state = os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state"
-    return Path(state) / "kobot-fleet" / f"{sender}.counter.json"
 
 
 def _row(name: str | None, target: Target, result: dict[str, Any] | LinkError) -> dict[str, Any]:

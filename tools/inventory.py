@@ -9,6 +9,7 @@ silently falls back to a default.
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 from collections.abc import Iterable, Mapping
@@ -95,6 +96,24 @@ def parse_inventory(data: Any, source: str = "inventory") -> list[Robot]:
         seen.add(robot.id)
         robots.append(robot)
     return robots
+
+
+def add_limit_option(parser: argparse.ArgumentParser) -> None:
+    """``--limit ID,...`` (repeatable, into ``limit``): the same option in kobot-fleet and deploy/fleet."""
+    parser.add_argument(
+        "--limit",
+        action="append",
+        default=[],
+        metavar="IDS",
+        help="only these robots of the inventory: comma-separated ids (repeatable)",
+    )
+
+
+def limited(robots: Iterable[Robot], limits: Iterable[str]) -> list[Robot]:
+    """The robots ``--limit`` names (its comma-separated texts), all of them without one;
+    an unknown id is an InventoryError."""
+    ids = [i.strip() for text in limits for i in text.split(",") if i.strip()]
+    return select(robots, ids) if ids else list(robots)
 
 
 def select(robots: Iterable[Robot], ids: Iterable[str]) -> list[Robot]:

@@ -13,10 +13,11 @@ may go to ``"*"``, and the client asks an unnamed robot its id with a STATUS fir
 
 :class:`LinkServer` sits in the tick loop: a non-blocking socket and a bounded
 :meth:`LinkServer.poll`.  Whatever arrives is dropped and counted by reason, never
-raised.  :class:`LinkClient` is the tools' side.
+raised.  :class:`LinkClient` is the tools' side; :func:`default_sender` and
+:func:`default_counter_file` are the sender id and counter file the tools use by default.
 """
 
-from kobot_agent.link.client import LinkClient
+from kobot_agent.link.client import LinkClient, default_counter_file, default_sender
 from kobot_agent.link.server import Handler, LinkServer
 from kobot_agent.link.wire import (
     COMMANDS,
@@ -63,6 +64,8 @@ __all__ = [
     "LinkTimeout",
     "Target",
     "decode_frame",
+    "default_counter_file",
+    "default_sender",
     "encode_frame",
     "load_key",
 ]

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import getpass
 import json
 import os
+import re
 import select
 import socket
 import threading
@@ -14,7 +16,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from kobot_agent.files import write_json_atomic
+from kobot_agent.files import user_state_home, write_json_atomic
 from kobot_agent.link.wire import (
     COMMANDS,
     KIND_REPLY,
@@ -32,6 +34,25 @@ from kobot_agent.link.wire import (
     decode_frame,
     encode_frame,
 )
+
+
+def default_sender() -> str:
+    """The sender id a tool uses when not told: ``USER@HOST``, made safe for the wire (SENDER_RE).
+
+    kobot-fleet and deploy/fleet both default to it, so an operator's commands share one
+    counter floor (:func:`default_counter_file`) whichever tool sends them.
+    """
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "fleet"
+    return re.sub(r"[^A-Za-z0-9._@:-]", "-", f"{user}@{socket.gethostname()}")[:MAX_SENDER_LEN]
+
+
+def default_counter_file(sender: str) -> Path:
+    """Where a tool persists ``sender``'s counter floor: ``$XDG_STATE_HOME/kobot-fleet/SENDER.counter.json``
+    (``~/.local/state`` without ``XDG_STATE_HOME``), the operator's own state, not a robot's."""
+    return user_state_home() / "kobot-fleet" / f"{sender}.counter.json"
 
 
 class LinkClient:
