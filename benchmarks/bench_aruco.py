@@ -32,10 +32,11 @@ def render_frames(
     size: tuple[int, int], frames: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, list[np.ndarray], list[Truth]]:
     """The camera matrix, ``frames`` rendered frames with 0-3 markers each, and their truth."""
+    from hal.robot import KOBOT
     from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer
 
     w, h = size
-    f = 0.5 * w / math.tan(math.radians(62.2 / 2))
+    f = 0.5 * w / math.tan(math.radians(KOBOT.camera_hfov_deg / 2))
     k = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
     renderer = PinholeRenderer(k, size)
     pose = CameraPose(0.0, 0.0, 0.0, CAMERA_Z)

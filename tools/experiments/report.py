@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from hal.robot import KOBOT
 from tools.experiments import bootstrap, claims_dynamic, claims_static, grids
 from tools.experiments.claims import FLAT, NEAR, READINGS, STEADY, Check, Claim, Reading, Value, values_of
 from tools.experiments.grids import Experiment
@@ -126,11 +127,12 @@ def _claim_lines(label: str, cl: list[Claim]) -> list[str]:
 def _presets_fov() -> str:
     fov = {s: grids.preset_fov(s) for s in (grids.STATIC, grids.DYNAMIC, *grids.REAL_SCENARIOS)}
     real = ", ".join(f"{s} {fov[s]:g}" for s in grids.REAL_SCENARIOS)
-    keep = all(fov[s] == 62.2 for s in grids.REAL_SCENARIOS)
+    pi_camera = KOBOT.camera_hfov_deg
+    keep = all(fov[s] == pi_camera for s in grids.REAL_SCENARIOS)
     return (
         f"Camera field of view (`sensing.fov_deg`): paper-static {fov[grids.STATIC]:g} deg, paper-dynamic "
         f"{fov[grids.DYNAMIC]:g} deg (docs/model.md §7.3); {real} deg"
-        + (" (they keep the Pi camera's 62.2 deg, the real robot's optics)." if keep else ".")
+        + (f" (they keep the Pi camera's {pi_camera:g} deg, the real robot's optics)." if keep else ".")
     )
 
 
