@@ -149,6 +149,8 @@ def resolve_state_dir(
     environ = os.environ if environ is None else environ
     euid = os.geteuid() if euid is None else euid
     if configured is not None:
+        if (configured == "~" or configured.startswith("~/")) and environ.get("HOME"):
+            return environ["HOME"] + configured[1:], "state.dir"
         return os.path.expanduser(configured), "state.dir"
     systemd = environ.get("STATE_DIRECTORY", "").split(":")[0]
     if systemd:

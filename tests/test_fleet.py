@@ -29,6 +29,7 @@ class Agent:
         self.robot_id = robot_id
         self.state = "IDLE"
         self.commands: list[str] = []
+        self.extra: dict[str, Any] = {}  # more status fields
 
     def __call__(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
         self.commands.append(command)
@@ -40,6 +41,7 @@ class Agent:
             "epoch": 3,
             "uptime_s": 3723.9,
             "version": "0.1.0",
+            **self.extra,
         }
 
 
@@ -204,6 +206,70 @@ def test_bad_usage_exits_2_with_one_line(
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("kobot-fleet: error:"), err
         assert expected in err and "Traceback" not in err
+
+
+def inventory_of(tmp_path: Path, fleet: list, extra: str = "") -> Path:
+    """FLEET.yaml naming the fixture's two robots (and ``extra`` entries)."""
+    (_, a), (_, b) = fleet
+    inv = tmp_path / "FLEET.yaml"
+    inv.write_text(
+        "robots:\n"
+        f"  - {{id: kobot-01, host: 127.0.0.1, link_port: {a.address[1]}}}\n"
+        f"  - {{id: kobot-02, host: 127.0.0.1, link_port: {b.address[1]}}}\n" + extra
+    )
+    return inv
+
+
+def test_limit_picks_robots_of_the_inventory_by_id(
+    tmp_path: Path, key_file: Path, fleet: list, silent: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (agent_a, _), (agent_b, _) = fleet
+    port = silent.rsplit(":", 1)[1]  # kobot-03 never answers: were it asked, the run would fail
+    inv = inventory_of(tmp_path, fleet, f"  - {{id: kobot-03, host: 127.0.0.1, link_port: {port}}}\n")
+    assert run(key_file, "--json", "--inventory", str(inv), "--limit", "kobot-02", "start") == 0
+    assert [r["robot"] for r in last_json(capsys.readouterr().out)] == ["kobot-02"]
+    assert agent_a.commands == [] and agent_b.commands == ["START"]
+    # comma-separated and repeatable, in inventory order, as deploy/fleet's --limit
+    argv = [
+        "--json",
+        "--inventory",
+        str(inv),
+        "--limit",
+        "kobot-02, kobot-01",
+        "--limit",
+        "kobot-01",
+        "status",
+    ]
+    assert run(key_file, *argv) == 0
+    assert [r["robot"] for r in last_json(capsys.readouterr().out)] == ["kobot-01", "kobot-02"]
+
+
+def test_limit_refuses_an_unknown_id_and_a_robot_address(
+    tmp_path: Path, key_file: Path, fleet: list, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (agent_a, a), (agent_b, _) = fleet
+    inv = inventory_of(tmp_path, fleet)
+    for argv, needle in (
+        (["--inventory", str(inv), "--limit", "kobot-01,kobot-09", "start"], "no robot 'kobot-09'"),
+        (["--robot", addr(a), "--limit", "kobot-01", "start"], "--limit picks robots of an --inventory"),
+    ):
+        assert run(key_file, *argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, err
+    assert agent_a.commands == agent_b.commands == []
+
+
+def test_status_numbers_are_printed_rounded(
+    tmp_path: Path, key_file: Path, fleet: list, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (agent_a, a), _ = fleet
+    noisy = {"uptime_s": 73.20000000000001, "hal": {"swarm_nas": 0.4440000000000001, "nonfinite_dropped": 0}}
+    agent_a.extra = noisy
+    assert run(key_file, "--json", "--robot", addr(a), "status") == 0
+    out = capsys.readouterr().out
+    (row,) = last_json(out)
+    assert row["uptime_s"] == 73.2 and row["hal"] == {"swarm_nas": 0.444, "nonfinite_dropped": 0}
+    assert "0.4440000000000001" not in out and "73.20000000000001" not in out
 
 
 # -- inventory ----------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from hal.backend import BackendFault
-from hal.cliutil import not_installed
+from hal.cliutil import missing_module, not_installed
 from hal.commands import MotionCommand
 from hal.config import ConfigError
 from hal.frames import NO_LANDMARKS, SensorFrame
@@ -187,16 +187,20 @@ def open_backend(
     """
     del tick_s
     cfg = parse_settings(settings)
+    # the optional modules first, before anything is logged or opened (the link imports pyserial
+    # on its own thread, where failing would be silent)
+    for module, key in (("serial", "serial"), ("cv2", "camera")):
+        problem = (
+            missing_module(module, "the kobot backend") if key == "serial" or cfg.camera.enabled else None
+        )
+        if problem is not None:
+            raise ConfigError(f"{PREFIX}{key}: {problem}")
     ids = cfg.landmarks.ids
     if ids is None and controller is not None:
         ids = tuple(controller.landmark_ids)
     detector = None
     if cfg.camera.enabled:
         detector = _detector(cfg, ids)
-    try:
-        import serial  # noqa: F401  # the link imports it on its own thread, where failing is silent
-    except ImportError:
-        raise ConfigError(f"{PREFIX}serial: {not_installed('serial', 'the kobot backend')}") from None
     s = cfg.serial
     link = McuLink(McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s))
     reply = link.start(timeout=s.start_timeout_s)
