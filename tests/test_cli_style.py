@@ -563,3 +563,16 @@ def test_ci_lints_with_ruff_and_the_readme_says_how() -> None:
     development = readme.split("## Development", 1)[1].split("\n## ", 1)[0]
     assert re.search(r"pip install (-q )?-e '\.\[test\]'", development), development
     assert "ruff check . deploy/fleet" in development and "ruff format --check . deploy/fleet" in development
+
+
+def test_the_link_defaults_are_public(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from kobot_agent.link import SENDER_RE, default_counter_file, default_sender
+
+    sender = default_sender()
+    assert SENDER_RE.fullmatch(sender) and "@" in sender
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    assert default_counter_file("op@lab") == tmp_path / "kobot-fleet" / "op@lab.counter.json"
+    monkeypatch.setenv("XDG_STATE_HOME", "relative/ignored")  # the XDG spec: only absolute paths
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    expected = tmp_path / "home" / ".local" / "state" / "kobot-fleet" / "op.counter.json"
+    assert default_counter_file("op") == expected
