@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from hal.frames import Kind
 from hal.kobot.protocol import (
     CRC_CHECK,
+    FLAG_CMD_VALID,
     MAX_ERROR_TEXT,
     MAX_FRAME,
     Decoder,
@@ -128,6 +129,7 @@ DOC_EXAMPLES = [
             -1000,
             (RabReading(Kind.ROBOT, 85), RabReading(Kind.OBSTACLE, 150), *[RabReading(Kind.NONE, 0)] * 6),
             cmd_seq=42,
+            flags=FLAG_CMD_VALID,
         ),
         301,
     ),
@@ -241,3 +243,72 @@ def _sensor_body_with_kind(kind: int) -> bytes:
     body = bytearray(payload[4:-2])
     body[23] = kind  # the first range-and-bearing kind byte
     return bytes(body)
+
+
+def crc16_bitwise(data: bytes, crc: int = 0xFFFF) -> int:
+    """The reference loop of docs/mcu-protocol.md §3, transcribed."""
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def crc16_table(data: bytes, crc: int = 0xFFFF) -> int:
+    """The 256-entry table implementation the codec used before binascii.crc_hqx."""
+    table = []
+    for n in range(256):
+        c = n << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
+        table.append(c & 0xFFFF)
+    for byte in data:
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ byte]
+    return crc
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=300), st.integers(0, 0xFFFF))
+def test_crc_hqx_is_the_same_crc_as_the_loop_and_the_table(data: bytes, start: int) -> None:
+    assert crc16(data, start) == crc16_bitwise(data, start) == crc16_table(data, start)
+
+
+def test_crc_of_every_documented_payload_matches_its_crc_bytes() -> None:
+    text = DOC.read_text(encoding="utf-8")
+    for line in re.findall(r"^frame: ([0-9a-f ]+)$", text, re.MULTILINE):
+        payload = cobs_decode(bytes.fromhex(line)[:-1])
+        assert payload is not None
+        want = int.from_bytes(payload[-2:], "little")
+        assert crc16(payload[:-2]) == crc16_bitwise(payload[:-2]) == want
+
+
+def _raw_frame(version: int, mtype: int, seq: int, body: bytes = b"") -> bytes:
+    payload = bytes([version, mtype]) + seq.to_bytes(2, "little") + body
+    return cobs_encode(payload + crc16(payload).to_bytes(2, "little")) + b"\x00"
+
+
+def test_ignored_frames_move_the_sequence_baseline_so_they_never_look_like_loss() -> None:
+    decoder = Decoder()
+    stream = [
+        encode(Heartbeat(), 10),
+        _raw_frame(1, 0x55, 11, b"\x01"),  # a message type from a later v1: ignored, not lost
+        _raw_frame(1, 0x20, 12, b"\x01\x02\x03"),  # WHEELS with a bad length: dropped, not lost
+        encode(Heartbeat(), 13),
+        encode(Wheels(1, 1), 14, version=2),  # another version: its seq means nothing here
+        encode(Heartbeat(), 16),  # ... so 14 and 15 are lost
+    ]
+    out = decoder.feed(b"".join(stream))
+    assert [f.seq for f in out] == [10, 13, 16]
+    assert (decoder.unknown_type, decoder.bad_length, decoder.bad_version) == (1, 1, 1)
+    assert decoder.frames_lost == 2
+
+
+def test_a_session_frame_and_a_large_gap_start_a_new_baseline() -> None:
+    host = Decoder(session=0x02)  # the host: its handshake's HELLO_REPLY starts the count
+    frames = [encode(Heartbeat(), 500), encode(HelloReply(1, (1, 0, 0), 0), 3), encode(Heartbeat(), 4)]
+    host.feed(b"".join(frames))
+    assert host.frames_lost == 0
+    host.feed(encode(Heartbeat(), 2))  # backwards: a restarted sender, not 65533 lost frames
+    assert host.frames_lost == 0
+    host.feed(encode(Heartbeat(), 65535) + encode(Heartbeat(), 1))  # across the wrap: seq 0 was lost
+    assert host.frames_lost == 1

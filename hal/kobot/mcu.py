@@ -2,19 +2,26 @@
 
 One background thread owns the port: it handshakes, reads sensor reports, repeats the
 current wheel command every ``keepalive_period`` (the MCU stops the motors when no valid
-command has arrived for 300 ms, so the host must refresh faster than that, whatever its
-control period), and reopens the port with a backoff after an unplug, an I/O error or a
-silent MCU.  Stale sensor data is a fault: :meth:`McuLink.fresh_report` raises
-:class:`~hal.backend.BackendFault` so the runtime stops the motors, and the link itself
-commands zero speed and forgets the last target until the runtime sets a new one.
+command has arrived for 300 ms, so the host must refresh well faster than that, whatever its
+control period), and reopens the port with a backoff after an unplug, an I/O error, a silent
+MCU or an MCU that restarted.  It sleeps in ``select`` until a byte arrives, the next
+keepalive is due or a new target is set, so a command goes out at once and an idle link costs
+nothing.  Stale sensor data is a fault: :meth:`McuLink.fresh_report` raises
+:class:`~hal.backend.BackendFault`, and the link itself commands zero speed and forgets the
+last target until the runtime sets a new one.  Rejected frames and the MCU's ERROR reports
+are logged at once and then at most every ``fault_log_every`` seconds, with counts.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
+import os
+import select
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -24,10 +31,13 @@ from hal.kobot.protocol import (
     PROTOCOL_VERSION,
     Decoder,
     Error,
+    ErrorCode,
     Frame,
+    Heartbeat,
     Hello,
     HelloReply,
     Message,
+    MsgType,
     SensorReport,
     Wheels,
     encode,
@@ -35,7 +45,6 @@ from hal.kobot.protocol import (
 
 log = logging.getLogger(__name__)
 
-_READ_TIMEOUT = 0.01  # s; bounds the latency of a new wheel command and of stop()
 _HELLO_RETRY = 0.1  # s between HELLOs during a handshake
 _STOP = Wheels(0, 0)
 
@@ -47,22 +56,26 @@ class McuLinkConfig:
     port: str = "/dev/ttyACM0"
     baud: int = 115200
     max_age: float = 0.3  # sensor data older than this is a fault
-    keepalive_period: float = 0.1  # the wheel command is re-sent this often
+    #: the wheel command is re-sent this often: two lost in a row leave the MCU 3 x 50 ms plus
+    #: jitter without one, well inside its 300 ms deadman (docs/mcu-protocol.md §8)
+    keepalive_period: float = 0.05
     command_max_age: float = 1.0  # a target not renewed by the runtime for this long becomes zero
     handshake_timeout: float = 0.5
-    silence_reconnect: float = 1.0  # no frame at all for this long: reopen the port
+    silence_reconnect: float = 1.0  # no SENSOR report for this long: reopen the port
     backoff_initial: float = 0.05
-    backoff_max: float = 1.0
+    backoff_max: float = 1.0  # also the pace of retries while the MCU speaks another version
     max_wheel_mm_s: int = 500  # a safety rail; the MCU applies its own limit too
+    fault_log_every: float = 10.0  # at most one log line this often about rejected frames
 
     def __post_init__(self) -> None:
         require(self.baud > 0, "baud", self.baud, "> 0")
-        require(0 < self.keepalive_period < 0.3, "keepalive_period", self.keepalive_period, "in (0, 0.3)")
+        require(0 < self.keepalive_period <= 0.1, "keepalive_period", self.keepalive_period, "in (0, 0.1]")
         for key in ("max_age", "command_max_age", "handshake_timeout", "silence_reconnect"):
             require(getattr(self, key) > 0, key, getattr(self, key), "> 0")
         ok = 0 < self.backoff_initial <= self.backoff_max
         require(ok, "backoff_initial", self.backoff_initial, "in (0, backoff_max]")
         require(0 < self.max_wheel_mm_s <= 32767, "max_wheel_mm_s", self.max_wheel_mm_s, "in 1..32767")
+        require(self.fault_log_every > 0, "fault_log_every", self.fault_log_every, "> 0")
 
 
 class TimedReport(NamedTuple):
@@ -92,6 +105,27 @@ class _LinkDown(Exception):
     """The session ended; the message says why."""
 
 
+class _Throttled:
+    """A log line at once, then at most one per ``every`` seconds summing what came meanwhile."""
+
+    def __init__(self, every: float, emit: Callable[[int, str], None]) -> None:
+        self.every, self.emit = every, emit
+        self.pending = 0
+        self.detail = ""
+        self._next = -math.inf
+
+    def add(self, now: float, count: int, detail: str) -> None:
+        self.pending += count
+        self.detail = detail
+        self.flush(now)
+
+    def flush(self, now: float) -> None:
+        if self.pending and now >= self._next:
+            self.emit(self.pending, self.detail)
+            self.pending = 0
+            self._next = now + self.every
+
+
 class McuLink:
     """The microcontroller over a serial port: ``start()``, ``set_wheels()``, ``fresh_report()``."""
 
@@ -100,35 +134,52 @@ class McuLink:
     ) -> None:
         self.config = config or McuLinkConfig()
         self._hello = Hello(PROTOCOL_VERSION, host_version)
-        self._decoder = Decoder()
+        self._decoder = Decoder(session=MsgType.HELLO_REPLY)  # loss is counted from the handshake on
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._kick = threading.Event()
         self._ready = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()  # wakes the I/O thread for a new target or close()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._thread: threading.Thread | None = None
         self._target: Wheels | None = None
         self._target_time = 0.0
         self._latest: TimedReport | None = None
+        self._session_start = 0.0
         self._connected = False
         self._down_reason = "not started"
         self._mismatch: str | None = None
+        self._mismatch_since = 0.0
         self._mcu: HelloReply | None = None
         self._last_error: Error | None = None
         self._tx_seq = 0
-        self._rx_seq: int | None = None
         self._sessions = 0
-        self._frames_tx = self._frames_lost = self._disconnects = self._mcu_errors = 0
+        self._frames_tx = self._disconnects = self._mcu_errors = 0
+        every = self.config.fault_log_every
+        self._rejected = (0, 0, 0)
+        self._reject_log = _Throttled(every, self._log_rejected)
+        self._error_logs: dict[int, _Throttled] = {}
 
     # ------------------------------------------------------------------ public API
-    def start(self, timeout: float = 2.0) -> HelloReply:
-        """Open the port, handshake and wait for a first sensor report, or raise BackendFault."""
+    def start(self, timeout: float = 2.0, mismatch_timeout: float | None = None) -> HelloReply:
+        """Open the port, handshake and wait for a first sensor report, or raise BackendFault.
+
+        An MCU that answers in another protocol version fails the start at once, or, with
+        ``mismatch_timeout``, is retried slowly for that long (a firmware update may follow).
+        """
         if self._thread is not None:
             raise RuntimeError("McuLink already started")
         self._thread = threading.Thread(target=self._run, name=f"mcu-link {self.config.port}", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + timeout
         while not self._ready.wait(0.01):
-            if self._mismatch or time.monotonic() > deadline:
+            if self._mismatch:  # once an MCU of another version answered, wait for an update
+                if mismatch_timeout is None:
+                    deadline = 0.0
+                else:
+                    deadline = max(deadline, self._mismatch_since + mismatch_timeout)
+            if time.monotonic() > deadline:
                 reason = self._mismatch or self.fault
                 self.close()
                 raise BackendFault(f"microcontroller on {self.config.port}: {reason}")
@@ -138,6 +189,7 @@ class McuLink:
     def close(self) -> None:
         """Command zero speed, stop the thread and release the port; safe to call twice."""
         self._stop.set()
+        self._wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         self._down_reason = "link closed"
@@ -149,6 +201,7 @@ class McuLink:
         with self._lock:
             self._target, self._target_time = target, time.monotonic()
         self._kick.set()
+        self._wake()
 
     def stop_motors(self) -> None:
         """Command zero speed at once; safe at any time, also while disconnected."""
@@ -169,7 +222,7 @@ class McuLink:
     def fault(self) -> str | None:
         """Why the sensor data cannot be trusted now, or None when it can."""
         if not self._connected:
-            return self._down_reason
+            return self._mismatch or self._down_reason
         latest = self._latest
         if latest is None:
             return "no sensor report yet"
@@ -202,7 +255,7 @@ class McuLink:
             crc_errors=d.crc_errors,
             malformed=d.malformed,
             unsupported=d.unsupported,
-            frames_lost=self._frames_lost,
+            frames_lost=d.frames_lost,
             reconnects=max(0, self._sessions - 1),
             disconnects=self._disconnects,
             mcu_errors=self._mcu_errors,
@@ -219,95 +272,161 @@ class McuLink:
     # ------------------------------------------------------------------ the thread
     def _run(self) -> None:
         backoff = self.config.backoff_initial
-        while not self._stop.is_set():
-            ser = None
-            try:
-                ser = self._open()
-                self._handshake(ser)
-                backoff = self.config.backoff_initial
-                self._serve(ser)
-            except (OSError, _LinkDown) as exc:  # serial.SerialException is an OSError
-                self._session_down(str(exc))
-            except Exception as exc:  # never let the thread die silently
-                log.exception("mcu link: unexpected error")
-                self._session_down(f"unexpected error: {exc!r}")
-            finally:
-                if ser is not None:
-                    self._close_port(ser)
-            if not self._stop.is_set():
-                self._stop.wait(backoff)
-                backoff = min(2 * backoff, self.config.backoff_max)
+        try:
+            while not self._stop.is_set():
+                ser = None
+                try:
+                    ser = self._open()
+                    self._handshake(ser)
+                    backoff = self.config.backoff_initial
+                    self._serve(ser)
+                except (OSError, _LinkDown) as exc:  # serial.SerialException is an OSError
+                    self._session_down(str(exc))
+                except Exception as exc:  # never let the thread die silently
+                    log.exception("mcu link: unexpected error")
+                    self._session_down(f"unexpected error: {exc!r}")
+                finally:
+                    if ser is not None:
+                        self._close_port(ser)
+                if self._mismatch:  # retry slowly: a firmware update may follow
+                    backoff = self.config.backoff_max
+                if not self._stop.is_set():
+                    self._stop.wait(backoff)
+                    backoff = min(2 * backoff, self.config.backoff_max)
+        finally:
+            for fd in (self._wake_r, self._wake_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
 
     def _open(self) -> Any:
         import serial  # lazily: the rest of the project must import without pyserial
 
-        ser = serial.Serial(
-            self.config.port, self.config.baud, timeout=_READ_TIMEOUT, write_timeout=0.2, exclusive=True
-        )
+        ser = serial.Serial(self.config.port, self.config.baud, timeout=0, write_timeout=0.2, exclusive=True)
         ser.reset_input_buffer()
         self._decoder.reset()
         ser.write(b"\x00")  # terminate whatever partial frame the MCU may hold
         return ser
 
+    def _read(self, ser: Any, timeout: float) -> bytes:
+        """What the port has within ``timeout`` s (b"" when nothing came or we were woken)."""
+        fd = ser.fileno()
+        ready, _, _ = select.select([fd, self._wake_r], [], [], max(0.0, timeout))
+        if self._wake_r in ready:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 512)
+        if fd not in ready:
+            return b""
+        data = os.read(fd, 4096)
+        if not data:
+            raise _LinkDown("the port reports data but returned none (unplugged?)")
+        return data
+
     def _handshake(self, ser: Any) -> None:
-        deadline = time.monotonic() + self.config.handshake_timeout
+        now = time.monotonic()
+        deadline = now + self.config.handshake_timeout
         sent: set[int] = set()
-        next_hello = 0.0
-        while time.monotonic() < deadline and not self._stop.is_set():
-            if time.monotonic() >= next_hello:
+        next_hello = now
+        while now < deadline and not self._stop.is_set():
+            if now >= next_hello:
                 sent.add(self._send(ser, self._hello))
-                next_hello = time.monotonic() + _HELLO_RETRY
-            frames = self._decoder.feed(ser.read(ser.in_waiting or 1))
+                next_hello = now + _HELLO_RETRY
+            frames = self._decoder.feed(self._read(ser, min(next_hello, deadline) - now))
+            now = time.monotonic()
             for k, frame in enumerate(frames):
                 reply = frame.msg
                 if isinstance(reply, HelloReply) and reply.echo_seq in sent:
-                    if reply.protocol_version != PROTOCOL_VERSION:
-                        self._mismatch = (
-                            f"MCU speaks protocol v{reply.protocol_version}, host v{PROTOCOL_VERSION}"
-                        )
-                        raise _LinkDown(self._mismatch)
-                    self._mcu, self._mismatch, self._rx_seq = reply, None, frame.seq
+                    if reply.protocol_version != PROTOCOL_VERSION or frame.version != PROTOCOL_VERSION:
+                        self._version_mismatch(reply.protocol_version, now)
+                    self._mcu, self._mismatch = reply, None
                     self._sessions += 1
+                    self._session_start = now
                     self._connected = True
                     log.info("mcu link up on %s: firmware %s", self.config.port, reply.firmware_version)
-                    now = time.monotonic()
                     for rest in frames[k + 1 :]:  # e.g. the first SENSOR report, read in the same chunk
                         self._handle(rest, now)
                     return
         raise _LinkDown(f"no HELLO_REPLY within {self.config.handshake_timeout:.2f} s")
 
+    def _version_mismatch(self, version: int, now: float) -> None:
+        reason = f"MCU speaks protocol v{version}, host v{PROTOCOL_VERSION}: motors never commanded"
+        if self._mismatch != reason:
+            log.error(
+                "mcu link on %s: %s; retrying every %g s", self.config.port, reason, self.config.backoff_max
+            )
+            self._mismatch, self._mismatch_since = reason, now
+        raise _LinkDown(reason)
+
     def _serve(self, ser: Any) -> None:
-        last_rx = time.monotonic()
-        next_keepalive = 0.0
+        period = self.config.keepalive_period
+        next_keepalive = time.monotonic()  # WHEELS at once after the handshake (zero after a reconnect)
         while not self._stop.is_set():
-            data = ser.read(ser.in_waiting or 1)
             now = time.monotonic()
-            if data:
-                for frame in self._decoder.feed(data):
-                    last_rx = now
-                    self._handle(frame, now)
-            if now - last_rx > self.config.silence_reconnect:
-                raise _LinkDown(f"MCU silent for {now - last_rx:.2f} s")
             if now >= next_keepalive or self._kick.is_set():
                 self._kick.clear()
                 self._send(ser, self._command(now))
-                next_keepalive = now + self.config.keepalive_period
+                if now >= next_keepalive:  # on a fixed cadence, so that late sends do not add up
+                    next_keepalive += period
+                    if next_keepalive <= now:
+                        next_keepalive = now + period
+            data = self._read(ser, next_keepalive - now)
+            now = time.monotonic()
+            if data:
+                for frame in self._decoder.feed(data):
+                    self._handle(frame, now)
+            self._note_rejections(now)
+            latest = self._latest
+            heard = max(self._session_start, latest.rx_time if latest else 0.0)
+            if now - heard > self.config.silence_reconnect:
+                raise _LinkDown(f"no sensor report for {now - heard:.2f} s")
         self._send(ser, _STOP)
 
     def _handle(self, frame: Frame, now: float) -> None:
-        if self._rx_seq is not None:
-            gap = (frame.seq - self._rx_seq - 1) & 0xFFFF
-            if gap < 0x8000:
-                self._frames_lost += gap
-        self._rx_seq = frame.seq
         msg = frame.msg
         if isinstance(msg, SensorReport):
             self._latest = TimedReport(msg, now, frame.seq)
-            self._ready.set()
+            if not self._ready.is_set():
+                self._ready.set()
         elif isinstance(msg, Error):
             self._last_error = msg
             self._mcu_errors += 1
-            log.warning("mcu error 0x%02x: %s", msg.code, msg.text)
+            throttle = self._error_logs.get(msg.code)
+            if throttle is None:
+                throttle = self._error_logs[msg.code] = _Throttled(
+                    self.config.fault_log_every,
+                    lambda n, text, code=msg.code: self._log_mcu_error(code, n, text),
+                )
+            throttle.add(now, 1, msg.text)
+        elif isinstance(msg, Heartbeat):  # sent only before the first HELLO after boot
+            raise _LinkDown("the MCU restarted (a HEARTBEAT during the session)")
+
+    def _note_rejections(self, now: float) -> None:
+        d = self._decoder
+        counts = (d.crc_errors, d.malformed, d.unsupported)
+        new = [a - b for a, b in zip(counts, self._rejected, strict=True)]
+        if any(new):
+            self._rejected = counts
+            detail = f"bad CRC {new[0]}, malformed {new[1]}, unknown type or version {new[2]}"
+            self._reject_log.add(now, sum(new), detail)
+        else:
+            self._reject_log.flush(now)
+        for throttle in self._error_logs.values():
+            throttle.flush(now)
+
+    def _log_rejected(self, n: int, detail: str) -> None:
+        every = self.config.fault_log_every
+        log.warning(
+            "mcu link on %s: %d frame%s rejected (%s); such lines come at most every %g s",
+            self.config.port,
+            n,
+            "" if n == 1 else "s",
+            detail,
+            every,
+        )
+
+    def _log_mcu_error(self, code: int, n: int, text: str) -> None:
+        name = ErrorCode(code).name if code in ErrorCode._value2member_map_ else "firmware-specific"
+        times = "" if n == 1 else f" ({n} times since the last line)"
+        log.warning("mcu error 0x%02x %s: %s%s", code, name, text, times)
 
     def _command(self, now: float) -> Wheels:
         """What to send now: the target, or zero when it expired or the sensor data is stale."""
@@ -325,7 +444,13 @@ class McuLink:
         self._frames_tx += 1
         return seq
 
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):  # full (it is awake anyway) or closed (it has ended)
+            os.write(self._wake_w, b"\0")
+
     def _session_down(self, reason: str) -> None:
+        if reason != self._mismatch:
+            self._mismatch = None
         if self._connected:
             self._disconnects += 1
             log.warning("mcu link on %s lost: %s", self.config.port, reason)

@@ -3,26 +3,31 @@
 The host side (:class:`hal.kobot.mcu.McuLink`) opens :attr:`McuEmulator.path` as if it were
 the real serial port.  What the emulator senses and what its motors do come from two
 callbacks, so it can be bound to anything (a simulated robot, a test double).  It behaves
-like the firmware should: answers HELLO, streams SENSOR reports after the first HELLO,
-applies WHEELS, and stops the motors (wheel callback with zeros, an ERROR WATCHDOG and the
-SENSOR watchdog flag) when no WHEELS or HEARTBEAT has arrived for ``watchdog`` seconds.
-For tests it can go silent, inject garbage or corrupted frames, and be unplugged and
-plugged back in (with ``link_path``, a stable symlink to the current pty, like udev's
-``/dev/serial/by-id``).
+as docs/mcu-protocol.md specifies and as the firmware in ``firmware/`` does: HEARTBEATs until
+the first HELLO in its version, then SENSOR reports; every HELLO answered; WHEELS applied (and
+ignored before the first HELLO); the motors stopped (wheel callback with zeros, an ERROR
+WATCHDOG and the SENSOR watchdog flag) ``watchdog`` seconds after the last WHEELS or HEARTBEAT
+while a non-zero speed is applied; rejected frames reported by rate-limited ERRORs.
+For tests it can go silent, inject garbage or corrupted frames, lose WHEELS frames, reboot,
+and be unplugged and plugged back in (with ``link_path``, a stable symlink to the current pty,
+like udev's ``/dev/serial/by-id``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import select
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
 from hal.kobot.protocol import (
+    FLAG_CMD_VALID,
     FLAG_WATCHDOG,
     NO_RAB,
     PROTOCOL_VERSION,
@@ -33,6 +38,7 @@ from hal.kobot.protocol import (
     Hello,
     HelloReply,
     Message,
+    MsgType,
     RabReading,
     SensorReport,
     Wheels,
@@ -40,6 +46,14 @@ from hal.kobot.protocol import (
     cobs_encode,
     encode,
 )
+
+#: rejection ERROR codes and the decoder counts behind them
+_REJECTIONS: dict[ErrorCode, Callable[[Decoder], int]] = {
+    ErrorCode.BAD_FRAME: lambda d: d.crc_errors + d.malformed - d.bad_length,
+    ErrorCode.UNKNOWN_TYPE: lambda d: d.unknown_type,
+    ErrorCode.BAD_LENGTH: lambda d: d.bad_length,
+    ErrorCode.UNSUPPORTED_VERSION: lambda d: d.bad_version,
+}
 
 
 class SensorValues(NamedTuple):
@@ -65,32 +79,48 @@ class McuEmulator:
         *,
         report_period: float = 0.02,
         watchdog: float = 0.3,
+        heartbeat_period: float = 0.2,
+        error_interval: float = 1.0,
         firmware_version: tuple[int, int, int] = (1, 0, 0),
         protocol_version: int = PROTOCOL_VERSION,
         link_path: str | None = None,
     ) -> None:
         self._sensors, self._on_wheels = sensors, on_wheels
         self.report_period, self.watchdog = report_period, watchdog
+        self.heartbeat_period, self.error_interval = heartbeat_period, error_interval
         self.firmware_version, self.protocol_version = firmware_version, protocol_version
         self.link_path = link_path
         #: While True nothing is transmitted; commands are still received and applied.
         self.silent = False
-        self.decoder = Decoder()
-        self.wheels = (0, 0)
         self.wheels_rx = self.heartbeats_rx = self.hellos_rx = self.watchdog_trips = 0
         self.frames_tx = self.tx_dropped = 0
+        #: when each WHEELS frame arrived (also the ones lost by drop_wheels), and each deadman trip
+        self.wheels_arrivals: deque[float] = deque(maxlen=100_000)
+        self.trip_log: deque[float] = deque(maxlen=1000)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._fds: tuple[int, int] | None = None
+        self._pty_path = ""
+        self._drop_wheels = 0
+        self._fragment = False  # a frame went out short
+        self._reset = threading.Event()
+        self._boot()
+
+    def _boot(self) -> None:
+        """The state after power-up: motors stopped, deadman disarmed, no session."""
+        self.decoder = Decoder(self.protocol_version, session=MsgType.HELLO)
+        self.wheels = (0, 0)
         self._tx_seq = 0
-        self._streaming = False
-        self._armed = False  # a WHEELS arrived since boot or the last watchdog trip
+        self._streaming = False  # a HELLO in our version arrived since boot
+        self._armed = False  # the deadman guards a non-zero speed
         self._tripped = False  # the watchdog stopped the motors and no WHEELS came since
         self._last_cmd = 0.0
-        self._cmd_seq = 0
+        self._cmd_seq: int | None = None  # the last WHEELS of this session
         self._t0 = time.monotonic()
-        self._pty_path = ""
+        self._next_heartbeat = self._t0
+        self._rejected = dict.fromkeys(_REJECTIONS, 0)  # counter values already reported
+        self._rejection_sent: dict[ErrorCode, float] = {}
 
     @property
     def path(self) -> str:
@@ -162,11 +192,28 @@ class McuEmulator:
         if self._write(self._next_frame(msg)):
             self.frames_tx += 1
 
+    def drop_wheels(self, n: int) -> None:
+        """Lose the next ``n`` WHEELS frames from the host, as a noisy wire would."""
+        with self._lock:
+            self._drop_wheels = n
+
+    def reset(self) -> None:
+        """Reboot: motors stopped, sequence numbers and clock from zero, no session until a HELLO."""
+        self._reset.set()
+        deadline = time.monotonic() + 2.0
+        while self._reset.is_set() and self._thread is not None and time.monotonic() < deadline:
+            time.sleep(0.001)
+
     # ------------------------------------------------------------------ the thread
     def _run(self) -> None:
         next_report = time.monotonic()
         while not self._stop.is_set():
-            timeout = max(0.0, min(next_report - time.monotonic(), 0.01))
+            if self._reset.is_set():
+                self._boot()
+                self._apply((0, 0))
+                self._reset.clear()
+            wake = min(next_report, self._last_cmd + self.watchdog) if self._armed else next_report
+            timeout = max(0.0, min(wake - time.monotonic(), 0.01))
             data = b""
             with self._lock:  # the fds are not closed while we wait on them
                 if self._fds is not None:
@@ -185,28 +232,50 @@ class McuEmulator:
                 next_report = max(next_report + self.report_period, now)
                 if self._streaming:
                     self._report(now)
+            if not self._streaming and now >= self._next_heartbeat:
+                self._next_heartbeat = now + self.heartbeat_period
+                self.send(Heartbeat())
+            self._report_rejections(now)
 
     def _receive(self, data: bytes) -> None:
         for frame in self.decoder.feed(data):
             msg = frame.msg
             if isinstance(msg, Hello):
                 self.hellos_rx += 1
-                reply = HelloReply(self.protocol_version, self.firmware_version, frame.seq)
-                self._streaming = True
-                self.send(reply)
+                self.send(HelloReply(self.protocol_version, self.firmware_version, frame.seq))
+                if frame.version == self.protocol_version:  # a session: the old one's command is forgotten
+                    self._streaming, self._cmd_seq = True, None
+            elif frame.version != self.protocol_version or not self._streaming:
+                continue  # a foreign HELLO_REPLY, or WHEELS / HEARTBEAT before the first HELLO
             elif isinstance(msg, Wheels):
+                self.wheels_arrivals.append(time.monotonic())
+                with self._lock:
+                    if self._drop_wheels > 0:
+                        self._drop_wheels -= 1
+                        continue
                 self.wheels_rx += 1
                 self._last_cmd, self._cmd_seq = time.monotonic(), frame.seq
-                self._armed, self._tripped = True, False
+                self._armed, self._tripped = (msg.left_mm_s, msg.right_mm_s) != (0, 0), False
                 self._apply((msg.left_mm_s, msg.right_mm_s))
             elif isinstance(msg, Heartbeat):
                 self.heartbeats_rx += 1
                 self._last_cmd = time.monotonic()  # restarts the timer; only WHEELS re-arms it
 
+    def _report_rejections(self, now: float) -> None:
+        """At most one ERROR per rejection code per ``error_interval``, counting the frames."""
+        for code, counted in _REJECTIONS.items():
+            count = counted(self.decoder)
+            new = count - self._rejected[code]
+            if new and now - self._rejection_sent.get(code, -math.inf) >= self.error_interval:
+                self._rejected[code] = count
+                self._rejection_sent[code] = now
+                self.send(Error(code, f"{new} frame{'' if new == 1 else 's'} rejected"))
+
     def _check_watchdog(self, now: float) -> None:
-        if self._armed and now - self._last_cmd > self.watchdog:
+        if self._armed and now - self._last_cmd >= self.watchdog:
             self._armed, self._tripped = False, True
             self.watchdog_trips += 1
+            self.trip_log.append(now)
             self._apply((0, 0))
             self.send(
                 Error(ErrorCode.WATCHDOG, f"no command for {self.watchdog * 1e3:.0f} ms: motors stopped")
@@ -218,6 +287,7 @@ class McuEmulator:
 
     def _report(self, now: float) -> None:
         v = self._sensors()
+        flags = (FLAG_WATCHDOG if self._tripped else 0) | (0 if self._cmd_seq is None else FLAG_CMD_VALID)
         self.send(
             SensorReport(
                 mcu_time_ms=int((now - self._t0) * 1000) & 0xFFFFFFFF,
@@ -225,8 +295,8 @@ class McuEmulator:
                 encoder_left=v.encoder_left,
                 encoder_right=v.encoder_right,
                 rab=v.rab,
-                cmd_seq=self._cmd_seq,
-                flags=FLAG_WATCHDOG if self._tripped else 0,
+                cmd_seq=self._cmd_seq or 0,
+                flags=flags,
             )
         )
 
@@ -236,14 +306,23 @@ class McuEmulator:
         return encode(msg, seq, version=self.protocol_version)
 
     def _write(self, data: bytes) -> bool:
-        """Write to the host; drop (and count) what does not fit, as a UART would."""
+        """Write to the host; never wait: drop (and count) what does not fit, as a UART would.
+
+        After a frame went out short, the next one starts with a 0x00 that ends the fragment.
+        """
         with self._lock:
             if self.silent or self._fds is None:
                 return False
+            if self._fragment:
+                data = b"\x00" + data
             try:
                 written = os.write(self._fds[0], data)
             except OSError:  # BlockingIOError included: nobody is reading
                 written = 0
+            if written < len(data) and written > 0:
+                self._fragment = True
+            elif written == len(data):
+                self._fragment = False
         if written < len(data):
             self.tx_dropped += 1
         return written == len(data)

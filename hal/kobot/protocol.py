@@ -9,6 +9,7 @@ little-endian.  Every field is little-endian and packed.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -23,6 +24,8 @@ MAX_FRAME = 64
 MAX_ERROR_TEXT = 40
 #: SENSOR flag bit: the motors are stopped because the 300 ms command watchdog tripped.
 FLAG_WATCHDOG = 0x01
+#: SENSOR flag bit: ``cmd_seq`` is the seq of a WHEELS applied since the last HELLO (else it is 0).
+FLAG_CMD_VALID = 0x02
 
 CRC_CHECK = 0x29B1  # CRC-16/CCITT-FALSE of b"123456789"
 
@@ -140,23 +143,12 @@ class Frame(NamedTuple):
 
 
 def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
-    for byte in data:
-        crc = ((crc << 8) & 0xFF00) ^ _CRC_TABLE[(crc >> 8) ^ byte]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor.
 
-
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for n in range(256):
-        c = n << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
+    The standard library's ``binascii.crc_hqx`` is exactly this CRC (the one of BinHex 4),
+    computed in C; the tests check it against the bitwise reference of docs/mcu-protocol.md §3.
+    """
+    return binascii.crc_hqx(data, crc)
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -173,12 +165,14 @@ def cobs_encode(data: bytes) -> bytes:
 
 def cobs_decode(data: bytes) -> bytes | None:
     """Inverse of :func:`cobs_encode`; ``None`` when ``data`` is not a valid encoding."""
+    if 0 in data:
+        return None
     out = bytearray()
     i, n = 0, len(data)
     while i < n:
         code = data[i]
         end = i + code
-        if code == 0 or end > n or 0 in data[i + 1 : end]:
+        if end > n:
             return None
         out += data[i + 1 : end]
         i = end
@@ -229,17 +223,28 @@ def _encode_body(msg: Message) -> tuple[MsgType, bytes]:
     raise TypeError(f"not a protocol message: {msg!r}")
 
 
+#: RabReading by (kind, range): the common readings are shared, not built anew every report
+_RAB_KINDS = (Kind.NONE, Kind.OBSTACLE, Kind.ROBOT)
+_NO_RABS = (NO_RAB,) * 8
+
+
+def _rab(kind: int, range_mm: int) -> RabReading:
+    if kind == 0 and range_mm == 0:
+        return NO_RAB
+    if kind > 2:
+        raise ValueError(f"range-and-bearing kind {kind}")
+    return RabReading(_RAB_KINDS[kind], range_mm)
+
+
 def _decode_body(mtype: int, body: bytes) -> Message:
-    """The message of a CRC-checked frame; ValueError/struct.error when malformed."""
+    """The message of a CRC-checked frame of the right length; ValueError when a field is bad."""
     if mtype == MsgType.SENSOR:
         v = _SENSOR.unpack(body)
-        rab = tuple(RabReading(Kind(v[9 + 2 * i]), v[10 + 2 * i]) for i in range(8))
+        rab = _NO_RABS if not any(v[9:]) else tuple(map(_rab, v[9::2], v[10::2]))
         return SensorReport(v[0], v[3:7], v[7], v[8], rab, cmd_seq=v[1], flags=v[2])
     if mtype == MsgType.WHEELS:
         return Wheels(*_WHEELS.unpack(body))
     if mtype == MsgType.HEARTBEAT:
-        if body:
-            raise ValueError("HEARTBEAT has no body")
         return Heartbeat()
     if mtype == MsgType.HELLO:
         p, *ver = _HELLO.unpack(body)
@@ -248,10 +253,25 @@ def _decode_body(mtype: int, body: bytes) -> Message:
         p, a, b, c, echo = _HELLO_REPLY.unpack(body)
         return HelloReply(p, (a, b, c), echo)
     if mtype == MsgType.ERROR:
-        if not body or len(body) > 1 + MAX_ERROR_TEXT:
-            raise ValueError("bad ERROR length")
         return Error(body[0], body[1:].decode("utf-8", errors="replace"))
     raise LookupError(mtype)
+
+
+#: body length of each message type (ERROR: 1 to 1 + MAX_ERROR_TEXT)
+_BODY_SIZE = {
+    MsgType.SENSOR: _SENSOR.size,
+    MsgType.WHEELS: _WHEELS.size,
+    MsgType.HEARTBEAT: 0,
+    MsgType.HELLO: _HELLO.size,
+    MsgType.HELLO_REPLY: _HELLO_REPLY.size,
+}
+
+
+def _length_ok(mtype: int, n: int) -> bool:
+    if mtype == MsgType.ERROR:
+        return 1 <= n <= 1 + MAX_ERROR_TEXT
+    size = _BODY_SIZE.get(mtype)
+    return size is None or size == n  # an unknown type is not a length problem
 
 
 #: Messages whose layout is frozen across protocol versions, so a handshake can tell versions apart.
@@ -261,22 +281,37 @@ _VERSION_INVARIANT = (MsgType.HELLO, MsgType.HELLO_REPLY)
 class Decoder:
     """Turns a byte stream into frames; resynchronises at every 0x00 and never raises.
 
-    Counters: ``frames`` (good), ``crc_errors``, ``malformed`` (bad COBS, length or field
-    value, oversize), ``unsupported`` (unknown type, or a protocol version other than v1).
+    Counters: ``frames`` (good), ``crc_errors``, ``malformed`` (bad COBS, oversize, a body of
+    the wrong length (also in ``bad_length``) or a bad field value), ``unsupported`` (an
+    unknown type (also in ``unknown_type``) or a protocol version other than ``version``
+    (also in ``bad_version``)), ``frames_lost`` (gaps in the sender's sequence numbers).  Every CRC-valid
+    frame in ``version`` advances the sequence baseline, whatever its type or length, so a
+    message type added to v1 later never looks like loss; a frame in another version does not
+    (its header may mean something else).  A frame of type ``session`` starts a new baseline
+    (no gap counted to it: HELLO at the MCU, HELLO_REPLY at the host).  A gap of 32768 or more
+    is a restarted sender, not loss.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, version: int = PROTOCOL_VERSION, session: int | None = None) -> None:
+        self.version = version
+        self.session = session
         self._buf = bytearray()
         self._skipping = False  # inside an oversize run: drop bytes up to the next delimiter
+        self._last_seq: int | None = None
         self.frames = 0
         self.crc_errors = 0
         self.malformed = 0
         self.unsupported = 0
+        self.bad_length = 0
+        self.unknown_type = 0
+        self.bad_version = 0
+        self.frames_lost = 0
 
     def reset(self) -> None:
-        """Forget any partial frame (after reopening the port); counters are kept."""
+        """Forget any partial frame and the sequence baseline (after reopening the port)."""
         self._buf.clear()
         self._skipping = False
+        self._last_seq = None
 
     def feed(self, data: bytes) -> list[Frame]:
         """Consume a chunk of any size and return the frames it completed, in order."""
@@ -308,17 +343,31 @@ class Decoder:
             self.malformed += 1
             return None
         body_end = len(payload) - _CRC.size
-        if crc16(payload[:body_end]) != _CRC.unpack_from(payload, body_end)[0]:
+        if binascii.crc_hqx(payload[:body_end], 0xFFFF) != _CRC.unpack_from(payload, body_end)[0]:
             self.crc_errors += 1
             return None
         version, mtype, seq = _HEADER.unpack_from(payload)
-        if version != PROTOCOL_VERSION and mtype not in _VERSION_INVARIANT:
+        if version == self.version:
+            last = self._last_seq
+            if last is not None and mtype != self.session:
+                gap = (seq - last - 1) & 0xFFFF
+                if gap < 0x8000:
+                    self.frames_lost += gap
+            self._last_seq = seq
+        elif mtype not in _VERSION_INVARIANT:
             self.unsupported += 1
+            self.bad_version += 1
+            return None
+        body = payload[_HEADER.size : body_end]
+        if not _length_ok(mtype, len(body)):
+            self.malformed += 1
+            self.bad_length += 1
             return None
         try:
-            msg = _decode_body(mtype, payload[_HEADER.size : body_end])
+            msg = _decode_body(mtype, body)
         except LookupError:
             self.unsupported += 1
+            self.unknown_type += 1
             return None
         except (ValueError, struct.error):
             self.malformed += 1
