@@ -1,26 +1,35 @@
-"""McuLink against the emulated microcontroller on a real pseudo-terminal.
+"""McuLink against both microcontrollers on a real pseudo-terminal.
 
-Every wait is bounded; a failing condition fails its assertion after at most a few seconds.
+Every test that takes ``mcu_kind`` runs against the Python emulator and against the compiled
+firmware core (``firmware/``, its host build on a pty): the same host code, the same
+assertions.  Every wait is bounded; a failing condition fails its assertion after at most a
+few seconds.
 """
 
 from __future__ import annotations
 
+import itertools
+import logging
+import random
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 serial = pytest.importorskip("serial")
 
 from helpers import wait_until  # noqa: E402
+from mcu_rig import make_mcu, mcu_kind_fixture, stop_time  # noqa: E402, F401
 
 from hal.backend import BackendFault  # noqa: E402
 from hal.frames import Kind  # noqa: E402
 from hal.kobot.mcu import McuLink, McuLinkConfig  # noqa: E402
-from hal.kobot.mcu_emulator import McuEmulator, SensorValues  # noqa: E402
+from hal.kobot.mcu_emulator import SensorValues  # noqa: E402
 from hal.kobot.protocol import (  # noqa: E402
+    FLAG_CMD_VALID,
     FLAG_WATCHDOG,
     Decoder,
     Error,
@@ -71,29 +80,32 @@ def motors() -> Motors:
 
 
 @pytest.fixture
-def emulator(motors: Motors, tmp_path: Path) -> Iterator[McuEmulator]:
-    emu = McuEmulator(Robot(), motors, firmware_version=(2, 3, 4), link_path=str(tmp_path / "ttyKOBOT"))
-    with emu:
-        yield emu
+def emulator(mcu_kind: str, motors: Motors, tmp_path: Path) -> Iterator[Any]:
+    """The microcontroller under test (either kind; named for the tests written first)."""
+    mcu = make_mcu(
+        mcu_kind, Robot(), motors, firmware_version=(2, 3, 4), link_path=str(tmp_path / "ttyKOBOT")
+    )
+    with mcu:
+        yield mcu
 
 
-def config(emu: McuEmulator, **kw: float) -> McuLinkConfig:
+def config(emu: Any, **kw: float) -> McuLinkConfig:
     return McuLinkConfig(port=emu.path, **{"silence_reconnect": 0.5, "backoff_max": 0.2, **kw})
 
 
 @pytest.fixture
-def link(emulator: McuEmulator) -> Iterator[McuLink]:
+def link(emulator: Any) -> Iterator[McuLink]:
     with McuLink(config(emulator)) as lk:
         yield lk
 
 
-def test_handshake_reports_the_firmware_version(emulator: McuEmulator) -> None:
+def test_handshake_reports_the_firmware_version(emulator: Any) -> None:
     lk = McuLink(config(emulator))
     try:
         reply = lk.start(timeout=2.0)
         assert reply == HelloReply(1, (2, 3, 4), reply.echo_seq)
         assert lk.connected and lk.mcu == reply and lk.fault is None
-        assert emulator.hellos_rx >= 1
+        assert wait_until(lambda: emulator.hellos_rx >= 1, 0.5)  # the firmware reports it as an event
     finally:
         lk.close()
     assert not lk.connected and lk.fault is not None
@@ -119,11 +131,10 @@ def test_wheel_commands_arrive_clamped_and_are_acknowledged(link: McuLink, motor
     assert wait_until(lambda: motors.last == (500, -500), 0.2)
     acked = link.fresh_report().report.cmd_seq
     assert wait_until(lambda: link.fresh_report().report.cmd_seq != acked, 0.3)
+    assert link.fresh_report().report.flags & FLAG_CMD_VALID
 
 
-def test_keepalive_feeds_the_watchdog_beyond_300_ms(
-    link: McuLink, emulator: McuEmulator, motors: Motors
-) -> None:
+def test_keepalive_feeds_the_watchdog_beyond_300_ms(link: McuLink, emulator: Any, motors: Motors) -> None:
     link.set_wheels(100, 100)
     assert wait_until(lambda: motors.last == (100, 100), 0.2)
     time.sleep(0.7)  # more than twice the MCU's watchdog without a new target from the runtime
@@ -131,7 +142,7 @@ def test_keepalive_feeds_the_watchdog_beyond_300_ms(
     assert link.fresh_report().report.flags & FLAG_WATCHDOG == 0
 
 
-def test_a_target_the_runtime_stops_renewing_expires_to_zero(emulator: McuEmulator, motors: Motors) -> None:
+def test_a_target_the_runtime_stops_renewing_expires_to_zero(emulator: Any, motors: Motors) -> None:
     with McuLink(config(emulator, command_max_age=0.3)) as lk:
         lk.set_wheels(90, 90)
         assert wait_until(lambda: motors.last == (90, 90), 0.2)
@@ -141,7 +152,7 @@ def test_a_target_the_runtime_stops_renewing_expires_to_zero(emulator: McuEmulat
         assert emulator.watchdog_trips == 0
 
 
-def test_close_stops_the_motors_before_releasing_the_port(emulator: McuEmulator, motors: Motors) -> None:
+def test_close_stops_the_motors_before_releasing_the_port(emulator: Any, motors: Motors) -> None:
     lk = McuLink(config(emulator))
     lk.start()
     lk.set_wheels(70, 70)
@@ -174,14 +185,14 @@ class RawHost:
 
 
 @pytest.fixture
-def raw_host(emulator: McuEmulator) -> Iterator[RawHost]:
+def raw_host(emulator: Any) -> Iterator[RawHost]:
     host = RawHost(emulator.path)
     yield host
     host.port.close()
 
 
-def test_emulator_watchdog_stops_the_motors_300_ms_after_the_last_command(
-    raw_host: RawHost, emulator: McuEmulator, motors: Motors
+def test_the_deadman_stops_the_motors_300_ms_after_the_last_command(
+    raw_host: RawHost, emulator: Any, motors: Motors
 ) -> None:
     raw_host.send(Hello())
     raw_host.send(Wheels(100, 100))
@@ -194,8 +205,8 @@ def test_emulator_watchdog_stops_the_motors_300_ms_after_the_last_command(
     t_last = time.monotonic()
     raw_host.pump(0.6)  # the host goes quiet
     assert motors.last == (0, 0) and emulator.watchdog_trips == 1
-    stop_time = motors.calls[-1][0]
-    assert 0.29 < stop_time - t_last < 0.4 and stop_time - t_cmd > 0.5
+    stop = stop_time(emulator, motors.calls)
+    assert 0.29 < stop - t_last < 0.3 + emulator.report_period and stop - t_cmd > 0.5
     assert Error(ErrorCode.WATCHDOG, "no command for 300 ms: motors stopped") in raw_host.received
     assert raw_host.reports()[-1].flags & FLAG_WATCHDOG
     raw_host.send(Heartbeat())  # a heartbeat neither restarts the motors nor clears the flag
@@ -206,16 +217,94 @@ def test_emulator_watchdog_stops_the_motors_300_ms_after_the_last_command(
     assert motors.last == (50, 50) and not raw_host.reports()[-1].flags & FLAG_WATCHDOG
 
 
-def test_emulator_streams_only_after_hello(raw_host: RawHost) -> None:
-    raw_host.pump(0.1)
-    assert raw_host.reports() == []
+def test_wheels_at_zero_within_300_ms_and_one_report_of_the_last_wheels_frame(
+    raw_host: RawHost, emulator: Any, motors: Motors
+) -> None:
     raw_host.send(Hello())
-    raw_host.pump(0.15)
-    assert isinstance(raw_host.received[0], HelloReply) and len(raw_host.reports()) >= 4
+    raw_host.pump(0.05)
+    raw_host.send(Wheels(120, 120))
+    t_last = time.monotonic()  # the last WHEELS frame: the host sends nothing more
+    deadline = t_last + 1.0
+    flagged = None
+    while flagged is None and time.monotonic() < deadline:
+        for f in raw_host.decoder.feed(raw_host.port.read(4096)):
+            if isinstance(f.msg, SensorReport) and f.msg.flags & FLAG_WATCHDOG:
+                flagged = time.monotonic()  # the host sees the stop
+    assert flagged is not None and motors.last == (0, 0) and emulator.watchdog_trips == 1
+    budget = 0.3 + emulator.report_period
+    assert 0.29 < stop_time(emulator, motors.calls) - t_last < budget  # the motors, at the MCU
+    assert flagged - t_last < budget + 0.01  # ... and the report saying so, at the host
+
+
+def test_a_stopped_robot_does_not_trip_the_deadman(raw_host: RawHost, emulator: Any, motors: Motors) -> None:
+    raw_host.send(Hello())
+    raw_host.send(Wheels(80, 80))
+    raw_host.send(Wheels(0, 0))  # a host's last words before it exits
+    raw_host.pump(0.6)
+    assert motors.last == (0, 0) and emulator.watchdog_trips == 0
+    assert Error(ErrorCode.WATCHDOG, "no command for 300 ms: motors stopped") not in raw_host.received
+    assert not raw_host.reports()[-1].flags & FLAG_WATCHDOG
+
+
+def test_heartbeats_until_the_first_hello_then_reports(raw_host: RawHost, motors: Motors) -> None:
+    raw_host.send(Wheels(100, 100))  # before any HELLO: ignored
+    raw_host.pump(0.5)
+    assert raw_host.reports() == [] and motors.last in (None, (0, 0))
+    assert 1 <= sum(isinstance(m, Heartbeat) for m in raw_host.received) <= 4  # every 200 ms
+    raw_host.received.clear()
+    raw_host.send(Hello())
+    raw_host.pump(0.3)
+    assert isinstance(raw_host.received[0], HelloReply) and len(raw_host.reports()) >= 8
+    assert not any(isinstance(m, Heartbeat) for m in raw_host.received)
+
+
+def test_a_hello_in_another_version_is_answered_in_v1_and_starts_nothing(raw_host: RawHost) -> None:
+    raw_host.port.write(encode(Hello(2, (9, 0, 0)), 5, version=2))
+    raw_host.pump(0.3)
+    replies = [m for m in raw_host.received if isinstance(m, HelloReply)]
+    assert replies == [HelloReply(1, (2, 3, 4), 5)] and raw_host.reports() == []
+
+
+def test_garbage_from_the_host_is_survived_and_reported_once_a_second(
+    raw_host: RawHost, emulator: Any, motors: Motors
+) -> None:
+    rng = random.Random(7)
+    raw_host.send(Hello())
+    for _ in range(20):  # 20 kB of noise in bursts, with the deadman's commands in between
+        raw_host.port.write(bytes(rng.randrange(256) for _ in range(1000)))
+        raw_host.send(Wheels(60, 60))
+        raw_host.pump(0.03)
+    raw_host.pump(1.2)
+    errors = [m for m in raw_host.received if isinstance(m, Error) and m.code == ErrorCode.BAD_FRAME]
+    assert 1 <= len(errors) <= 3 and all(e.text.endswith("rejected") for e in errors)
+    raw_host.received.clear()
+    raw_host.send(Wheels(70, -70))  # and it still works
+    raw_host.pump(0.1)
+    assert motors.last == (70, -70) and raw_host.reports()
+
+
+def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors: Motors) -> None:
+    with make_mcu(mcu_kind, Robot(), motors, report_period=0.002) as mcu:  # 27 kB/s of reports
+        host = RawHost(mcu.path)
+        try:
+            host.send(Hello())
+            host.send(Wheels(100, 100))
+            t_last = time.monotonic()
+            time.sleep(2.0)  # the host reads nothing: the pty's 20 kB buffer fills within a second
+            assert motors.last == (0, 0) and mcu.watchdog_trips == 1
+            assert 0.29 < stop_time(mcu, motors.calls) - t_last < 0.3 + 0.01  # on time all the same
+            dropped = mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
+            assert dropped > 100  # what did not fit was dropped, not waited for
+            host.pump(0.3)  # the host reads again: whole frames, from the next one on
+            host.received.clear()
+            host.pump(0.1)
+            assert len(host.reports()) > 20
+        finally:
+            host.port.close()
 
 
 def test_silent_mcu_is_a_fault_within_max_age_and_the_motors_are_stopped(
-    link: McuLink, emulator: McuEmulator, motors: Motors
+    link: McuLink, emulator: Any, motors: Motors
 ) -> None:
     link.set_wheels(100, 100)
     assert wait_until(lambda: motors.last == (100, 100), 0.2)
@@ -233,9 +322,7 @@ def test_silent_mcu_is_a_fault_within_max_age_and_the_motors_are_stopped(
     assert motors.last == (0, 0)
 
 
-def test_garbage_and_crc_errors_are_counted_and_the_link_resyncs(
-    link: McuLink, emulator: McuEmulator
-) -> None:
+def test_garbage_and_crc_errors_are_counted_and_the_link_resyncs(link: McuLink, emulator: Any) -> None:
     emulator.inject(b"\x00line noise \xff\xfe\x13\x00")
     for _ in range(3):
         emulator.inject_corrupt()
@@ -246,16 +333,14 @@ def test_garbage_and_crc_errors_are_counted_and_the_link_resyncs(
     assert link.fault is None and link.connected
 
 
-def test_mcu_errors_are_recorded(link: McuLink, emulator: McuEmulator) -> None:
+def test_mcu_errors_are_recorded(link: McuLink, emulator: Any) -> None:
     emulator.send(Error(ErrorCode.MOTOR_FAULT, "left stall"))
     assert wait_until(lambda: link.last_error is not None, 0.5)
     assert link.last_error == Error(ErrorCode.MOTOR_FAULT, "left stall")
     assert link.stats().mcu_errors == 1 and link.fault is None
 
 
-def test_unplug_is_a_fault_and_replug_reconnects(
-    link: McuLink, emulator: McuEmulator, motors: Motors
-) -> None:
+def test_unplug_is_a_fault_and_replug_reconnects(link: McuLink, emulator: Any, motors: Motors) -> None:
     link.set_wheels(100, 100)
     assert wait_until(lambda: motors.last == (100, 100), 0.2)
     emulator.unplug()
@@ -272,7 +357,7 @@ def test_unplug_is_a_fault_and_replug_reconnects(
     assert motors.last == (0, 0)  # the target from before the unplug was forgotten
 
 
-def test_a_short_outage_also_forgets_the_target(emulator: McuEmulator, motors: Motors) -> None:
+def test_a_short_outage_also_forgets_the_target(emulator: Any, motors: Motors) -> None:
     with McuLink(config(emulator, max_age=1.0)) as lk:  # the data never goes stale here
         lk.set_wheels(100, 100)
         assert wait_until(lambda: motors.last == (100, 100), 0.2)
@@ -284,8 +369,8 @@ def test_a_short_outage_also_forgets_the_target(emulator: McuEmulator, motors: M
         assert motors.last == (0, 0)
 
 
-def test_protocol_mismatch_fails_the_start(tmp_path: Path) -> None:
-    with McuEmulator(protocol_version=2) as emu:
+def test_protocol_mismatch_fails_the_start(mcu_kind: str) -> None:
+    with make_mcu(mcu_kind, protocol_version=2) as emu:
         lk = McuLink(McuLinkConfig(port=emu.path))
         t0 = time.monotonic()
         with pytest.raises(BackendFault, match="v2"):
@@ -294,8 +379,118 @@ def test_protocol_mismatch_fails_the_start(tmp_path: Path) -> None:
         assert not lk.connected
 
 
+def test_protocol_mismatch_is_retried_slowly_until_a_firmware_update(mcu_kind: str, tmp_path: Path) -> None:
+    port = str(tmp_path / "ttyKOBOT")
+    mcu = make_mcu(mcu_kind, protocol_version=2, link_path=port).start()
+    lk = McuLink(McuLinkConfig(port=port, backoff_max=0.5))
+    result: list[object] = []
+    starter = threading.Thread(target=lambda: result.append(lk.start(timeout=1.0, mismatch_timeout=10.0)))
+    try:
+        starter.start()
+        time.sleep(2.0)
+        assert starter.is_alive() and not result and "v2" in (lk.fault or "")
+        assert 3 <= mcu.hellos_rx <= 6  # one handshake per 0.5 s: slowly, not in a loop
+        mcu.close()
+        mcu = make_mcu(mcu_kind, link_path=port).start()  # the firmware was updated
+        starter.join(timeout=3.0)
+        assert isinstance(result[0], HelloReply) and result[0].protocol_version == 1
+        assert wait_until(lambda: lk.fault is None, 1.0)
+    finally:
+        lk.close()
+        starter.join(timeout=3.0)
+        mcu.close()
+
+
 def test_missing_port_fails_the_start(tmp_path: Path) -> None:
     lk = McuLink(McuLinkConfig(port=str(tmp_path / "nothing-here")))
     with pytest.raises(BackendFault, match="nothing-here"):
         lk.start(timeout=0.3)
     lk.stop_motors()  # still safe after a failed start
+
+
+def test_two_lost_wheels_frames_never_trip_the_deadman(emulator: Any, motors: Motors) -> None:
+    """docs/mcu-protocol.md §8: the host's keepalive leaves room for two lost frames in a row.
+
+    A trip counts against the promise unless the host itself stalled just before it (sent
+    nothing, not even a frame that was then lost, for more than 2.5 keepalive periods): on an
+    overloaded machine the OS can leave any process unscheduled for a while, and that is not
+    frame loss.  With the old 100 ms keepalive about every second episode tripped without any stall.
+    """
+    period = McuLinkConfig().keepalive_period
+    with McuLink(config(emulator)) as lk:
+        lk.set_wheels(100, 100)
+        assert wait_until(lambda: motors.last == (100, 100), 0.2)
+        for _ in range(24):  # 24 times, two consecutive WHEELS frames lost on the wire
+            lk.set_wheels(100, 100)  # the runtime renews its target every tick
+            emulator.drop_wheels(2)
+            time.sleep(0.2)
+    arrivals = sorted(emulator.wheels_arrivals)
+
+    def host_stalled(trip: float) -> bool:
+        sent = [t for t in arrivals if trip - 0.45 <= t <= trip] + [trip]
+        return max(b - a for a, b in itertools.pairwise(sent)) > 2.5 * period
+
+    unexplained = [t for t in emulator.trip_log if not host_stalled(t)]
+    assert unexplained == []
+    assert len(arrivals) >= 24 * 0.2 / period * 0.8  # the host did keep sending
+
+
+def test_a_burst_of_corrupted_bytes_is_recovered_from_without_a_reconnect(
+    link: McuLink, emulator: Any
+) -> None:
+    rng = random.Random(3)
+    emulator.inject(bytes(rng.randrange(256) for _ in range(8000)))
+    emulator.inject(b"\x00")
+    assert wait_until(lambda: link.stats().crc_errors + link.stats().malformed > 10, 1.0)
+    before = link.stats().frames_rx
+    assert wait_until(lambda: link.stats().frames_rx >= before + 5, 1.0)
+    assert link.fault is None and link.stats().reconnects == 0
+
+
+def test_frame_faults_are_logged_at_once_then_at_most_every_fault_log_every(
+    emulator: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.WARNING, logger="hal.kobot.mcu")
+    with McuLink(config(emulator, fault_log_every=0.6)) as lk:
+        for _ in range(10):
+            emulator.inject_corrupt()
+        assert wait_until(lambda: lk.stats().crc_errors == 10, 1.0)
+        time.sleep(0.1)
+        for _ in range(20):
+            emulator.inject_corrupt()
+            time.sleep(0.01)
+        assert wait_until(lambda: lk.stats().crc_errors == 30, 1.0)
+        time.sleep(0.9)
+    lines = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+    assert 2 <= len(lines) <= 3, lines  # not 30
+    counts = [int(line.split(": ")[1].split()[0]) for line in lines]
+    assert "bad CRC" in lines[0] and counts[0] <= 10  # the first at once, with what came with it
+    assert sum(counts) == 30  # what was held back is summed up, nothing is lost
+
+
+def test_a_host_reconnect_starts_a_new_session_without_counting_loss(mcu_kind: str, motors: Motors) -> None:
+    with make_mcu(mcu_kind, Robot(), motors) as mcu:
+        for _ in range(3):  # three agents in a row, each with its sequence numbers from 0
+            with McuLink(McuLinkConfig(port=mcu.path)) as lk:
+                lk.set_wheels(40, 40)
+                assert wait_until(lambda: motors.last == (40, 40), 0.3)
+                assert wait_until(lambda lk=lk: lk.fresh_report().report.flags & FLAG_CMD_VALID, 0.3)
+                assert lk.stats().frames_lost == 0
+            assert wait_until(lambda: motors.last == (0, 0), 0.3)  # each one stops at its exit
+        lost = mcu.stats()["frames_lost"] if mcu_kind == "firmware" else mcu.decoder.frames_lost
+        assert lost == 0 and mcu.watchdog_trips == 0
+
+
+def test_an_mcu_reset_is_noticed_at_once_and_the_link_comes_back(
+    link: McuLink, emulator: Any, motors: Motors
+) -> None:
+    link.set_wheels(100, 100)
+    assert wait_until(lambda: motors.last == (100, 100), 0.2)
+    t0 = time.monotonic()
+    emulator.reset()  # the MCU reboots: motors off, no session, HEARTBEATs until a HELLO
+    assert wait_until(lambda: link.stats().reconnects == 1 and link.fault is None, 2.0)
+    assert time.monotonic() - t0 < 0.8  # the HEARTBEAT says so; no need to wait for silence
+    time.sleep(0.15)
+    assert motors.last == (0, 0)  # the old target is not resumed
+    link.set_wheels(30, 30)
+    assert wait_until(lambda: motors.last == (30, 30), 0.3)
