@@ -1,4 +1,8 @@
-"""Hardware-in-the-loop: the real kobot backend against a simulated robot over a pty."""
+"""Hardware-in-the-loop: the real kobot backend against a simulated robot over a pty.
+
+The end-to-end runs go through both microcontrollers: the Python emulator and the compiled
+firmware core (``kobot-hil --mcu firmware``), which must give the same run for a seed.
+"""
 
 from __future__ import annotations
 
@@ -12,18 +16,43 @@ import pytest
 pytest.importorskip("cv2")
 pytest.importorskip("serial")
 
+from mcu_rig import MCUS, firmware_binary
+
 from hal.geometry import rotate, wrap_angle
 from sim_hal.hil import HilRun
 from sim_hal.scenario import load_scenario
 
+#: summary keys that depend on the run, not on the wall clock or the microcontroller's timing
+SCIENCE = (
+    "nas_steady",
+    "nas_mean",
+    "robot_ticks",
+    "actions",
+    "mean_reward",
+    "camera_frames",
+    "landmark_detections",
+    "sim_landmark_sightings",
+    "landmark_matched",
+    "landmark_range_err_m",
+    "landmark_bearing_err_deg",
+    "hil_ticks",
+)
 
-def test_kobot_hil_runs_end_to_end_and_reports_its_counters() -> None:
-    cmd = [sys.executable, "-m", "sim_hal.hil", "--scenario", "real-4", "--robots", "3"]
-    cmd += ["--duration", "60", "--seed", "2", "--json", "--quiet"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+def run_hil(mcu: str, *args: str) -> dict:
+    cmd = [sys.executable, "-m", "sim_hal.hil", "--mcu", mcu, *args, "--json", "--quiet"]
+    if mcu == "firmware":
+        cmd += ["--firmware", str(firmware_binary())]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("mcu", MCUS)
+def test_kobot_hil_runs_end_to_end_and_reports_its_counters(mcu: str) -> None:
+    summary = run_hil(mcu, "--scenario", "real-4", "--robots", "3", "--duration", "60", "--seed", "2")
     assert summary["scenario"] == "real-4" and summary["robots"] == 3 and "nas_steady" in summary
+    assert summary["mcu"] == mcu
     assert summary["hil_ticks"] == math.ceil(60 / 0.512) <= summary["camera_frames"]  # one per tick
     assert summary["landmark_detections"] > 0 and summary["serial_frames_rx"] > 0
     assert summary["serial_crc_errors"] == 0 and summary["serial_frames_lost"] == 0
@@ -31,6 +60,26 @@ def test_kobot_hil_runs_end_to_end_and_reports_its_counters() -> None:
     # what the detector measured on rendered frames agrees with the sim's own sightings
     assert summary["landmark_matched"] > 0
     assert summary["landmark_range_err_m"] < 0.01 and summary["landmark_bearing_err_deg"] < 1.0
+
+
+def test_the_firmware_core_and_the_emulator_give_the_same_run() -> None:
+    args = ("--scenario", "paper-static", "--robots", "3", "--duration", "120", "--seed", "5")
+    args += ("--method", "rla")  # landmark actions: camera, odometry and wheels all matter
+    emulator, firmware = run_hil("emulator", *args), run_hil("firmware", *args)
+    assert {k: firmware[k] for k in SCIENCE} == {k: emulator[k] for k in SCIENCE}
+    assert emulator["landmark_detections"] > 0 and emulator["actions"] > 0
+    for s in (emulator, firmware):
+        assert s["serial_crc_errors"] == s["serial_frames_lost"] == s["sync_timeouts"] == 0
+
+
+def test_kobot_hil_refuses_a_firmware_it_cannot_use(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "sim_hal.hil", "--duration", "5", "--quiet"]
+    proc = subprocess.run([*cmd, "--firmware", str(tmp_path)], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "--firmware needs --mcu firmware" in proc.stderr
+    bad = [*cmd, "--mcu", "firmware", "--firmware", str(tmp_path / "nothing")]
+    proc = subprocess.run(bad, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
+    assert "neither kobot-mcu-sim nor a firmware source folder" in proc.stderr
 
 
 def relative_truth(run: HilRun, start: tuple[float, float, float]) -> tuple[float, float, float]:

@@ -1,7 +1,8 @@
 """Hardware-in-the-loop without hardware: the real ``kobot`` backend driving a simulated robot.
 
 Robot 0 of a :class:`~sim_hal.swarm.Swarm` is wired to an emulated microcontroller
-(:class:`~hal.kobot.mcu_emulator.McuEmulator` on a pty, speaking protocol v1) and an emulated
+(:class:`~hal.kobot.mcu_emulator.McuEmulator` on a pty, speaking protocol v1, or with
+``mcu="firmware"`` the compiled firmware core, :class:`~sim_hal.hil.firmware.FirmwareMcu`) and an emulated
 camera (a :class:`~hal.kobot.camera.FrameSource` rendering the ArUco markers it faces with
 :class:`~sim_hal.camera_render.PinholeRenderer`).  The unchanged kobot backend opens the pty
 as its serial port and reads the frames, so its serial code, detector, calibration, odometry
@@ -22,7 +23,7 @@ Lock-step: the simulated world advances one tick per controller tick.  Before ea
 driver waits until the link holds a report of the current world state and the camera thread
 has detected a frame rendered from the current pose; after each drive it waits until the
 emulator applies the new wheel speeds.  Meanwhile the emulator keeps streaming the current
-state every ``report_period`` and the link keeps its 100 ms keepalive, so nothing goes stale
+state every ``report_period`` and the link keeps its 50 ms keepalive, so nothing goes stale
 however long a tick takes; a tick costs about 8 ms of wall time on a 2-core machine.
 """
 

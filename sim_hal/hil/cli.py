@@ -8,7 +8,7 @@ import time
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from sim_hal.cli import print_summary
-from sim_hal.hil.run import HilRun
+from sim_hal.hil.run import MCUS, HilRun
 from sim_hal.scenario import PRESETS, load_scenario
 
 
@@ -22,9 +22,26 @@ def build_parser() -> Parser:
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
     add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
+    p.add_argument(
+        "--mcu",
+        choices=MCUS,
+        default="emulator",
+        help="robot 0's microcontroller: the Python emulator (default) or the compiled firmware core",
+    )
+    p.add_argument(
+        "--firmware",
+        metavar="PATH",
+        help="with --mcu firmware: a built kobot-mcu-sim or the firmware/ sources (default: found and built)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     return p
+
+
+def _one_line(exc: Exception) -> str:
+    """A failed firmware build reports the compiler's last lines: keep the first."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else repr(exc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,11 +56,13 @@ def main(argv: list[str] | None = None) -> int:
         size = (int(w), int(h))
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-hil")
+    if args.firmware is not None and args.mcu != "firmware":
+        fail("--firmware needs --mcu firmware", "kobot-hil")
     start = time.perf_counter()
     try:
-        run = HilRun(scenario, args.seed, size)
+        run = HilRun(scenario, args.seed, size, mcu=args.mcu, firmware=args.firmware)
     except Exception as exc:
-        fail(f"cannot start the kobot path: {exc}", "kobot-hil", code=1)
+        fail(f"cannot start the kobot path: {_one_line(exc)}", "kobot-hil", code=1)
 
     def progress(t: float) -> None:
         if not args.quiet:

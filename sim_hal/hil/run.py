@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 from hal.frames import SensorFrame
@@ -31,6 +32,8 @@ from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
 
 SYNC_TIMEOUT_S = 2.0
+#: the microcontrollers robot 0 can run on
+MCUS = ("emulator", "firmware")
 
 
 class HilRun:
@@ -42,7 +45,13 @@ class HilRun:
         seed: int,
         camera_size: tuple[int, int] = (320, 240),
         report_period: float = 0.01,
+        mcu: str = "emulator",
+        firmware: str | Path | None = None,
     ) -> None:
+        """``mcu``: ``emulator`` (the Python one) or ``firmware`` (the compiled core; ``firmware``
+        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package)."""
+        if mcu not in MCUS:
+            raise ValueError(f"unknown mcu {mcu!r} (known: {', '.join(MCUS)})")
         self.swarm = Swarm(scenario, seed, external=(ROBOT,))
         self.dt = scenario.dt
         k = nominal_matrix(camera_size)
@@ -54,9 +63,23 @@ class HilRun:
             for lm in self.swarm.world.landmarks
         ]
         self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT)
-        self.emulator = McuEmulator(
-            self.robot.sensors, self.robot.on_wheels, report_period=report_period
-        ).start()
+        self.mcu = mcu
+        if mcu == "firmware":
+            from sim_hal.hil.firmware import FirmwareMcu, resolve
+
+            # the board drives the world's robot: its limit is the simulated robot's top speed
+            limit = round(scenario.robot.max_speed * 1000.0)
+            self.emulator: Any = FirmwareMcu(
+                self.robot.sensors,
+                self.robot.on_wheels,
+                report_period=report_period,
+                max_wheel_mm_s=limit,
+                binary=resolve(firmware),
+            ).start()
+        else:
+            self.emulator = McuEmulator(
+                self.robot.sensors, self.robot.on_wheels, report_period=report_period
+            ).start()
         try:
             settings = kobot_settings(scenario, self.emulator.path, camera_size, k)
             self.backend: KobotBackend = open_backend(
@@ -111,6 +134,7 @@ class HilRun:
         out = self.swarm.summary()
         cam, link = self.backend.camera, self.backend.link.stats()
         out.update(
+            mcu=self.mcu,
             camera_frames=cam.frames if cam else 0,
             landmark_detections=cam.detections if cam else 0,
             sim_landmark_sightings=self.robot.sim_sightings,
