@@ -6,15 +6,21 @@ source; every wait is bounded.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from helpers import wait_until
+from mcu_rig import make_mcu, mcu_kind_fixture  # noqa: F401
 
 from hal.backend import BackendFault
 from hal.commands import MotionCommand
@@ -231,26 +237,39 @@ def marker_image(size: tuple[int, int] = (320, 240)) -> np.ndarray:
 
 
 @pytest.fixture
-def rig(tmp_path: Path) -> Iterator[tuple]:
+def open_rig(tmp_path: Path) -> Iterator[Callable[..., tuple]]:
+    """``open_rig(kind="emulator", clock=..., **serial)``: backend, MCU, robot and camera source."""
     pytest.importorskip("serial")
     pytest.importorskip("cv2")
-    from hal.kobot.mcu_emulator import McuEmulator
     from hal.registry import open_backend
 
-    robot = Robot()
-    emu = McuEmulator(robot.sensors, robot.on_wheels, link_path=str(tmp_path / "ttyKOBOT")).start()
-    source = StubSource(marker_image())
-    settings = {**GOOD, "serial": {"port": emu.path, "start_timeout_s": 2.0}, "camera": {"size": [320, 240]}}
+    opened: list[tuple] = []
+
+    def make(kind: str = "emulator", clock: Callable[[], float] = lambda: 42.0, **serial: Any) -> tuple:
+        robot = Robot()
+        emu = make_mcu(kind, robot.sensors, robot.on_wheels, link_path=str(tmp_path / "ttyKOBOT")).start()
+        source = StubSource(marker_image())
+        port = {"port": emu.path, "start_timeout_s": 2.0, **serial}
+        settings = {**GOOD, "serial": port, "camera": {"size": [320, 240]}}
+        try:
+            backend = open_backend("kobot", settings, source=source, clock=clock)
+        except BaseException:
+            emu.close()
+            raise
+        opened.append((backend, emu))
+        return backend, emu, robot, source
+
     try:
-        backend = open_backend("kobot", settings, source=source, clock=lambda: 42.0)
-    except BaseException:
-        emu.close()
-        raise
-    try:
-        yield backend, emu, robot, source
+        yield make
     finally:
-        backend.close()
-        emu.close()
+        for backend, emu in opened:
+            backend.close()
+            emu.close()
+
+
+@pytest.fixture
+def rig(open_rig: Callable[..., tuple]) -> tuple:
+    return open_rig()
 
 
 def test_read_builds_a_calibrated_frame(rig: tuple) -> None:
@@ -298,8 +317,8 @@ def fault_after(backend) -> BackendFault | None:
     return None
 
 
-def test_an_unplugged_microcontroller_stops_the_motors_and_faults(rig: tuple) -> None:
-    backend, emu, robot, _ = rig
+def test_without_a_window_an_unplugged_microcontroller_stops_the_motors_and_faults(open_rig) -> None:
+    backend, emu, robot, _ = open_rig(reconnect_window_s=0)
     backend.drive(MotionCommand(0.14, 0.0))
     assert wait_until(lambda: robot.last == (140, 140), 0.5)
     emu.unplug()
@@ -308,8 +327,8 @@ def test_an_unplugged_microcontroller_stops_the_motors_and_faults(rig: tuple) ->
     assert wait_until(lambda: robot.last == (0, 0), 0.6)  # the MCU's own 300 ms watchdog
 
 
-def test_a_silent_microcontroller_stops_the_motors_and_faults(rig: tuple) -> None:
-    backend, emu, robot, _ = rig
+def test_without_a_window_a_silent_microcontroller_stops_the_motors_and_faults(open_rig) -> None:
+    backend, emu, robot, _ = open_rig(reconnect_window_s=0)
     backend.drive(MotionCommand(0.14, 0.0))
     assert wait_until(lambda: robot.last == (140, 140), 0.5)
     emu.silent = True
@@ -329,3 +348,168 @@ def test_no_microcontroller_on_the_port_is_a_fault(tmp_path: Path) -> None:
     settings = {**GOOD, "serial": {"port": str(tmp_path / "nothing"), "start_timeout_s": 0.3}}
     with pytest.raises(BackendFault, match="microcontroller"):
         open_backend(settings, source=StubSource(marker_image()))
+
+
+# -- riding out microcontroller faults (hal.kobot.serial.reconnect_window_s) ------------------
+
+
+def read_for(backend, seconds: float, period: float = 0.05) -> list:
+    """Read (and drive forward) like the runtime for ``seconds``: (time, frame, status) per tick."""
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        frame = backend.read()
+        backend.drive(MotionCommand(0.14, 0.0))
+        out.append((time.monotonic(), frame, backend.status()))
+        time.sleep(period)
+    return out
+
+
+def test_the_reconnect_window_defaults_to_30_s_and_is_checked() -> None:
+    from hal.kobot.backend import parse_settings
+
+    assert parse_settings(GOOD).serial.reconnect_window_s == 30.0
+    for bad in (-1, 1e9, "soon"):
+        with pytest.raises(ConfigError, match=r"^hal\.kobot\.serial\.reconnect_window_s:"):
+            parse_settings({**GOOD, "serial": {"reconnect_window_s": bad}})
+
+
+def test_an_mcu_reset_is_ridden_out_with_the_motors_stopped(open_rig, mcu_kind: str) -> None:
+    backend, emu, robot, _ = open_rig(mcu_kind, clock=time.monotonic)
+    backend.drive(MotionCommand(0.14, 0.0))
+    assert wait_until(lambda: robot.last == (140, 140), 0.5)
+    before = backend.read()
+    assert backend.status()["mcu_state"] == "ok" and backend.status()["mcu_faults"] == 0
+    emu.reset()  # the MCU reboots: motors off, no session, then HEARTBEATs ...
+    emu.silent = True  # ... after a boot that takes a while
+    ticks = read_for(backend, 0.6)  # never raises
+    emu.silent = False
+    ticks += read_for(backend, 1.0)
+    first = next(i for i, (_, _, st) in enumerate(ticks) if st["mcu_state"] == "fault")
+    last_good = ticks[first - 1][1] if first else before
+    held = [f for _, f, st in ticks if st["mcu_state"] == "fault"]
+    assert all(f == last_good._replace(landmarks=()) for f in held)  # the world held still
+    stopped = [st["wheels_mm_s"] for _, _, st in ticks if st["mcu_state"] == "fault"]
+    assert all(w == [0, 0] for w in stopped)  # drive() kept the motors stopped meanwhile
+    status = backend.status()
+    assert status["mcu_state"] == "ok" and status["mcu_faults"] == 1 and status["fault_s"] == 0.0
+    assert status["last_fault"] and status["serial"]["reconnects"] == 1
+    assert json.loads(json.dumps(status)) == status  # JSON-safe as it is
+    assert ticks[-1][1].t > before.t  # fresh frames again
+    assert wait_until(lambda: robot.last == (140, 140), 0.5)  # and the robot drives again
+
+
+def test_a_fault_outlasting_the_window_ends_in_a_backend_fault(open_rig, mcu_kind: str) -> None:
+    backend, emu, robot, _ = open_rig(mcu_kind, reconnect_window_s=1.0)
+    backend.drive(MotionCommand(0.14, 0.0))
+    assert wait_until(lambda: robot.last == (140, 140), 0.5)
+    emu.silent = True
+    t0 = time.monotonic()
+    with pytest.raises(BackendFault, match=r"reconnect_window_s is 1 s") as err:
+        read_for(backend, 3.0)
+    assert 1.2 < time.monotonic() - t0 < 1.6  # the data went stale after 0.3 s, then 1 s of window
+    assert "microcontroller" in str(err.value)
+    assert backend.status()["mcu_state"] == "fault" and backend.wheels == (0, 0)
+    assert wait_until(lambda: robot.last == (0, 0), 0.2)
+
+
+def test_a_microcontroller_of_another_version_is_waited_for_at_start(mcu_kind: str, tmp_path: Path) -> None:
+    pytest.importorskip("serial")
+    pytest.importorskip("cv2")
+    from hal.kobot.backend import open_backend
+
+    port = str(tmp_path / "ttyKOBOT")
+    with make_mcu(mcu_kind, protocol_version=2, link_path=port):
+        serial_ = {"port": port, "start_timeout_s": 0.5, "reconnect_window_s": 1.5}
+        settings = {**GOOD, "serial": serial_, "camera": {"enabled": False}}
+        t0 = time.monotonic()
+        with pytest.raises(BackendFault, match="v2"):
+            open_backend(settings)
+        assert 1.4 < time.monotonic() - t0 < 2.5  # retried for the window, not given up on in 30 ms
+
+
+AGENT_SETTINGS = (
+    "hal.backend=kobot",
+    "hal.kobot.camera.enabled=false",
+    "hal.kobot.odometry.ticks_per_rev=1000",
+    "hal.kobot.floor.floor=[100,100,100,900]",
+    "hal.kobot.floor.bright=[900,500,300,100]",
+    "agent.tick_s=0.1",
+)
+
+
+def open_floor() -> Robot:
+    """A robot on the plain floor with nothing around it: BEECLUST walks straight on."""
+    from hal.kobot.mcu_emulator import SensorValues
+
+    robot = Robot()
+    robot.values = SensorValues((100, 100, 100, 900), 0, 0)
+    return robot
+
+
+def agent(port: str, tmp_path: Path, *settings: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "kobot_agent.cli", "--log-level", "INFO"]
+    for kv in (
+        *AGENT_SETTINGS,
+        f"hal.kobot.serial.port={port}",
+        f"state.dir={tmp_path / 'state'}",
+        *settings,
+    ):
+        cmd += ["--set", kv]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def test_the_agent_rides_out_mcu_resets_and_ends_only_after_the_window(tmp_path: Path) -> None:
+    """Issue 12, item 11, against the real agent process: two resets survived, then a silence that lasts."""
+    pytest.importorskip("serial")
+    from hal.kobot.mcu_emulator import McuEmulator
+
+    robot = open_floor()
+    with McuEmulator(robot.sensors, robot.on_wheels, link_path=str(tmp_path / "ttyKOBOT")) as emu:
+        proc = agent(emu.path, tmp_path, "hal.kobot.serial.reconnect_window_s=2")
+        try:
+            assert wait_until(lambda: robot.last == (140, 140), 10.0)  # BEECLUST walks
+            for _ in range(2):
+                emu.reset()
+                assert wait_until(lambda: robot.last == (0, 0), 0.2)
+                time.sleep(0.5)
+                assert proc.poll() is None  # the agent is still there
+                assert wait_until(lambda: robot.last == (140, 140), 3.0)  # and drives again
+            emu.silent = True  # now for good
+            t0 = time.monotonic()
+            code = proc.wait(timeout=10.0)
+            assert code == 1 and 2.0 < time.monotonic() - t0 < 4.0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            err = proc.communicate()[1]
+    assert err.count("the MCU restarted") == 2  # each reset noticed at once by the link
+    assert "motors stopped, waiting up to 2 s for the microcontroller" in err  # the last silence
+    assert "reconnect_window_s is 2 s" in err and robot.last == (0, 0)
+
+
+def test_the_agent_waits_for_a_firmware_update_instead_of_exiting(tmp_path: Path) -> None:
+    """A reply in another protocol version: retried slowly, and the agent runs once it speaks v1."""
+    pytest.importorskip("serial")
+    from hal.kobot.mcu_emulator import McuEmulator
+
+    port = str(tmp_path / "ttyKOBOT")
+    robot = open_floor()
+    old = McuEmulator(protocol_version=2, link_path=port).start()
+    proc = agent(port, tmp_path, "hal.kobot.serial.reconnect_window_s=10")
+    try:
+        time.sleep(2.5)
+        assert proc.poll() is None and 2 <= old.hellos_rx <= 5  # once a second, not in a loop
+        old.close()
+        with McuEmulator(robot.sensors, robot.on_wheels, link_path=port):  # the updated firmware
+            assert wait_until(lambda: robot.last == (140, 140), 8.0)
+            assert proc.poll() is None
+            proc.terminate()
+            assert proc.wait(timeout=5.0) == 0
+    finally:
+        old.close()
+        if proc.poll() is None:
+            proc.kill()
+        err = proc.communicate()[1]
+    assert err.count("MCU speaks protocol v2") == 1  # said once, not per retry

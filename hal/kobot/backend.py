@@ -3,10 +3,14 @@
 One microcontroller over a serial port (:class:`~hal.kobot.mcu.McuLink`: floor IR, encoders,
 range-and-bearing ring, wheels) and the Pi camera with ArUco landmarks
 (:class:`~hal.kobot.camera.LandmarkCamera`).  ``read`` turns the newest sensor report and the
-newest fresh sightings into a :class:`~hal.frames.SensorFrame`; stale or missing sensor data is
-a :class:`~hal.backend.BackendFault`, after the motors have been told to stop, so the runtime
-exits non-zero and systemd restarts the agent.  cv2, pyserial and picamera2 are imported only
-when the backend is opened.
+newest fresh sightings into a :class:`~hal.frames.SensorFrame`.  Stale or missing sensor data
+(an MCU that reset, went silent, was unplugged or speaks another protocol version) stops the
+motors at once and is ridden out for up to ``serial.reconnect_window_s`` while the link
+reconnects: ``read`` then returns the last good frame again, unchanged (its time included, so
+for the controller the world holds still; no landmark is repeated) and ``drive`` keeps the
+motors stopped.  Only a fault that outlasts the window is a :class:`~hal.backend.BackendFault`,
+so the runtime exits non-zero.  ``status()`` reports the MCU's state and the fault count.
+cv2, pyserial and picamera2 are imported only when the backend is opened.
 """
 
 from __future__ import annotations
@@ -55,12 +59,17 @@ class SerialSettings:
     max_age_s: float = 0.3
     #: how long opening the backend waits for the handshake and a first report (s)
     start_timeout_s: float = 3.0
+    #: an MCU reset, silence or foreign protocol version shorter than this (s) is ridden out with
+    #: the motors stopped (0: any fault ends the agent at once)
+    reconnect_window_s: float = 30.0
 
     def __post_init__(self) -> None:
         require(bool(self.port.strip()), "port", self.port, "a device path")
         require(self.baud > 0, "baud", self.baud, "> 0")
         require(0 < self.max_age_s <= 5, "max_age_s", self.max_age_s, "in (0, 5] s")
         require(self.start_timeout_s > 0, "start_timeout_s", self.start_timeout_s, "> 0")
+        window = self.reconnect_window_s
+        require(0 <= window <= 3600, "reconnect_window_s", window, "in [0, 3600] s")
 
 
 @dataclass(frozen=True)
@@ -257,16 +266,20 @@ class KobotBackend:
         self.rab_range_m = settings.rab.max_range_m
         #: the wheel speeds (mm/s) last commanded
         self.wheels = (0, 0)
+        self.window_s = settings.serial.reconnect_window_s
+        self._holding = False  # read() returned the last good frame: the motors stay stopped
+        self._last_frame: SensorFrame | None = None
         self._reconnects = link.stats().reconnects
         self._closed = False
 
     def read(self) -> SensorFrame:
-        """The newest sensors as a frame; BackendFault (motors stopped) when they are stale."""
+        """The newest sensors as a frame; the last one again (motors stopped) while the MCU is
+        away, for up to ``reconnect_window_s``; after that BackendFault."""
         try:
             timed = self.link.fresh_report()
-        except BackendFault:
-            self.stop()
-            raise
+        except BackendFault as exc:
+            return self._ride_out(str(exc))
+        self._resumed()
         t = self.clock()
         report = timed.report
         reconnects = self.link.stats().reconnects
@@ -277,10 +290,49 @@ class KobotBackend:
         floor = self.floor.calibrate(report.floor)
         proximity = rab_to_proximity(report.rab, self.rab_range_m)
         landmarks = self.camera.sightings() if self.camera is not None else NO_LANDMARKS
-        return SensorFrame(t, floor, intensity(floor), proximity, landmarks or NO_LANDMARKS, pose)
+        frame = SensorFrame(t, floor, intensity(floor), proximity, landmarks or NO_LANDMARKS, pose)
+        self._last_frame = frame
+        return frame
+
+    @property
+    def mcu_faults(self) -> int:
+        """Microcontroller outages since the backend opened (resets, silences, unplugs)."""
+        return self.link.outages
+
+    def _ride_out(self, reason: str) -> SensorFrame:
+        """Motors stopped; the last good frame while the outage is younger than the window."""
+        self.stop()
+        since = self.link.outage_since
+        held = 0.0 if since is None else time.monotonic() - since
+        last = self._last_frame
+        if last is None or self.window_s == 0 or held > self.window_s:
+            raise BackendFault(
+                f"{reason} (for {held:.1f} s; {PREFIX}serial.reconnect_window_s is {self.window_s:g} s)"
+            )
+        if not self._holding:
+            self._holding = True
+            log.warning(
+                "kobot backend: %s; motors stopped, waiting up to %g s for the microcontroller",
+                reason,
+                self.window_s,
+            )
+        return last._replace(landmarks=NO_LANDMARKS)
+
+    def _resumed(self) -> None:
+        if self._holding:
+            self._holding = False
+            n = self.mcu_faults
+            plural = "" if n == 1 else "s"
+            log.warning("kobot backend: microcontroller back (%d outage%s since start)", n, plural)
 
     def drive(self, command: MotionCommand) -> None:
-        """Command the wheel speeds for ``command`` (the link repeats them every 100 ms)."""
+        """Command the wheel speeds for ``command`` (the link repeats them every 50 ms).
+
+        While the microcontroller is away (``read`` held the last frame) the motors stay stopped.
+        """
+        if self._holding:
+            self.stop()
+            return
         self.wheels = self.kinematics.wheel_speeds(command)
         self.link.set_wheels(*self.wheels)
 
@@ -305,8 +357,37 @@ class KobotBackend:
         """Link and camera counters for the runtime's status lines."""
         s = self.link.stats()
         out: dict[str, Any] = {"mcu_rx": s.frames_rx, "mcu_crc": s.crc_errors, "mcu_lost": s.frames_lost}
+        out["mcu_faults"] = self.mcu_faults
         if self.camera is not None:
             out.update(cam_frames=self.camera.frames, cam_detections=self.camera.detections)
+        return out
+
+    def status(self) -> dict[str, Any]:
+        """The backend's health as JSON-safe values (the agent's STATUS reply shows it).
+
+        ``mcu_state`` is ``ok``, ``fault`` (motors stopped, waiting for the microcontroller) or
+        ``closed``; ``mcu_faults`` counts outages since the backend opened (also those shorter than
+        a tick), ``last_fault`` says why the last one began or went on, ``fault_s`` how long the
+        current one has lasted.
+        """
+        link = self.link
+        mcu, error, since = link.mcu, link.last_error, link.outage_since
+        state = "ok" if link.fault is None else "fault"
+        out: dict[str, Any] = {
+            "backend": "kobot",
+            "mcu_state": "closed" if self._closed else state,
+            "mcu_port": link.config.port,
+            "mcu_firmware": ".".join(map(str, mcu.firmware_version)) if mcu else None,
+            "mcu_faults": self.mcu_faults,
+            "last_fault": link.outage_reason,
+            "fault_s": 0.0 if since is None else round(time.monotonic() - since, 3),
+            "reconnect_window_s": self.window_s,
+            "last_mcu_error": f"0x{error.code:02x} {error.text}" if error else None,
+            "serial": dataclasses.asdict(self.link.stats()),
+            "wheels_mm_s": list(self.wheels),
+        }
+        if self.camera is not None:
+            out["camera"] = {"frames": self.camera.frames, "detections": self.camera.detections}
         return out
 
 
@@ -339,7 +420,8 @@ def open_backend(
         raise ConfigError(f"{PREFIX}serial: pyserial is not installed ({exc})") from None
     s = cfg.serial
     link = McuLink(McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s))
-    reply = link.start(timeout=s.start_timeout_s)
+    # an MCU of another protocol version may be waiting for its firmware update: give it the window
+    reply = link.start(timeout=s.start_timeout_s, mismatch_timeout=s.reconnect_window_s or None)
     log.info("kobot backend: MCU firmware %s on %s", ".".join(map(str, reply.firmware_version)), s.port)
     camera = None
     if detector is not None:

@@ -154,6 +154,9 @@ class McuLink:
         self._mcu: HelloReply | None = None
         self._last_error: Error | None = None
         self._tx_seq = 0
+        self._outages = 0
+        self._outage_since: float | None = None
+        self._outage_reason: str | None = None
         self._sessions = 0
         self._frames_tx = self._disconnects = self._mcu_errors = 0
         every = self.config.fault_log_every
@@ -230,6 +233,22 @@ class McuLink:
         if age > self.config.max_age:
             return f"sensor data is {age * 1e3:.0f} ms old (max {self.config.max_age * 1e3:.0f} ms)"
         return None
+
+    @property
+    def outages(self) -> int:
+        """Episodes since the first session in which the sensor data could not be trusted
+        (session lost, data stale), whether or not anybody read meanwhile."""
+        return self._outages
+
+    @property
+    def outage_since(self) -> float | None:
+        """When the current outage began (``time.monotonic``), or None while the data is good."""
+        return self._outage_since
+
+    @property
+    def outage_reason(self) -> str | None:
+        """Why the last outage began or went on (kept after it ended)."""
+        return self._outage_reason
 
     @property
     def connected(self) -> bool:
@@ -375,6 +394,8 @@ class McuLink:
                     self._handle(frame, now)
             self._note_rejections(now)
             latest = self._latest
+            if latest is not None and now - latest.rx_time > self.config.max_age:
+                self._outage(f"sensor data is {(now - latest.rx_time) * 1e3:.0f} ms old", now)
             heard = max(self._session_start, latest.rx_time if latest else 0.0)
             if now - heard > self.config.silence_reconnect:
                 raise _LinkDown(f"no sensor report for {now - heard:.2f} s")
@@ -384,6 +405,7 @@ class McuLink:
         msg = frame.msg
         if isinstance(msg, SensorReport):
             self._latest = TimedReport(msg, now, frame.seq)
+            self._outage_since = None
             if not self._ready.is_set():
                 self._ready.set()
         elif isinstance(msg, Error):
@@ -448,7 +470,15 @@ class McuLink:
         with contextlib.suppress(OSError):  # full (it is awake anyway) or closed (it has ended)
             os.write(self._wake_w, b"\0")
 
+    def _outage(self, reason: str, now: float) -> None:
+        self._outage_reason = reason
+        if self._outage_since is None:
+            self._outage_since = now
+            self._outages += 1
+
     def _session_down(self, reason: str) -> None:
+        if self._sessions:  # after the first session: an outage (before it, start() reports)
+            self._outage(reason, time.monotonic())
         if reason != self._mismatch:
             self._mismatch = None
         if self._connected:
