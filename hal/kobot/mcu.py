@@ -92,6 +92,7 @@ class LinkStats:
 
     frames_rx: int
     frames_tx: int
+    tx_dropped: int  # frames the port could not take at once (never waited for)
     crc_errors: int
     malformed: int
     unsupported: int
@@ -158,7 +159,8 @@ class McuLink:
         self._outage_since: float | None = None
         self._outage_reason: str | None = None
         self._sessions = 0
-        self._frames_tx = self._disconnects = self._mcu_errors = 0
+        self._frames_tx = self._tx_dropped = self._disconnects = self._mcu_errors = 0
+        self._fragment = False  # a frame went out short: the next one starts with 0x00
         every = self.config.fault_log_every
         self._rejected = (0, 0, 0)
         self._reject_log = _Throttled(every, self._log_rejected)
@@ -271,6 +273,7 @@ class McuLink:
         return LinkStats(
             frames_rx=d.frames,
             frames_tx=self._frames_tx,
+            tx_dropped=self._tx_dropped,
             crc_errors=d.crc_errors,
             malformed=d.malformed,
             unsupported=d.unsupported,
@@ -324,6 +327,7 @@ class McuLink:
         ser.reset_input_buffer()
         self._decoder.reset()
         ser.write(b"\x00")  # terminate whatever partial frame the MCU may hold
+        self._fragment = False
         return ser
 
     def _read(self, ser: Any, timeout: float) -> bytes:
@@ -424,15 +428,16 @@ class McuLink:
     def _note_rejections(self, now: float) -> None:
         d = self._decoder
         counts = (d.crc_errors, d.malformed, d.unsupported)
-        new = [a - b for a, b in zip(counts, self._rejected, strict=True)]
-        if any(new):
+        if counts != self._rejected:
+            new = [a - b for a, b in zip(counts, self._rejected, strict=True)]
             self._rejected = counts
             detail = f"bad CRC {new[0]}, malformed {new[1]}, unknown type or version {new[2]}"
             self._reject_log.add(now, sum(new), detail)
-        else:
+        elif self._reject_log.pending:
             self._reject_log.flush(now)
         for throttle in self._error_logs.values():
-            throttle.flush(now)
+            if throttle.pending:
+                throttle.flush(now)
 
     def _log_rejected(self, n: int, detail: str) -> None:
         every = self.config.fault_log_every
@@ -460,10 +465,22 @@ class McuLink:
             return self._target or _STOP
 
     def _send(self, ser: Any, msg: Message) -> int:
+        """Hand one frame to the port without waiting (docs/mcu-protocol.md §1); its seq."""
         seq = self._tx_seq
         self._tx_seq = (seq + 1) & 0xFFFF
-        ser.write(encode(msg, seq))
-        self._frames_tx += 1
+        data = encode(msg, seq)
+        if self._fragment:
+            data = b"\x00" + data  # ends the fragment a short write left
+        try:
+            n = os.write(ser.fileno(), data)  # pyserial keeps the fd non-blocking
+        except BlockingIOError:  # the device takes nothing now: the frame is lost, not waited for
+            n = 0
+        if n == len(data):
+            self._frames_tx += 1
+            self._fragment = False
+        else:
+            self._tx_dropped += 1
+            self._fragment = self._fragment or n > 0
         return seq
 
     def _wake(self) -> None:
