@@ -108,7 +108,8 @@ def main() -> int:
             ):
                 agent += ["--set", kv]
             cmd = [sys.executable, "-c", CHILD, profile, str(args.top), *agent]
-            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.seconds + 60)
+            timeout = args.seconds + 60
+            proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True, timeout=timeout)
         print("-- with cProfile" if profile == "1" else "-- CPU without the profiler")
         print(proc.stdout.rstrip())
         if proc.returncode != 0:
