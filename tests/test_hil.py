@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("cv2")
 pytest.importorskip("serial")
 
-from mcu_rig import MCUS, firmware_binary
+from mcu_rig import FIRMWARE, MCUS, firmware_binary
 
 from hal.geometry import rotate, wrap_angle
 from sim_hal.hil import HilRun
@@ -112,3 +112,11 @@ def test_kobot_odometry_reproduces_the_world(noise_deg: float) -> None:
         assert worst_true < 0.002  # ... which without noise is the true motion
     else:
         assert worst_true > 0.05  # with noise, dead reckoning drifts from the truth
+
+
+def test_kobot_hil_without_a_compiler_says_so_in_one_line(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "sim_hal.hil", "--mcu", "firmware", "--duration", "5", "--quiet"]
+    env = {"PATH": str(tmp_path), "HOME": str(tmp_path)}  # neither cmake nor a C++ compiler on it
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=env, cwd=str(FIRMWARE.parent))
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "cmake is not installed" in proc.stderr
