@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import os
 import random
 import threading
 import time
@@ -494,3 +495,18 @@ def test_an_mcu_reset_is_noticed_at_once_and_the_link_comes_back(
     assert motors.last == (0, 0)  # the old target is not resumed
     link.set_wheels(30, 30)
     assert wait_until(lambda: motors.last == (30, 30), 0.3)
+
+
+def test_commands_after_close_write_to_no_other_file(emulator: Any, tmp_path: Path) -> None:
+    lk = McuLink(config(emulator))
+    lk.start()
+    lk.close()
+    paths = [tmp_path / f"file-{i}" for i in range(8)]
+    fds = [os.open(p, os.O_RDWR | os.O_CREAT) for p in paths]  # take the descriptor numbers just freed
+    try:
+        lk.stop_motors()  # e.g. a runtime's last stop after the backend closed
+        lk.set_wheels(10, 10)
+    finally:
+        for fd in fds:
+            os.close(fd)
+    assert all(p.stat().st_size == 0 for p in paths)

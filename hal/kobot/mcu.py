@@ -140,9 +140,8 @@ class McuLink:
         self._stop = threading.Event()
         self._kick = threading.Event()
         self._ready = threading.Event()
-        self._wake_r, self._wake_w = os.pipe()  # wakes the I/O thread for a new target or close()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
+        self._wake_lock = threading.Lock()
+        self._wake_r = self._wake_w = -1  # a pipe that wakes the I/O thread (new target, close())
         self._thread: threading.Thread | None = None
         self._target: Wheels | None = None
         self._target_time = 0.0
@@ -175,6 +174,9 @@ class McuLink:
         """
         if self._thread is not None:
             raise RuntimeError("McuLink already started")
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._thread = threading.Thread(target=self._run, name=f"mcu-link {self.config.port}", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + timeout
@@ -316,9 +318,11 @@ class McuLink:
                     self._stop.wait(backoff)
                     backoff = min(2 * backoff, self.config.backoff_max)
         finally:
-            for fd in (self._wake_r, self._wake_w):
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+            with self._wake_lock:  # never write to a closed (and maybe reused) descriptor
+                for fd in (self._wake_r, self._wake_w):
+                    with contextlib.suppress(OSError):
+                        os.close(fd)
+                self._wake_r = self._wake_w = -1
 
     def _open(self) -> Any:
         import serial  # lazily: the rest of the project must import without pyserial
@@ -484,8 +488,9 @@ class McuLink:
         return seq
 
     def _wake(self) -> None:
-        with contextlib.suppress(OSError):  # full (it is awake anyway) or closed (it has ended)
-            os.write(self._wake_w, b"\0")
+        with self._wake_lock, contextlib.suppress(OSError):  # full: it is awake anyway
+            if self._wake_w >= 0:
+                os.write(self._wake_w, b"\0")
 
     def _outage(self, reason: str, now: float) -> None:
         self._outage_reason = reason
