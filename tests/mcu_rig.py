@@ -60,6 +60,13 @@ def stop_time(mcu: Any, calls: list[tuple[float, int, int]]) -> float:
     return log[-1][0] if log else calls[-1][0]
 
 
+def deadman_delay(mcu: Any, calls: list[tuple[float, int, int]]) -> float:
+    """Seconds from the MCU applying its last non-zero WHEELS to its stop, both on the MCU's side."""
+    log = list(getattr(mcu, "wheel_log", None) or calls)
+    assert log and log[-1][1:] == (0, 0), log[-3:]
+    return log[-1][0] - max(t for t, left, right in log[:-1] if (left, right) != (0, 0))
+
+
 @pytest.fixture(params=MCUS, name="mcu_kind")
 def mcu_kind_fixture(request: pytest.FixtureRequest) -> str:
     """Each kind of MCU in turn (import ``mcu_kind_fixture`` into a test module to use it)."""

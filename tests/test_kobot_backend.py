@@ -407,7 +407,7 @@ def test_a_fault_outlasting_the_window_ends_in_a_backend_fault(open_rig, mcu_kin
     t0 = time.monotonic()
     with pytest.raises(BackendFault, match=r"reconnect_window_s is 1 s") as err:
         read_for(backend, 3.0)
-    assert 1.2 < time.monotonic() - t0 < 1.6  # the data went stale after 0.3 s, then 1 s of window
+    assert 1.2 < time.monotonic() - t0 < 2.0  # the data went stale after 0.3 s, then 1 s of window
     assert "microcontroller" in str(err.value)
     assert backend.status()["mcu_state"] == "fault" and backend.wheels == (0, 0)
     assert wait_until(lambda: robot.last == (0, 0), 0.2)

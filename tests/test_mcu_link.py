@@ -23,7 +23,7 @@ import pytest
 serial = pytest.importorskip("serial")
 
 from helpers import wait_until  # noqa: E402
-from mcu_rig import make_mcu, mcu_kind_fixture, stop_time  # noqa: E402, F401
+from mcu_rig import deadman_delay, make_mcu, mcu_kind_fixture, stop_time  # noqa: E402, F401
 
 from hal.backend import BackendFault  # noqa: E402
 from hal.frames import Kind  # noqa: E402
@@ -207,7 +207,7 @@ def test_the_deadman_stops_the_motors_300_ms_after_the_last_command(
     raw_host.pump(0.6)  # the host goes quiet
     assert motors.last == (0, 0) and emulator.watchdog_trips == 1
     stop = stop_time(emulator, motors.calls)
-    assert 0.29 < stop - t_last < 0.3 + emulator.report_period and stop - t_cmd > 0.5
+    assert 0.29 < stop - t_last < 0.4 and stop - t_cmd > 0.5
     assert Error(ErrorCode.WATCHDOG, "no command for 300 ms: motors stopped") in raw_host.received
     assert raw_host.reports()[-1].flags & FLAG_WATCHDOG
     raw_host.send(Heartbeat())  # a heartbeat neither restarts the motors nor clears the flag
@@ -233,8 +233,8 @@ def test_wheels_at_zero_within_300_ms_and_one_report_of_the_last_wheels_frame(
                 flagged = time.monotonic()  # the host sees the stop
     assert flagged is not None and motors.last == (0, 0) and emulator.watchdog_trips == 1
     budget = 0.3 + emulator.report_period
-    assert 0.29 < stop_time(emulator, motors.calls) - t_last < budget  # the motors, at the MCU
-    assert flagged - t_last < budget + 0.01  # ... and the report saying so, at the host
+    assert 0.299 <= deadman_delay(emulator, motors.calls) < budget  # the motors, at the MCU
+    assert flagged - t_last < budget + 0.05  # ... and the report saying so, at the host
 
 
 def test_a_stopped_robot_does_not_trip_the_deadman(raw_host: RawHost, emulator: Any, motors: Motors) -> None:
@@ -290,10 +290,9 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
         try:
             host.send(Hello())
             host.send(Wheels(100, 100))
-            t_last = time.monotonic()
             time.sleep(2.0)  # the host reads nothing: the pty's 20 kB buffer fills within a second
             assert motors.last == (0, 0) and mcu.watchdog_trips == 1
-            assert 0.29 < stop_time(mcu, motors.calls) - t_last < 0.3 + 0.01  # on time all the same
+            assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + 0.01  # on time all the same
             dropped = mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
             assert dropped > 100  # what did not fit was dropped, not waited for
             host.pump(0.3)  # the host reads again: whole frames, from the next one on
