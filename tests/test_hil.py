@@ -72,6 +72,14 @@ def test_the_firmware_core_and_the_emulator_give_the_same_run() -> None:
         assert s["serial_crc_errors"] == s["serial_frames_lost"] == s["sync_timeouts"] == 0
 
 
+def test_paper_static_4_robots_300_s_has_the_same_detections_on_the_firmware() -> None:
+    args = ("--scenario", "paper-static", "--robots", "4", "--duration", "300")
+    emulator, firmware = run_hil("emulator", *args), run_hil("firmware", *args)
+    assert firmware["serial_crc_errors"] == 0 and firmware["sync_timeouts"] == 0
+    assert firmware["landmark_detections"] == emulator["landmark_detections"] > 0
+    assert {k: firmware[k] for k in SCIENCE} == {k: emulator[k] for k in SCIENCE}
+
+
 def test_kobot_hil_refuses_a_firmware_it_cannot_use(tmp_path) -> None:
     cmd = [sys.executable, "-m", "sim_hal.hil", "--duration", "5", "--quiet"]
     proc = subprocess.run([*cmd, "--firmware", str(tmp_path)], capture_output=True, text=True, timeout=30)
