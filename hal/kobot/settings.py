@@ -39,7 +39,8 @@ class SerialSettings:
     max_age_s: float = _MCU.max_age
     #: how long opening the backend waits for the handshake and a first report (s)
     start_timeout_s: float = 3.0
-    #: an MCU reset or silence shorter than this (s) is ridden out with the motors stopped
+    #: an MCU reset, silence or foreign protocol version shorter than this (s) is ridden out with
+    #: the motors stopped (0: any such fault ends the agent at once)
     reconnect_window_s: float = 30.0
 
     def __post_init__(self) -> None:
