@@ -172,6 +172,73 @@ FAULTS: list[Fault] = [
         "motors stopped first, logged, exit 1",
         "tests/test_agent.py::test_a_hal_exception_stops_the_motors_first_and_fails",
     ),
+    Fault(
+        "hal",
+        "solvePnP returns ok with a NaN pose (OpenCV 5.1)",
+        "the detector drops and counts it; it never reaches the controller",
+        "tests/test_robot_path.py::test_a_nan_pose_from_the_detector_never_reaches_the_controller",
+    ),
+    Fault(
+        "hal",
+        "a replay camera source reaches its end",
+        "one warning, cam_ended in the backend's status (or it loops when camera.loop)",
+        "tests/test_robot_path.py::test_a_replay_camera_that_runs_out_shows_in_the_status",
+    ),
+    # -- serial -----------------------------------------------------------------------------
+    Fault(
+        "serial",
+        "the microcontroller resets or goes silent for less than hal.kobot.serial.reconnect_window_s",
+        "motors stopped, reconnect and handshake, resume; STATUS hal shows the fault and its count",
+        "tests/test_kobot_backend.py::test_an_mcu_reset_is_ridden_out_with_the_motors_stopped",
+    ),
+    Fault(
+        "serial",
+        "a fault outlasting the reconnect window",
+        "a BackendFault: motors stopped, exit 1",
+        "tests/test_kobot_backend.py::test_a_fault_outlasting_the_window_ends_in_a_backend_fault",
+    ),
+    Fault(
+        "serial",
+        "the real agent through two MCU resets, then a silence longer than the window",
+        "rides out both resets, exits 1 only after the window",
+        "tests/test_kobot_backend.py::test_the_agent_rides_out_mcu_resets_and_ends_only_after_the_window",
+    ),
+    Fault(
+        "serial",
+        "a microcontroller speaking another protocol version",
+        "retried once a second until a v1 firmware answers, never a fast exit",
+        "tests/test_kobot_backend.py::test_the_agent_waits_for_a_firmware_update_instead_of_exiting",
+    ),
+    Fault(
+        "serial",
+        "two WHEELS frames lost on the pty",
+        "the 300 ms deadman never trips (WHEELS every 50 ms)",
+        "tests/test_mcu_link.py::test_two_lost_wheels_frames_never_trip_the_deadman",
+    ),
+    Fault(
+        "serial",
+        "the host stops commanding",
+        "wheels at zero within 300 ms and one report of the last WHEELS frame, emulator and firmware core",
+        "tests/test_mcu_link.py::test_wheels_at_zero_within_300_ms_and_one_report_of_the_last_wheels_frame",
+    ),
+    Fault(
+        "serial",
+        "a burst of corrupted bytes",
+        "resynchronised without a reconnect, counted",
+        "tests/test_mcu_link.py::test_a_burst_of_corrupted_bytes_is_recovered_from_without_a_reconnect",
+    ),
+    Fault(
+        "serial",
+        "bad CRC, bad length, unknown type frames",
+        "counted, and logged at once then at most every 10 s with a count",
+        "tests/test_mcu_link.py::test_frame_faults_are_logged_at_once_then_at_most_every_fault_log_every",
+    ),
+    Fault(
+        "serial",
+        "a host that does not read",
+        "the MCU never blocks (firmware core and emulator)",
+        "tests/test_mcu_link.py::test_the_mcu_never_waits_for_a_host_that_does_not_read",
+    ),
     # -- config -----------------------------------------------------------------------------
     Fault(
         "config",

@@ -15,6 +15,7 @@ cv2, pyserial and picamera2 are imported only when the backend is opened.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
