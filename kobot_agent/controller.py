@@ -9,13 +9,15 @@ robot and in simulation (the ARGoS-style Init / ControlStep / Reset triple is
 States: WALK (forward at full speed), TURN (to a heading, by odometry), WAIT
 (BEECLUST's wait on the cue) and DRIVE (a landmark action's straight leg, by
 odometry).  docs/model.md §4 fixes BEECLUST; docs/model.md §5–6 the actions; docs/controller.md
-lists the choices made where both are silent.
+lists the choices made where both are silent.  Measurement stays outside: the controller
+emits typed events (kobot_agent.events) to an optional ``observer``.
 """
 
 from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,9 +25,12 @@ from hal.commands import SILENT_CAMERA, SILENT_PROXIMITY, MotionCommand
 from hal.frames import CLEAR, PROXIMITY_BEARINGS_DEG, Kind, SensorFrame
 from hal.geometry import wrap_angle
 from hal.robot import RobotSpec
-from kobot_agent.learning import LearningState
+from kobot_agent.events import ActionChosen, ActionFinished, Encounter, Observer, Wait
 from kobot_agent.methods.base import Method, Outcome, RandomTurn, Target
-from kobot_agent.params import ControllerParams
+from kobot_agent.methods.beeclust import Beeclust
+
+if TYPE_CHECKING:
+    from kobot_agent.params import ControllerParams
 
 _COS = [math.cos(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
 _SIN = [math.sin(math.radians(b)) for b in PROXIMITY_BEARINGS_DEG]
@@ -40,7 +45,10 @@ class State(IntEnum):
 
 
 class Controller:
-    """One robot's controller.  ``tick_s`` is the period it is stepped at."""
+    """One robot's controller.  ``tick_s`` is the period it is stepped at.
+
+    ``method`` defaults to BEECLUST; ``observer`` (default none) receives every event.
+    """
 
     def __init__(
         self,
@@ -48,13 +56,16 @@ class Controller:
         robot: RobotSpec,
         tick_s: float,
         method: Method | None = None,
+        observer: Observer | None = None,
     ) -> None:
         if tick_s <= 0:
             raise ValueError(f"tick_s must be > 0, got {tick_s}")
         self.params = params
         self.robot = robot
         self.tick_s = tick_s
-        self.method = method if method is not None else Method()
+        self.method = method if method is not None else Beeclust(params)
+        #: called with each event (kobot_agent.events); None: no measurement, no cost
+        self.observer = observer
         # "ahead" is strictly within the half angle: with the default 90 deg that is the
         # sensors at 0 and +-45 deg.  The other sensors of the front half (the side ones at
         # +-90) count only for a body that touches the robot: it may block the way, so the
@@ -102,23 +113,23 @@ class Controller:
             self._escape_until = self._wait_end + self.params.beeclust.escape_s
             return self._turn(frame, rng.uniform(-math.pi, math.pi), State.WALK)
         if state is State.TURN:
-            left = wrap_angle(self._heading_goal - frame.odometry.theta)
-            if abs(left) > self._turn_tolerance:
-                return self._turn_command(left)
+            remaining_angle = wrap_angle(self._heading_goal - frame.odometry.theta)
+            if abs(remaining_angle) > self._turn_tolerance:
+                return self._turn_command(remaining_angle)
             self.state = self._after_turn
             if self.state is State.DRIVE:
                 self._drive_from = (frame.odometry.x, frame.odometry.y)
         return self._move(frame, now, rng)
 
     def _move(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand:
-        left = 0.0
+        remaining_m = 0.0  # of the drive
         if self.state is State.DRIVE:
             if frame.intensity > self._max_intensity:
                 self._max_intensity = frame.intensity
             ox, oy = frame.odometry.x, frame.odometry.y
             fx, fy = self._drive_from
-            left = self._drive_length - math.hypot(ox - fx, oy - fy)
-            if left <= self._drive_tolerance:
+            remaining_m = self._drive_length - math.hypot(ox - fx, oy - fy)
+            if remaining_m <= self._drive_tolerance:
                 self._end_action(Outcome.REACHED, frame, now)
         if frame.proximity is not CLEAR:
             command = self._react(frame, now, rng)
@@ -130,7 +141,7 @@ class Controller:
                 if command is not None:
                     return command
             return self._cruise
-        return MotionCommand(min(self.robot.max_speed, left / self.tick_s), 0.0)
+        return MotionCommand(min(self.robot.max_speed, remaining_m / self.tick_s), 0.0)
 
     def _react(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> MotionCommand | None:
         """BEECLUST's reactions to a robot or an obstacle ahead; None if nothing is ahead."""
@@ -154,8 +165,15 @@ class Controller:
             if self._target is not None:
                 self._end_action(Outcome.ROBOT, frame, now)
             self.method.encounter(frame, now)
-            wait = self.params.beeclust.wait_s(frame.intensity)
+            observer = self.observer
+            if observer is not None:
+                observer(Encounter(now, frame.intensity))
+            wait = self.method.wait_s(frame.intensity)
+            if not 0.0 <= wait < math.inf:
+                raise ValueError(f"method {self.method.name!r}: wait_s gave {wait!r}, expected 0 <= s < inf")
             if wait > 0.0:
+                if observer is not None:
+                    observer(Wait(now, wait, frame.intensity))
                 self.state = State.WAIT
                 self._wait_end = now + wait
                 self._hold = MotionCommand(0.0, 0.0, self._wait_end)
@@ -174,6 +192,10 @@ class Controller:
     ) -> MotionCommand | None:
         decision = self.method.choose(frame, now, rng)
         if isinstance(decision, Target):
+            if not (math.isfinite(decision.x) and math.isfinite(decision.y)):
+                raise ValueError(f"method {self.method.name!r}: a target at ({decision.x!r}, {decision.y!r})")
+            if self.observer is not None:
+                self.observer(ActionChosen(now, decision.landmark, decision.action, decision.epsilon))
             self._target = decision
             self._drive_length = math.inf if decision.open_ended else math.hypot(decision.x, decision.y)
             self._max_intensity = frame.intensity
@@ -183,9 +205,13 @@ class Controller:
         return None
 
     def _end_action(self, outcome: Outcome, frame: SensorFrame, now: float) -> None:
+        target = self._target
         self._target = None
         self.state = State.WALK
-        self.method.finish(outcome, frame, self._max_intensity, now)
+        reward = self.method.finish(outcome, frame, self._max_intensity, now)
+        if self.observer is not None and target is not None:
+            value = math.nan if reward is None else float(reward)
+            self.observer(ActionFinished(now, target.landmark, target.action, outcome, value))
 
     # -- turning ----------------------------------------------------------------
 
@@ -196,16 +222,20 @@ class Controller:
         self._heading_goal = frame.odometry.theta + angle
         return self._turn_command(wrap_angle(angle))
 
-    def _turn_command(self, left: float) -> MotionCommand:
+    def _turn_command(self, remaining_angle: float) -> MotionCommand:
         limit = self.robot.max_turn_rate
-        omega = max(-limit, min(limit, left / self.tick_s))
+        omega = max(-limit, min(limit, remaining_angle / self.tick_s))
         return MotionCommand(0.0, omega)
 
 
 def make_controller(
-    params: ControllerParams, robot: RobotSpec, tick_s: float, state: LearningState | None = None
+    params: ControllerParams,
+    robot: RobotSpec,
+    tick_s: float,
+    state: Any = None,
+    observer: Observer | None = None,
 ) -> Controller:
     """A controller running ``params.method`` (learning ``state`` or a fresh one), every ``tick_s``."""
-    from kobot_agent.methods import make_method
+    from kobot_agent.methods.registry import make_method
 
-    return Controller(params, robot, tick_s, make_method(params, state))
+    return Controller(params, robot, tick_s, make_method(params, state), observer)

@@ -20,9 +20,10 @@ import json
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from kobot_agent.params import ControllerParams
+if TYPE_CHECKING:
+    from kobot_agent.params import ControllerParams
 
 FORMAT = "kobot-learning-state"
 FORMAT_VERSION = 1

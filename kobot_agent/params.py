@@ -1,12 +1,15 @@
 """Controller parameters: the one place each behaviour default is defined (docs/model.md §4–6).
 
-Scenario presets and the robot's config file only override these.
+Scenario presets and the robot's config file only override these.  ``ControllerParams``
+(the ``controller`` section) is assembled from the method registry on first use: the
+controller's own keys plus one section per registered method, built-in or plugin.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from hal.config import require
 
@@ -105,26 +108,83 @@ class LbaParams:
         require(self.tau_e >= 0, "tau_e", self.tau_e, ">= 0")
 
 
-@dataclass(frozen=True)
-class ControllerParams:
-    """Which method runs, and every method's parameters."""
+#: the controller's own keys (every other ``controller.<x>`` is a method's section): name, type,
+#: default and meaning
+CORE_FIELDS: tuple[tuple[str, Any, Any, str], ...] = (
+    ("landmark_ids", tuple[int, ...], (0, 1, 2, 3, 4, 5),
+     "the marker ids that are landmarks (RLA's states), in Q-table row order"),
+    ("turn_tolerance_deg", float, 0.5,
+     "a turn is done when odometry's heading is this close to its goal (deg); a real drive cannot "
+     "finish a turn exactly (whole mm/s wheel speeds leave up to 0.3 deg)"),
+    ("drive_tolerance_m", float, 0.002, "a drive is done when this little of it is left (m)"),
+)  # fmt: skip
 
-    #: beeclust, lba or rla
-    method: Literal["beeclust", "lba", "rla"] = "beeclust"
-    #: the marker ids that are landmarks (RLA's states), in Q-table row order
-    landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
-    #: a turn is done when odometry's heading is this close to its goal (deg); a real
-    #: drive cannot finish a turn exactly (whole mm/s wheel speeds leave up to 0.3 deg)
-    turn_tolerance_deg: float = 0.5
-    #: a drive is done when this little of it is left (m)
-    drive_tolerance_m: float = 0.002
-    beeclust: BeeclustParams = field(default_factory=BeeclustParams)
-    rla: RlaParams = field(default_factory=RlaParams)
-    lba: LbaParams = field(default_factory=LbaParams)
 
-    def __post_init__(self) -> None:
-        ids = self.landmark_ids
-        require(len(set(ids)) == len(ids), "landmark_ids", ids, "distinct ids")
-        turn, drive = self.turn_tolerance_deg, self.drive_tolerance_m
-        require(0 < turn <= 10, "turn_tolerance_deg", turn, "0 < deg <= 10")
-        require(0 < drive <= 0.1, "drive_tolerance_m", drive, "0 < m <= 0.1")
+def _check_core(self: Any) -> None:
+    ids = self.landmark_ids
+    require(len(set(ids)) == len(ids), "landmark_ids", ids, "distinct ids")
+    turn, drive = self.turn_tolerance_deg, self.drive_tolerance_m
+    require(0 < turn <= 10, "turn_tolerance_deg", turn, "0 < deg <= 10")
+    require(0 < drive <= 0.1, "drive_tolerance_m", drive, "0 < m <= 0.1")
+
+
+def _controller_params() -> type:
+    """``ControllerParams``: which method runs, the controller's own keys and one section per method.
+
+    Built on first use from the method registry (kobot_agent.methods.registry), so an
+    installed plugin's parameters dataclass becomes ``controller.<name>``, typed, checked and
+    documented like the built-ins' ``controller.beeclust``, ``controller.rla`` and
+    ``controller.lba``; ``controller.method`` accepts exactly the registered names.
+    """
+    from kobot_agent.methods.registry import names, registry
+
+    known = names()
+    doc = ", ".join(known[:-1]) + f" or {known[-1]}" if len(known) > 1 else known[0]
+    fields: list[Any] = [("method", Literal[known], field(default="beeclust", metadata={"doc": doc}))]
+    fields += [(n, tp, field(default=d, metadata={"doc": note})) for n, tp, d, note in CORE_FIELDS]
+    fields += [(m.name, m.params, field(default_factory=m.params)) for m in registry().values() if m.params]
+    cls = dataclasses.make_dataclass(
+        "ControllerParams", fields, frozen=True, namespace={"__post_init__": _check_core}
+    )
+    cls.__doc__ = "Which method runs, and every method's parameters."
+    cls.__module__ = __name__
+    return cls
+
+
+_building = False
+
+
+def __getattr__(name: str) -> Any:
+    """``ControllerParams`` is built on first access (PEP 562), once the methods are known."""
+    global _building
+    if name != "ControllerParams":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    if _building:
+        raise ImportError(
+            "kobot_agent.params.ControllerParams was used while the method plugins were being "
+            "loaded: a plugin module may import it only under TYPE_CHECKING"
+        )
+    _building = True
+    try:
+        cls = _controller_params()
+    finally:
+        _building = False
+    globals()["ControllerParams"] = cls
+    return cls
+
+
+if TYPE_CHECKING:
+
+    @dataclass(frozen=True)
+    class ControllerParams:
+        """What type checkers see; the real class has one section per registered method."""
+
+        method: str = "beeclust"
+        landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+        turn_tolerance_deg: float = 0.5
+        drive_tolerance_m: float = 0.002
+        beeclust: BeeclustParams = field(default_factory=BeeclustParams)
+        rla: RlaParams = field(default_factory=RlaParams)
+        lba: LbaParams = field(default_factory=LbaParams)
+
+        def __getattr__(self, name: str) -> Any: ...

@@ -14,11 +14,9 @@ from typing import Any
 
 from hal.cliutil import Parser, add_set_option, fail, strict_json
 from hal.config import ConfigError, parse_override
-from kobot_agent.methods.base import Outcome
+from kobot_agent.methods.registry import names as method_names
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
-
-OUTCOMES = {int(o): o.name.lower() for o in Outcome}
 
 #: shorthand flags and the dotted key each one sets
 SHORTHANDS = {
@@ -39,7 +37,9 @@ SHORTHANDS = {
 def build_parser() -> Parser:
     p = Parser(prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.")
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
-    p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
+    p.add_argument(
+        "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
+    )
     p.add_argument("--robots", type=int, help="swarm size N")
     p.add_argument("--duration", type=float, help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="random seed (same seed, same run)")
@@ -114,26 +114,33 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 
 def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
-    """NAS samples (CSV), summary and world (JSON); for LBA and RLA each robot's final
-    learning state and the trace of every finished action (epsilon and reward)."""
+    """NAS samples (CSV), summary and world (JSON); for a learning method each robot's final
+    learning state, and for any method that took actions the trace of every finished action
+    (epsilon and reward, from the controllers' events)."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "nas.csv", "w", encoding="utf-8") as fh:
         fh.write("t,nas\n")
         fh.writelines(f"{t:.3f},{v:.4f}\n" for t, v in swarm.samples)
     (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")
     (out / "world.json").write_text(strict_json(swarm.world_description(), indent=2) + "\n")
-    methods = [c.method for c in swarm.controllers]
-    if all(m.learning_state() is None for m in methods):
+    states = [c.method.learning_state() for c in swarm.controllers]
+    if any(s is not None for s in states):
+        learning = out / "learning"
+        learning.mkdir(exist_ok=True)
+        for i, state in enumerate(states):
+            if state is not None:
+                (learning / f"robot-{i:03d}.json").write_text(json.dumps(state.to_dict()) + "\n")
+    traces = [r.rows or [] for r in swarm.recorders]
+    if not any(traces) and all(s is None for s in states):
         return
-    learning = out / "learning"
-    learning.mkdir(exist_ok=True)
-    for i, m in enumerate(methods):
-        (learning / f"robot-{i:03d}.json").write_text(json.dumps(m.learning_state().to_dict()) + "\n")
     with open(out / "trace.csv", "w", encoding="utf-8") as fh:
         fh.write("robot,t,epoch,landmark,action,epsilon,outcome,reward\n")
-        for i, m in enumerate(methods):
-            for t, epoch, row, action, eps, outcome, reward in m.trace or ():
-                fh.write(f"{i},{t:.3f},{epoch},{row},{action},{eps:.6f},{OUTCOMES[outcome]},{reward:g}\n")
+        for i, rows in enumerate(traces):
+            for r in rows:
+                fh.write(
+                    f"{i},{r.t:.3f},{r.epoch},{r.landmark},{r.action},{r.epsilon:.6f},"
+                    f"{r.outcome.name.lower()},{r.reward:g}\n"
+                )
 
 
 if __name__ == "__main__":  # pragma: no cover

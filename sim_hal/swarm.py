@@ -19,13 +19,18 @@ import numpy as np
 
 from hal.commands import STOP, MotionCommand
 from kobot_agent.controller import make_controller
+from sim_hal.recorder import Recorder, mean_reward
 from sim_hal.scenario import Scenario
 from sim_hal.sensing import Senses
 from sim_hal.world import World
 
 
 class Swarm:
-    """A seeded swarm simulation; ``external`` robots get their commands from outside."""
+    """A seeded swarm simulation; ``external`` robots get their commands from outside.
+
+    Each robot's controller reports its events to ``recorders[i]``; with ``trace`` they keep
+    a row per finished action.
+    """
 
     def __init__(
         self, scenario: Scenario, seed: int, external: tuple[int, ...] = (), trace: bool = False
@@ -39,12 +44,11 @@ class Swarm:
         ids = tuple(lm.marker_id for lm in self.world.landmarks)
         params = dataclasses.replace(scenario.controller, landmark_ids=ids)
         self.controller_params = params
-        self.controllers = [make_controller(params, scenario.robot, scenario.dt) for _ in robot_seqs]
+        self.recorders = [Recorder(keep=trace) for _ in robot_seqs]
+        self.controllers = [
+            make_controller(params, scenario.robot, scenario.dt, observer=r) for r in self.recorders
+        ]
         self.rngs = [np.random.default_rng(s) for s in robot_seqs]
-        if trace:
-            for c in self.controllers:
-                if hasattr(c.method, "trace"):
-                    c.method.trace = []
         self.external = frozenset(external)
         n = scenario.robots
         self.commands: list[MotionCommand] = [STOP] * n
@@ -135,11 +139,8 @@ class Swarm:
             "robot_ticks": self.ticks * self.scenario.robots,
             "blocked_s": round(self.world.blocked.blocked_s, 3),
         }
-        methods = [c.method for c in self.controllers]
-        states = [m.learning_state() for m in methods]
-        rewarded = sum(getattr(m, "rewarded", 0) for m in methods)
-        out["actions"] = sum(st.epoch for st in states if st is not None)
-        out["mean_reward"] = sum(getattr(m, "rewards", 0.0) for m in methods) / rewarded if rewarded else 0.0
+        out["actions"] = sum(r.chosen for r in self.recorders)
+        out["mean_reward"] = mean_reward(self.recorders)
         if self.change_time is not None:
             before = [v for t, v in self.samples if t < self.change_time]
             out["nas_steady_before_change"] = _mean(before[-k:])

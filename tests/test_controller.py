@@ -138,7 +138,9 @@ PURE = [
     "params.py",
     "learning.py",
     "schedules.py",
+    "events.py",
     "methods/base.py",
+    "methods/beeclust.py",
     "methods/rla.py",
     "methods/lba.py",
 ]

@@ -1,27 +1,36 @@
-"""Aggregation methods, chosen by name: ``beeclust``, ``lba``, ``rla``."""
+"""Aggregation methods, chosen by name through the registry: ``beeclust``, ``lba``, ``rla`` and plugins.
+
+A plugin imports what it needs from here: the :class:`Method` base with its hooks, the
+decisions it may return (:class:`Target`, :class:`RandomTurn`) and the :class:`Outcome` of an
+action.  docs/extending.md shows a complete one.
+"""
 
 from __future__ import annotations
 
-from kobot_agent.learning import LearningState
 from kobot_agent.methods.base import Decision, Method, Outcome, RandomTurn, Target
-from kobot_agent.params import ControllerParams
+from kobot_agent.methods.registry import (
+    ENTRY_POINT_GROUP,
+    MethodInfo,
+    UnknownMethod,
+    info,
+    learns,
+    make_method,
+    method_class,
+    names,
+)
 
-METHODS = ("beeclust", "lba", "rla")
-
-
-def make_method(params: ControllerParams, state: LearningState | None = None) -> Method:
-    """The method object for ``params.method``, with ``state`` (or an empty one)."""
-    if params.method == "beeclust":
-        return Method()
-    if params.method == "rla":
-        from kobot_agent.methods.rla import Rla
-
-        return Rla(params, state)
-    if params.method == "lba":
-        from kobot_agent.methods.lba import Lba
-
-        return Lba(params, state)
-    raise ValueError(f"unknown method {params.method!r} (known: {', '.join(METHODS)})")
-
-
-__all__ = ["METHODS", "Decision", "Method", "Outcome", "RandomTurn", "Target", "make_method"]
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "Decision",
+    "Method",
+    "MethodInfo",
+    "Outcome",
+    "RandomTurn",
+    "Target",
+    "UnknownMethod",
+    "info",
+    "learns",
+    "make_method",
+    "method_class",
+    "names",
+]

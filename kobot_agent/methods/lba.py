@@ -11,32 +11,38 @@ matters); more than tau_e fruitless trips in a row and V_k is forgotten.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from hal.frames import SensorFrame
 from hal.geometry import frame_to_robot, polar, robot_to_frame
 from kobot_agent.learning import LearningState
 from kobot_agent.methods.base import Decision, Method, Outcome, RandomTurn, Target
-from kobot_agent.params import ControllerParams
+from kobot_agent.params import LbaParams
+
+if TYPE_CHECKING:
+    from kobot_agent.params import ControllerParams
 
 
 class Lba(Method):
     """Landmark-based aggregation; its learned vectors live in ``self.state``."""
 
     name = "lba"
+    params_class = LbaParams
+    state_class = LearningState
     uses_landmarks = True
+    params: LbaParams
+    state: LearningState
 
     def __init__(self, params: ControllerParams, state: LearningState | None = None) -> None:
-        self.tau_e = params.lba.tau_e
-        self._open_ended = not params.lba.stop_at_target
-        self.state = state if state is not None else LearningState.empty(params)
+        super().__init__(params, state)
+        self.tau_e = self.params.tau_e
+        self._open_ended = not self.params.stop_at_target
         self._known = frozenset(self.state.landmark_ids)
         #: the unlearned landmark being tracked: (id, x, y in the odometry frame)
         self.tracking: tuple[int, float, float] | None = None
         self._following: int | None = None
-        self.rewards = 0.0
-        self.rewarded = 0
-        self.trace: list[tuple] | None = None
 
     def choose(self, frame: SensorFrame, now: float, rng: np.random.Generator) -> Decision:
         seen = [s for s in frame.landmarks if s.marker_id in self._known]
@@ -64,25 +70,19 @@ class Lba(Method):
         pose = frame.odometry
         self.state.learn_vector(marker, pose.x - lx, pose.y - ly)
 
-    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
+    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> float | None:
+        """A trip ended: 1 when it sensed the cue on the way (its error count restarts), else 0."""
         marker = self._following
         self._following = None
         if marker is None:
-            return
+            return None
         state = self.state
         if max_intensity > 0.0:
             state.set_errors(marker, 0)
-            self.rewards += 1.0
+            return 1.0
+        errors = state.lba_errors.get(marker, 0) + 1
+        if errors > self.tau_e:
+            state.forget_vector(marker)
         else:
-            errors = state.lba_errors.get(marker, 0) + 1
-            if errors > self.tau_e:
-                state.forget_vector(marker)
-            else:
-                state.set_errors(marker, errors)
-        self.rewarded += 1
-        if self.trace is not None:
-            reached = 1.0 if max_intensity > 0.0 else 0.0
-            self.trace.append((now, self.state.epoch, marker, -1, 0.0, int(outcome), reached))
-
-    def learning_state(self) -> LearningState:
-        return self.state
+            state.set_errors(marker, errors)
+        return 0.0

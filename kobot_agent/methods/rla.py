@@ -9,6 +9,7 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha r.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,8 +17,11 @@ from hal.frames import SensorFrame
 from hal.geometry import landmark_to_robot
 from kobot_agent.learning import LearningState
 from kobot_agent.methods.base import Decision, Method, Outcome, Target
-from kobot_agent.params import ControllerParams
+from kobot_agent.params import RlaParams
 from kobot_agent.schedules import cyclical, vdbe_update
+
+if TYPE_CHECKING:
+    from kobot_agent.params import ControllerParams
 
 WALL_REWARD = -1.0
 
@@ -26,22 +30,20 @@ class Rla(Method):
     """Q-learning over landmark states; the learning state is ``self.state``."""
 
     name = "rla"
+    params_class = RlaParams
+    state_class = LearningState
     uses_landmarks = True
+    params: RlaParams
+    state: LearningState
 
     def __init__(self, params: ControllerParams, state: LearningState | None = None) -> None:
-        self.params = params.rla
-        self.state = state if state is not None else LearningState.empty(params)
+        super().__init__(params, state)
         self._row = {marker: k for k, marker in enumerate(self.state.landmark_ids)}
         self._vectors = [
             (l * math.cos(math.radians(a)), l * math.sin(math.radians(a))) for l, a in self.state.actions
         ]
         self._delta = 1.0 / len(self._vectors)
-        self._pending: tuple[int, int, float] | None = None
-        self.rewards = 0.0
-        self.rewarded = 0
-        #: when a list, every finished action is appended as
-        #: (t, epoch, landmark row, action, epsilon, outcome, reward or nan)
-        self.trace: list[tuple] | None = None
+        self._pending: tuple[int, int] | None = None
 
     def epsilon(self, row: int) -> float:
         """The exploration rate for state ``row`` now."""
@@ -67,22 +69,22 @@ class Rla(Method):
             ties = [k for k, v in enumerate(q) if v == best]
             action = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
         self.state.next_epoch()
-        self._pending = (row, action, eps)
+        self._pending = (row, action)
         ax, ay = self._vectors[action]
         tx, ty = landmark_to_robot(sighting, ax, ay)
-        return Target(tx, ty, sighting.marker_id, action)
+        return Target(tx, ty, sighting.marker_id, action, epsilon=eps)
 
-    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> None:
+    def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> float | None:
+        """The reward of Eq. 2: the intensity at the end, -1 at a wall, none for a robot (no update)."""
         if self._pending is None:
-            return
-        row, action, eps = self._pending
+            return None
+        row, action = self._pending
         self._pending = None
-        reward = math.nan
-        if outcome is not Outcome.ROBOT:
-            reward = frame.intensity if outcome is Outcome.REACHED else WALL_REWARD
-            self.update(row, action, reward)
-        if self.trace is not None:
-            self.trace.append((now, self.state.epoch, row, action, eps, int(outcome), reward))
+        if outcome is Outcome.ROBOT:
+            return None
+        reward = frame.intensity if outcome is Outcome.REACHED else WALL_REWARD
+        self.update(row, action, reward)
+        return reward
 
     def update(self, row: int, action: int, reward: float) -> None:
         """Eq. 2 for (row, action), then VDBE's epsilon update (Eq. 3–4) for the state."""
@@ -90,10 +92,5 @@ class Rla(Method):
         old = state.q[row][action]
         new = (1.0 - self.params.alpha) * old + self.params.alpha * reward
         state.set_q(row, action, new)  # refuses a non-finite value before anything changes
-        self.rewards += reward
-        self.rewarded += 1
         if self.params.schedule == "vdbe":
             state.set_epsilon(row, vdbe_update(state.epsilon[row], new - old, self.params.sigma, self._delta))
-
-    def learning_state(self) -> LearningState:
-        return self.state

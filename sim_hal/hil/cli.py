@@ -7,6 +7,7 @@ import time
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
+from kobot_agent.methods.registry import names as method_names
 from sim_hal.cli import print_summary
 from sim_hal.hil.run import HilRun
 from sim_hal.scenario import PRESETS, load_scenario
@@ -18,7 +19,9 @@ def build_parser() -> Parser:
     p.add_argument("--robots", type=int, help="swarm size N (robot 0 on the kobot path)")
     p.add_argument("--duration", type=float, default=300.0, help="simulated seconds (default 300)")
     p.add_argument("--seed", type=int, default=1, help="random seed")
-    p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
+    p.add_argument(
+        "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
+    )
     p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
     add_set_option(p, "override any scenario or controller parameter by dotted key")
     p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")

@@ -55,17 +55,18 @@ def simulate(run: Run) -> dict[str, Any]:
 def _at_move(swarm: Any) -> dict[str, float]:
     """Right before the cue moves: updates per (robot, state) so far and each one's epsilon.
 
-    An update is a finished action with a reward (a robot met on the way gives none).
+    An update is a finished action with a reward (a robot met on the way gives none), as the
+    robot's recorder saw it; epsilon is what RLA's schedule gives each state at that moment.
     """
+    ids = swarm.controller_params.landmark_ids
     updates, eps = [], []
-    for c in swarm.controllers:
-        m = c.method
-        counts = [0] * len(m.state.q)
-        for _t, _epoch, row, _action, _e, _outcome, r in m.trace or ():
-            if not math.isnan(r):
-                counts[row] += 1
-        updates += counts
-        eps += [m.epsilon(row) for row in range(len(counts))]
+    for c, rec in zip(swarm.controllers, swarm.recorders, strict=True):
+        counts = dict.fromkeys(ids, 0)
+        for row in rec.rows or ():
+            if not math.isnan(row.reward):
+                counts[row.landmark] += 1
+        updates += counts.values()
+        eps += [c.method.epsilon(k) for k in range(len(ids))]
     q1, q2, q3 = (float(x) for x in np.percentile(updates, [25, 50, 75]))
     return {
         "updates_q1": q1,
@@ -89,27 +90,29 @@ def _windows(samples: list[tuple[float, float]], width: float) -> tuple[list[flo
 
 
 def _rla_result(swarm: Any, change: float | None, duration: float) -> dict[str, Any]:
-    methods = [c.method for c in swarm.controllers]
+    """Epsilon and reward around the move (from the recorded actions), robot 0's epsilon trace and
+    the Q-table averaged over the robots' learning states."""
     split = change if change is not None else math.inf
     eps = {"before": [], "after": []}
     rew = {"before": [], "after": []}
     bins: dict[int, list[float]] = {}
-    for m in methods:
-        for t, _epoch, _row, _action, e, _outcome, r in m.trace or ():
-            half = "before" if t < split else "after"
-            eps[half].append(e)
-            if not math.isnan(r):
-                rew[half].append(r)
-                acc = bins.setdefault(int(t // WINDOW_S), [0.0, 0.0])
-                acc[0] += r
+    for rec in swarm.recorders:
+        for row in rec.rows or ():
+            half = "before" if row.t < split else "after"
+            eps[half].append(row.epsilon)
+            if not math.isnan(row.reward):
+                rew[half].append(row.reward)
+                acc = bins.setdefault(int(row.t // WINDOW_S), [0.0, 0.0])
+                acc[0] += row.reward
                 acc[1] += 1
     n_windows = math.ceil(duration / WINDOW_S)
     reward_t = [k * WINDOW_S for k in range(n_windows)]
     reward_v = [bins[k][0] / bins[k][1] if k in bins else None for k in range(n_windows)]
-    trace0 = methods[0].trace or []
+    trace0 = swarm.recorders[0].rows or []
     step = max(1, math.ceil(len(trace0) / MAX_TRACE_POINTS))
     picked = trace0[::step]
-    states = [m.state for m in methods]
+    states = [c.method.learning_state() for c in swarm.controllers]
+    row_of = {marker: k for k, marker in enumerate(states[0].landmark_ids)}
     rows, cols = len(states[0].q), len(states[0].actions)
     q_mean = [[sum(s.q[i][j] for s in states) / len(states) for j in range(cols)] for i in range(rows)]
     return {
@@ -123,9 +126,9 @@ def _rla_result(swarm: Any, change: float | None, duration: float) -> dict[str, 
             "n": [int(bins[k][1]) if k in bins else 0 for k in range(n_windows)],
         },
         "robot0_eps": {
-            "t": [p[0] for p in picked],
-            "row": [p[2] for p in picked],
-            "eps": [p[4] for p in picked],
+            "t": [p.t for p in picked],
+            "row": [row_of[p.landmark] for p in picked],
+            "eps": [p.epsilon for p in picked],
         },
         "q_mean": q_mean,
         "actions": [list(a) for a in states[0].actions],

@@ -1,0 +1,80 @@
+"""One robot's measurements, built from its controller's events (kobot_agent.events).
+
+The swarm attaches one :class:`Recorder` per robot as the controller's observer.  It counts
+what the summary reports (``actions``: actions chosen; ``mean_reward``: the mean of the
+rewards the method gave) and, when asked to ``keep`` them, one :class:`TraceRow` per
+finished action: the rows of ``trace.csv`` and of the experiments' epsilon and reward
+statistics.  Nothing here reads a method's attributes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from kobot_agent.events import ActionChosen, ActionFinished, Encounter, Event, Wait
+from kobot_agent.methods.base import Outcome
+
+
+class TraceRow(NamedTuple):
+    """One finished action: when, the robot's epoch (actions chosen so far), what and how it ended."""
+
+    t: float
+    epoch: int
+    landmark: int
+    action: int
+    #: the exploration rate it was chosen with (NaN: the method has none)
+    epsilon: float
+    outcome: Outcome
+    #: NaN: no reward (no update)
+    reward: float
+
+
+class Recorder:
+    """Counts one robot's events; with ``keep`` also its trace rows."""
+
+    def __init__(self, keep: bool = False) -> None:
+        #: actions chosen (the epoch a fresh learning state reaches)
+        self.chosen = 0
+        #: the sum and the number of the rewards given (NaN rewards left out)
+        self.reward_sum = 0.0
+        self.rewarded = 0
+        self.encounters = 0
+        self.waits = 0
+        self.wait_s = 0.0
+        self.rows: list[TraceRow] | None = [] if keep else None
+        self._epsilon = math.nan
+
+    def __call__(self, event: Event) -> None:
+        kind = type(event)
+        if kind is ActionChosen:
+            self.chosen += 1
+            self._epsilon = event.epsilon
+        elif kind is ActionFinished:
+            reward = event.reward
+            if not math.isnan(reward):
+                self.reward_sum += reward
+                self.rewarded += 1
+            if self.rows is not None:
+                self.rows.append(
+                    TraceRow(
+                        event.t,
+                        self.chosen,
+                        event.landmark,
+                        event.action,
+                        self._epsilon,
+                        event.outcome,
+                        reward,
+                    )
+                )
+        elif kind is Encounter:
+            self.encounters += 1
+        elif kind is Wait:
+            self.waits += 1
+            self.wait_s += event.seconds
+
+
+def mean_reward(recorders: list[Recorder]) -> float:
+    """The mean reward per rewarded action over the swarm (0 when none was)."""
+    rewarded = sum(r.rewarded for r in recorders)
+    return sum(r.reward_sum for r in recorders) / rewarded if rewarded else 0.0
