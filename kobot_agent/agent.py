@@ -20,7 +20,7 @@ from hal.frames import SensorFrame
 from kobot_agent import __version__
 from kobot_agent.config import AgentConfig
 from kobot_agent.controller import Controller, make_controller
-from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.learning import MethodState, StateMismatch, check_payload, load_state
 from kobot_agent.store import LoadResult, LoadStatus, StateStore
 
 log = logging.getLogger("kobot_agent")
@@ -36,11 +36,11 @@ class StartupError(RuntimeError):
     """The agent cannot start with what is on disk (one-line reason)."""
 
 
-def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[LearningState | None, LoadResult]:
+def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[MethodState | None, LoadResult]:
     """The stored learning state for this config, or None when there is none.
 
     Corrupt or invalid files are moved aside by the store (and the previous generation
-    used); a valid state for another action set or landmark set raises StartupError.
+    used); a valid state of another method, action set or landmark set raises StartupError.
     """
     result = store.load()
     for path in result.moved_aside:
@@ -51,7 +51,7 @@ def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[LearningState | 
         log.error("no loadable learning state in %s: starting from scratch", store.directory)
         return None, result
     try:
-        state = LearningState.from_dict(result.payload, expect=cfg.controller)
+        state = load_state(result.payload, expect=cfg.controller)
     except StateMismatch as exc:
         raise StartupError(f"{result.path}: {exc}; move it aside to start learning afresh") from None
     if result.from_previous:
@@ -63,19 +63,19 @@ def load_learning(store: StateStore, cfg: AgentConfig) -> tuple[LearningState | 
 class Agent:
     """One robot's agent; the runtime ticks it and the link commands it."""
 
-    def __init__(self, cfg: AgentConfig, learning: LearningState | None = None) -> None:
+    def __init__(self, cfg: AgentConfig, learning: MethodState | None = None) -> None:
         self.cfg = cfg
         self.controller: Controller = make_controller(
             cfg.controller, cfg.robot.body, cfg.agent.tick_s, learning
         )
         self.state = RunState.RUNNING if cfg.agent.autostart else RunState.IDLE
         #: the learning state object and its revision last written to disk (None: never)
-        self._saved: tuple[LearningState, int] | None = (
+        self._saved: tuple[MethodState, int] | None = (
             (learning, learning.revision) if learning is not None else None
         )
 
     @property
-    def learning(self) -> LearningState | None:
+    def learning(self) -> MethodState | None:
         return self.controller.method.learning_state()
 
     @property
@@ -87,7 +87,7 @@ class Agent:
         saved = self._saved
         return saved is None or saved[0] is not learning or saved[1] != learning.revision
 
-    def mark_saved(self, learning: LearningState, revision: int) -> None:
+    def mark_saved(self, learning: MethodState, revision: int) -> None:
         """``learning`` at ``revision`` (read before it was serialised) is now on disk."""
         self._saved = (learning, revision)
 
@@ -109,10 +109,9 @@ class Agent:
                 self.state = RunState.STOPPED
                 log.info("STOP: motors off")
         elif name == "RESET-LEARNING":
-            if self.learning is not None:
-                fresh = LearningState.empty(self.cfg.controller)
+            if self.learning is not None:  # a new controller: its method starts from an empty state
                 self.controller = make_controller(
-                    self.cfg.controller, self.cfg.robot.body, self.cfg.agent.tick_s, fresh
+                    self.cfg.controller, self.cfg.robot.body, self.cfg.agent.tick_s
                 )
                 log.warning("RESET-LEARNING: learning state cleared")
         elif name != "STATUS":
@@ -134,5 +133,6 @@ class Agent:
 
 def state_store(cfg: AgentConfig) -> StateStore:
     """The learning-state store under ``state.dir``; a payload that is not a valid learning
-    state (checked field by field) is quarantined like a file with a bad checksum."""
-    return StateStore(Path(cfg.state.dir), validate=LearningState.from_dict)
+    state (checked field by field by its method's state class) is quarantined like a file with a
+    bad checksum."""
+    return StateStore(Path(cfg.state.dir), validate=check_payload)

@@ -26,8 +26,9 @@ from hal.registry import BACKENDS, UnknownBackend, open_backend
 from kobot_agent import __version__
 from kobot_agent.agent import Agent, StartupError, load_learning, state_store
 from kobot_agent.config import DEFAULT_CONFIG_PATH, AgentConfig, default_config_yaml, load_config
-from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.learning import LearningState, StateMismatch, load_state
 from kobot_agent.logsetup import setup_logging
+from kobot_agent.methods.registry import learns
 from kobot_agent.runtime import Runtime, parse_speed
 from kobot_agent.store import LoadStatus
 
@@ -90,20 +91,16 @@ def show_state(cfg: AgentConfig) -> int:
         saved_at=result.saved_at.isoformat() if result.saved_at else None,
     )
     try:
-        state = LearningState.from_dict(result.payload)
+        state = load_state(result.payload)
     except StateMismatch as exc:
         summary.update(status="unloadable", error=str(exc))
         print(strict_json(summary))
         return 1
-    summary.update(
-        method=state.method,
-        epoch=state.epoch,
-        shape=list(state.shape),
-        fingerprint=state.fingerprint,
-        lba_vectors=len(state.lba_vectors),
-    )
+    summary.update(method=state.method, epoch=state.epoch, fingerprint=state.fingerprint)
+    if isinstance(state, LearningState):
+        summary.update(shape=list(state.shape), lba_vectors=len(state.lba_vectors))
     try:
-        LearningState.from_dict(result.payload, expect=cfg.controller)
+        load_state(result.payload, expect=cfg.controller)
         summary["matches_config"] = True
     except StateMismatch as exc:
         summary.update(matches_config=False, error=str(exc))
@@ -145,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-agent")
     if args.show_state:
         return show_state(cfg)
-    learning_method = cfg.controller.method != "beeclust"
+    learning_method = learns(cfg.controller.method)
     try:
         if learning_method:
             check_state_dir(cfg)

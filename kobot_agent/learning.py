@@ -1,8 +1,14 @@
 """The learning state: everything a robot has learned, as one plain serialisable object.
 
-One object serves both learning methods: RLA's Q-table (landmark states x
-actions), its per-state epsilon (VDBE) and epoch counter, and LBA's learned
-vectors and error counters.  ``to_dict`` / ``from_dict`` use plain JSON types,
+Any method's state goes through the same functions here (:func:`load_state`,
+:func:`check_payload`): the method's ``state_class`` (kobot_agent.methods.registry) reads
+it back, and it carries the method's name and a fingerprint of what it was made for, so it
+is never applied to another method or another action space.  A plugin may bring its own
+class (docs/extending.md) with the members :class:`MethodState` lists.
+
+:class:`LearningState` is the built-in methods' state.  One object serves both: RLA's
+Q-table (landmark states x actions), its per-state epsilon (VDBE) and epoch counter, and
+LBA's learned vectors and error counters.  ``to_dict`` / ``from_dict`` use plain JSON types,
 carry a format version and a fingerprint of the action set and landmark ids,
 so a stored table is never applied to a different action space.  The format is
 documented in docs/learning-state.md.
@@ -20,7 +26,7 @@ import json
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from kobot_agent.params import ControllerParams
@@ -62,6 +68,89 @@ class InvalidState(StateMismatch):
 
 class InvalidUpdate(ValueError):
     """A method tried to store NaN, infinity or an out-of-range value (refused, nothing changed)."""
+
+
+class MethodState(Protocol):
+    """What the agent needs of a method's learning state (LearningState is one; a plugin may bring its own).
+
+    The class also has ``empty(params)`` (nothing learned yet, for this configuration) and
+    ``from_dict(data)`` (the state ``to_dict()`` wrote; a ValueError such as
+    :class:`InvalidState` for a malformed document).
+    """
+
+    #: the method that owns it (stored; a state of another method is refused)
+    method: str
+    #: how many learning steps it has taken (what STATUS and the status line show)
+    epoch: int
+    #: bumped by every change, not stored: the agent saves when it moved since the last save
+    revision: int
+
+    @property
+    def fingerprint(self) -> str:
+        """What the state is valid for (its action space, its landmarks): compared at load."""
+        ...
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types, with ``method`` and ``fingerprint`` among the keys."""
+        ...
+
+
+def new_state(params: ControllerParams) -> MethodState | None:
+    """An empty learning state for ``params.method`` (None when the method learns nothing)."""
+    from kobot_agent.methods.registry import method_class
+
+    cls = method_class(params.method).state_class
+    return None if cls is None else cls.empty(params)
+
+
+def load_state(data: Any, expect: ControllerParams | None = None) -> MethodState:
+    """Any method's stored state, read back by its method's ``state_class``.
+
+    Raises :class:`InvalidState` for a malformed document and :class:`StateMismatch` for a
+    valid one that does not fit: with ``expect``, a state of another method or of another
+    action space (fingerprint); without, a state of a method not installed here.
+    """
+    from kobot_agent.methods.registry import UnknownMethod, info
+
+    method = data.get("method") if type(data) is dict else None
+    if type(method) is not str or not 0 < len(method) <= 64 or not method.isprintable():
+        raise InvalidState(f"not a learning state (method {_show(method)})")
+    if expect is not None and method != expect.method:
+        raise StateMismatch(
+            f"stored learning state is for method {method!r}; this robot runs {expect.method!r}"
+        )
+    try:
+        cls = info(method).cls.state_class
+    except UnknownMethod:
+        raise StateMismatch(f"stored learning state is for method {method!r}, not installed here") from None
+    if cls is None:
+        raise StateMismatch(f"stored learning state is for method {method!r}, which learns nothing")
+    try:
+        state = cls.from_dict(data)
+    except (TypeError, AttributeError, KeyError, IndexError, OverflowError) as exc:
+        raise InvalidState(f"malformed {method} learning state ({type(exc).__name__})") from None
+    if expect is not None:
+        want = cls.empty(expect).fingerprint
+        if state.fingerprint != want:
+            raise StateMismatch(
+                f"stored {method} learning state is for another action space (fingerprint "
+                f"{state.fingerprint}; this robot's is {want})"
+            )
+    return state
+
+
+def check_payload(data: Any) -> None:
+    """The state store's validator: InvalidState for a payload no installed method could load.
+
+    A valid state of a method not installed here passes (it is not corrupt, and must not be
+    quarantined); the agent refuses it at start, leaving the file in place.
+    """
+    try:
+        load_state(data)
+    except InvalidState:
+        raise
+    except StateMismatch:
+        return
 
 
 def fingerprint(landmark_ids: tuple[int, ...], actions: list[tuple[float, float]]) -> str:
