@@ -21,8 +21,11 @@ PAPER_ANGLES_DEG = tuple(float(a) for a in range(0, 181, 18))
 class BeeclustParams:
     """BEECLUST (docs/model.md §4): wait w = w_max I^2 / (I^2 + c), then escape for escape_s."""
 
+    #: the longest wait w_max of Eq. 1 (s)
     w_max: float = 120.0
+    #: Eq. 1's constant c: the wait is half of w_max at I = sqrt(c)
     c: float = 5000.0
+    #: after a wait, robots ahead are avoided instead of waited for, for this long (s)
     escape_s: float = 5.0
     #: a robot or obstacle seen strictly within this angle of the heading is "ahead" (deg)
     ahead_half_angle_deg: float = 90.0
@@ -49,7 +52,9 @@ class BeeclustParams:
 class ActionSet:
     """RLA's displacement vectors a = (l, psi), landmark frame: every length x every angle."""
 
+    #: the vectors' lengths l (m)
     lengths: tuple[float, ...] = PAPER_LENGTHS
+    #: the vectors' angles psi from the landmark's x axis (deg; 90 points straight into the arena)
     angles_deg: tuple[float, ...] = PAPER_ANGLES_DEG
 
     def __post_init__(self) -> None:
@@ -138,9 +143,8 @@ def _controller_params() -> type:
     """
     from kobot_agent.methods.registry import names, registry
 
-    known = names()
-    doc = ", ".join(known[:-1]) + f" or {known[-1]}" if len(known) > 1 else known[0]
-    fields: list[Any] = [("method", Literal[known], field(default="beeclust", metadata={"doc": doc}))]
+    doc = "the aggregation method: beeclust, lba or rla, or an installed plugin's name (docs/extending.md)"
+    fields: list[Any] = [("method", Literal[names()], field(default="beeclust", metadata={"doc": doc}))]
     fields += [(n, tp, field(default=d, metadata={"doc": note})) for n, tp, d, note in CORE_FIELDS]
     fields += [(m.name, m.params, field(default_factory=m.params)) for m in registry().values() if m.params]
     cls = dataclasses.make_dataclass(

@@ -2,10 +2,16 @@
 
 - docs/scenarios.md: every scenario key with its default;
 - docs/kobot-backend.md and docs/agent.md: every ``hal.kobot`` and ``hal.sim`` key with its
-  default and meaning (the ``#:`` comment above the field in its settings dataclass).
+  default and meaning (the ``#:`` comment above the field in its settings dataclass);
+- docs/controller.md: every ``controller`` key of the built-in methods, default and meaning.
 
-python tools/docgen.py          # rewrite the tables
-python tools/docgen.py --check  # exit 1 if any is out of date
+The project's documents list the built-in methods only, whatever plugins are installed; a
+plugin's own table (``controller.<name>.*``, from its parameters dataclass) is printed with
+``--method NAME``, for the plugin's documentation.
+
+python tools/docgen.py                  # rewrite the tables
+python tools/docgen.py --check          # exit 1 if any is out of date
+python -m tools.docgen --method NAME    # print method NAME's keys (a plugin's too)
 """
 
 from __future__ import annotations
@@ -18,17 +24,27 @@ from typing import Any
 
 from hal.config import field_notes, keys, missing, to_dict
 from hal.registry import settings_class
+from kobot_agent.methods.registry import BUILTIN, info
+from kobot_agent.params import ControllerParams
 from sim_hal.scenario import Scenario
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 END = "<!-- end of keys -->"
 
 
+def _plugin_key(key: str) -> bool:
+    """True for a ``controller.<name>.*`` key of an installed plugin (not in the project's docs)."""
+    parts = key.split(".")
+    return parts[0] == "controller" and len(parts) > 2 and parts[1] not in BUILTIN
+
+
 def key_table() -> str:
-    """Every scenario key with its default, as a Markdown table."""
+    """Every scenario key with its default (the built-in methods' sections only), as a Markdown table."""
     data = to_dict(Scenario())
     rows = ["| key | default |", "| --- | --- |"]
     for key in keys(Scenario):
+        if _plugin_key(key):
+            continue
         value = data
         for part in key.split("."):
             value = value[part]
@@ -41,6 +57,32 @@ def settings_table(backend: str) -> str:
     cls = settings_class(backend)
     rows = ["| key | default | meaning |", "| --- | --- | --- |"]
     rows += _rows(cls(), "", set(missing(cls())))
+    return "\n".join(rows)
+
+
+def controller_table(methods: tuple[str, ...] | None = None) -> str:
+    """The controller's own keys and each method's section (default: the built-ins'), with meanings.
+
+    Given ``methods``, only their sections: ``("fixedwait",)`` is a plugin's own table.
+    """
+    params = ControllerParams()
+    rows = ["| key | default | meaning |", "| --- | --- | --- |"]
+    if methods is None:
+        methods = tuple(BUILTIN)
+        notes = field_notes(type(params))
+        for f in dataclasses.fields(params):
+            value = getattr(params, f.name)
+            if not dataclasses.is_dataclass(value):
+                default = _plain(to_dict(value))
+                rows.append(f"| `controller.{f.name}` | `{default}` | {notes.get(f.name, '')} |")
+    for name in methods:
+        section = getattr(params, name, None)
+        if section is None:
+            rows.append(f"| `controller.{name}` | | (the method has no parameters) |")
+            continue
+        note = (type(section).__doc__ or "").strip().splitlines()[0]
+        rows.append(f"| `controller.{name}` | | {note} |")
+        rows += _rows(section, f"controller.{name}.", set(missing(section)))
     return "\n".join(rows)
 
 
@@ -73,6 +115,7 @@ TABLES: list[tuple[str, str, Callable[[], str]]] = [
     ("scenarios.md", "keys", key_table),
     ("kobot-backend.md", "hal.kobot keys", lambda: settings_table("kobot")),
     ("agent.md", "hal.sim keys", lambda: settings_table("sim")),
+    ("controller.md", "controller keys", controller_table),
 ]
 
 
@@ -89,6 +132,17 @@ def render(text: str, name: str = "keys", table: Callable[[], str] = key_table) 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if "--method" in argv:
+        k = argv.index("--method")
+        if k + 1 >= len(argv):
+            print("docgen: --method needs a method name", file=sys.stderr)
+            return 2
+        try:
+            print(controller_table((info(argv[k + 1]).name,)))
+        except ValueError as exc:
+            print(f"docgen: {exc}", file=sys.stderr)
+            return 2
+        return 0
     stale = []
     for doc, name, table in TABLES:
         path = DOCS / doc

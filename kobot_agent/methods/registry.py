@@ -18,8 +18,10 @@ import dataclasses
 import importlib
 import logging
 import re
+import sys
 from dataclasses import dataclass
 from importlib import metadata
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from kobot_agent.methods.base import Method
@@ -149,6 +151,22 @@ def method_class(name: str) -> type[Method]:
 def learns(name: str) -> bool:
     """Whether method ``name`` keeps a learning state."""
     return info(name).learns
+
+
+def plugin_sources() -> list[Path]:
+    """The source files of every plugin's top-level package (or module), sorted: what its results
+    depend on beyond this project (the experiments' cache key hashes them)."""
+    files: set[Path] = set()
+    for m in registry().values():
+        if m.builtin:
+            continue
+        top = sys.modules.get(m.cls.__module__.partition(".")[0])
+        where = getattr(top, "__file__", None)
+        if where is None:
+            continue
+        path = Path(where)
+        files.update(path.parent.rglob("*.py") if path.name == "__init__.py" else [path])
+    return sorted(f for f in files if "__pycache__" not in f.parts)
 
 
 def make_method(params: ControllerParams, state: Any = None) -> Method:

@@ -35,7 +35,21 @@ FLAT = 0.10
 PAPER_BEECLUST = 0.37
 #: the paper's no-noise steady NAS of LBA and RLA (Fig. 7a, 9): what the fov sweep is compared with
 PAPER_LEARNED = 0.70
-LEARNERS = grids.METHODS[1:]
+#: the paper's learning methods, the ones its 0.70 is about (the field-of-view calibration reads them)
+PAPER_LEARNERS = ("lba", "rla-cyclical", "rla-vdbe")
+
+
+def learners() -> tuple[str, ...]:
+    """The grids' learning methods: each whose method keeps a learning state (as the registry says).
+
+    BEECLUST, and any method added to the grids that learns nothing, is not one.
+    """
+    return tuple(m for m in grids.METHODS if grids.learns(m))
+
+
+def with_beeclust(groups: dict[Any, np.ndarray], *key: Any) -> list[np.ndarray]:
+    """``[groups[beeclust, *key], groups[learner, *key] ...]``: what ``min_gap`` compares."""
+    return [groups[("beeclust", *key)], *(groups[(m, *key)] for m in learners())]
 
 
 @dataclass(frozen=True)

@@ -21,12 +21,14 @@ from tools.experiments.claims import (
     distinct,
     fmt,
     judge,
+    learners,
     med,
     min_gap,
     pair_medians,
     pairs,
     trial_values,
     values_of,
+    with_beeclust,
 )
 from tools.experiments.grids import Experiment
 from tools.experiments.stats import Results, quartiles, scalar, summary_field, window_mean
@@ -41,11 +43,12 @@ def environment(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Va
     for z in grids.ENV_NOISE_DEG:
         for m in grids.METHODS:
             c = exp.select(method=m, noise=z)[0]
-            for key, label, paper in ((rd.before, "before", paper_before[z][m]), (rd.after, "after", "-")):
+            paper = paper_before[z].get(m, "-")
+            for key, label, given in ((rd.before, "before", paper), (rd.after, "after", "-")):
                 values.append(
                     Value(
                         f"{m}, {z:g} deg, {label} the move",
-                        paper,
+                        given,
                         scalar(exp, c, results, summary_field(key)),
                     )
                 )
@@ -55,12 +58,12 @@ def environment(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Va
         for z in grids.ENV_NOISE_DEG
     }
     md = {k: med(v) for k, v in before.items()}
-    no_noise = [before[m, 0.0] for m in grids.METHODS]
+    no_noise = with_beeclust(before, 0.0)
     out = [
         Claim(
             "No noise: every learning method aggregates better than BEECLUST before the move",
             "LBA ~ RLA ~ 0.7, BEECLUST 0.37",
-            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in grids.METHODS),
+            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in ("beeclust", *learners())),
             [judge("min over learners of (learner - BEECLUST)", no_noise, min_gap, ">", 0.0)],
             "not every learning method is above BEECLUST.",
         )

@@ -13,21 +13,23 @@ from tools.experiments.bootstrap import Interval, bootstrap, spread
 from tools.experiments.bootstrap import mean as mean_reduce
 from tools.experiments.claims import (
     FLAT,
-    LEARNERS,
     NEAR,
     PAPER_LEARNED,
+    PAPER_LEARNERS,
     Claim,
     Reading,
     Test,
     Value,
     fmt,
     judge,
+    learners,
     med,
     min_gap,
     trial_values,
     values_of,
+    with_beeclust,
 )
-from tools.experiments.figures import world_vector
+from tools.experiments.figures import label, world_vector
 from tools.experiments.grids import Experiment
 from tools.experiments.stats import Results, scalar, summary_field, trials
 
@@ -49,23 +51,23 @@ def noise(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], 
         for z in grids.NOISE_DEG
     }
     md = {k: med(x) for k, x in v.items()}
-    zero = [v[m, 0.0] for m in grids.METHODS]
+    zero = with_beeclust(v, 0.0)
     out = [
         Claim(
             "At 0 deg every learning method is above BEECLUST",
             "LBA ~0.7, BEECLUST ~0.37",
-            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in grids.METHODS),
+            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in ("beeclust", *learners())),
             [judge("min over learners of (learner - BEECLUST)", zero, min_gap, ">", 0.0)],
             "not every learning method is above BEECLUST.",
         ),
         Claim(
             "At 0 deg LBA is the best method",
             "LBA best (~0.7)",
-            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in LEARNERS),
+            ", ".join(f"{m} {fmt(md[m, 0.0])}" for m in learners()),
             [
                 judge(
                     "LBA - the best other method",
-                    [v["lba", 0.0], v["beeclust", 0.0], v["rla-cyclical", 0.0], v["rla-vdbe", 0.0]],
+                    [v["lba", 0.0], *(v[m, 0.0] for m in grids.METHODS if m != "lba")],
                     lambda m: m[0] - np.max(np.stack(m[1:]), axis=0),
                     ">",
                     0.0,
@@ -107,13 +109,13 @@ def noise(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], 
             "BEECLUST's medians span more than the threshold.",
         )
     )
-    far = [v[m, 180.0] for m in grids.METHODS]
+    far = with_beeclust(v, 180.0)
     out.append(
         Claim(
             f"At 180 deg every method is near BEECLUST (within {NEAR})",
             "all converge to BEECLUST",
             f"BEECLUST {fmt(md['beeclust', 180.0])}; "
-            + ", ".join(f"{m} {fmt(md[m, 180.0])}" for m in LEARNERS),
+            + ", ".join(f"{m} {fmt(md[m, 180.0])}" for m in learners()),
             [
                 judge(
                     "max over learners of |learner - BEECLUST|",
@@ -220,7 +222,7 @@ def real(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], l
 
 def fov_loss(exp: Experiment, results: Results, rd: Reading, fov: float) -> Interval:
     """Largest |median - 0.70| of LBA, RLA cyclical, RLA VDBE at this fov, no noise (docs/model.md §7.3)."""
-    g = [trial_values(exp, results, rd.static, method=m, noise=0.0, fov=fov) for m in LEARNERS]
+    g = [trial_values(exp, results, rd.static, method=m, noise=0.0, fov=fov) for m in PAPER_LEARNERS]
     return bootstrap(g, lambda m: np.max(np.abs(np.stack(m) - PAPER_LEARNED), axis=0))
 
 
@@ -229,7 +231,7 @@ def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], li
     values = [
         Value(
             f"{m}, fov {f:g} deg, noise {z:g} deg",
-            "0.70" if (z == 0.0 and m in LEARNERS) else ("0.37" if m == "beeclust" else "-"),
+            "0.70" if (z == 0.0 and m in PAPER_LEARNERS) else ("0.37" if m == "beeclust" else "-"),
             scalar(exp, exp.select(method=m, noise=z, fov=f)[0], results, summary_field(rd.static)),
         )
         for z in grids.FOV_NOISE_DEG
@@ -248,8 +250,11 @@ def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], li
     k = len(grids.FOV_DEG)
     bee_meds = {z: [med(x) for x in bee[i * k : (i + 1) * k]] for i, z in enumerate(grids.FOV_NOISE_DEG)}
     lo, hi = grids.FOV_DEG[0], grids.FOV_DEG[-1]
+    landmark_methods = learners()
     wide = [
-        trial_values(exp, results, rd.static, method=m, noise=0.0, fov=f) for m in LEARNERS for f in (lo, hi)
+        trial_values(exp, results, rd.static, method=m, noise=0.0, fov=f)
+        for m in landmark_methods
+        for f in (lo, hi)
     ]
     meds = [med(x) for x in wide]
     out = [
@@ -272,13 +277,15 @@ def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], li
         Claim(
             f"No noise: every landmark method aggregates better with a {hi:g} deg view than with {lo:g} deg",
             "(beyond the paper)",
-            ", ".join(f"{m} {fmt(meds[2 * i])} -> {fmt(meds[2 * i + 1])}" for i, m in enumerate(LEARNERS)),
+            ", ".join(
+                f"{m} {fmt(meds[2 * i])} -> {fmt(meds[2 * i + 1])}" for i, m in enumerate(landmark_methods)
+            ),
             [
                 judge(
-                    f"min over LBA, RLA cyclical, RLA VDBE of (fov {hi:g} - fov {lo:g})",
+                    f"min over {', '.join(map(label, landmark_methods))} of (fov {hi:g} - fov {lo:g})",
                     wide,
                     lambda m: np.min(
-                        np.stack([m[2 * i + 1] - m[2 * i] for i in range(len(LEARNERS))]), axis=0
+                        np.stack([m[2 * i + 1] - m[2 * i] for i in range(len(landmark_methods))]), axis=0
                     ),
                     ">",
                     0.0,

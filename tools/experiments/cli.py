@@ -92,7 +92,10 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     s = p.add_argument_group("sweep")
     s.add_argument(
-        "--methods", default=None, metavar="A,B", help=f"comma-separated, of: {', '.join(grids.METHOD_NAMES)}"
+        "--methods",
+        default=None,
+        metavar="A,B",
+        help=f"comma-separated, of: {', '.join(grids.method_names())} (registered methods and RLA labels)",
     )
     add_set_option(
         s, "KEY=V1,V2,...: sweep a dotted scenario or controller key over these values (repeatable)"

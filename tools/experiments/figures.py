@@ -20,6 +20,8 @@ from tools.experiments.stats import Results, band, scalar, summary_field, trials
 
 COLORS = {"beeclust": "0.3", "lba": "tab:blue", "rla-cyclical": "tab:red", "rla-vdbe": "tab:green"}
 LABELS = {"beeclust": "BEECLUST", "lba": "LBA", "rla-cyclical": "RLA cyclical", "rla-vdbe": "RLA VDBE"}
+#: colours for methods beyond the paper's four (a plugin added to the grids), in turn
+OTHER_COLORS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 #: Fig. 14: the paper's real-robot medians (N = 4; §5.2 gives no numbers for N = 6)
 REAL_ROBOTS = {"real-4": {"beeclust": 0.45, "lba": 0.58, "rla-cyclical": 0.62}}
 #: Fig. 7: the paper's steady NAS before the move, per noise level (deg)
@@ -29,6 +31,20 @@ PAPER_BEFORE = {
 }
 QUARTILES = "quartiles (25-75 %)"
 NAS_AXIS = "NAS (share of robots on the cue)"
+
+
+def label(method: str) -> str:
+    """A method label as figures and claims print it (a plugin's: its name)."""
+    return LABELS.get(method, method)
+
+
+def color(method: str) -> str:
+    """A method's colour: the paper's four fixed, any other method one of OTHER_COLORS by its place."""
+    if method in COLORS:
+        return COLORS[method]
+    others = [m for m in grids.METHODS if m not in COLORS]
+    k = others.index(method) if method in others else len(others)
+    return OTHER_COLORS[k % len(OTHER_COLORS)]
 
 
 def _plt() -> Any:
@@ -84,7 +100,7 @@ def caption(fig: Any, text: str) -> None:
 def _paper_ticks(ax: Any, values: dict[str, float], x0: float, x1: float) -> None:
     """The paper's values as short dotted segments over [x0, x1] in each method's colour."""
     for m, v in values.items():
-        ax.plot([x0, x1], [v, v], color=COLORS[m], ls=":", lw=2.2)
+        ax.plot([x0, x1], [v, v], color=color(m), ls=":", lw=2.2)
 
 
 def environment(exp: Experiment, results: Results, path: Path) -> None:
@@ -95,7 +111,7 @@ def environment(exp: Experiment, results: Results, path: Path) -> None:
         for m in grids.METHODS:
             for c in exp.select(method=m, noise=noise):
                 runs = trials(exp, c, results)
-                _series_plot(ax, runs, _nas, COLORS[m], LABELS[m])
+                _series_plot(ax, runs, _nas, color(m), label(m))
                 change = change or next((r["change_time"] for r in runs if r.get("change_time")), None)
         _change_line(ax, exp, results)
         if change:
@@ -127,7 +143,7 @@ def noise(exp: Experiment, results: Results, path: Path) -> None:
     x = np.arange(len(grids.NOISE_DEG))
     for k, m in enumerate(grids.METHODS):
         q = np.array([scalar(exp, c, results, summary_field("nas_steady")) for c in exp.select(method=m)])
-        _errorbars(ax, x + (k - 1.5) * 0.06, q, COLORS[m], LABELS[m])
+        _errorbars(ax, x + (k - 1.5) * 0.06, q, color(m), label(m))
     ax.axhline(0.37, color=COLORS["beeclust"], ls=":", lw=1.5, label="paper: BEECLUST 0.37")
     ax.plot([0], [0.70], "D", color=COLORS["lba"], mfc="none", ms=8, label="paper: LBA ~0.7 at 0 deg")
     ax.set_xticks(x, [f"{z:g}" for z in grids.NOISE_DEG])
@@ -162,7 +178,7 @@ def sensitivity(exp: Experiment, results: Results, path: Path) -> None:
         for i, fld in enumerate(("nas_steady_before_change", "nas_steady_after_change")):
             q = np.array([scalar(exp, c, results, summary_field(fld)) for c in conds])
             ax = axes[i, j]
-            _errorbars(ax, values, q, COLORS[method], None)
+            _errorbars(ax, values, q, color(method), None)
             if (tag, i) in PAPER_SENSITIVITY:
                 x0, v = PAPER_SENSITIVITY[tag, i]
                 ax.plot([x0, max(values)], [v, v], "k:", lw=1.5, label=f"paper ~{v:g}")
@@ -255,8 +271,8 @@ def reward(exp: Experiment, results: Results, path: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(9, 4.4))
     for cond, m in zip(_trace_conditions(exp), ("rla-cyclical", "rla-vdbe"), strict=True):
-        label = "cyclical p = 100" if m == "rla-cyclical" else "VDBE sigma = 50"
-        _series_plot(ax, trials(exp, cond, results), _rebinned_reward, COLORS[m], label)
+        name = "cyclical p = 100" if m == "rla-cyclical" else "VDBE sigma = 50"
+        _series_plot(ax, trials(exp, cond, results), _rebinned_reward, color(m), name)
     _change_line(ax, exp, results)
     ax.set(xlabel="time (s)", ylabel="mean reward per action, 2000 s windows")
     ax.legend(fontsize=8)
@@ -349,7 +365,7 @@ def real(exp: Experiment, results: Results, path: Path) -> None:
         if paper:
             ax.plot(pos, [paper[m] for m in methods], "D", color="tab:blue", label="paper, real robots")
             ax.legend(fontsize=8)
-        ax.set_xticks(pos, [LABELS[m] for m in methods])
+        ax.set_xticks(pos, [label(m) for m in methods])
         ax.set(title=f"({tag}) {scen} (simulated)", ylim=(0, 1))
     axes[0].set_ylabel("steady " + NAS_AXIS)
     caption(
@@ -372,14 +388,14 @@ def fov(exp: Experiment, results: Results, path: Path) -> None:
             for k, m in enumerate(grids.METHODS):
                 conds = [exp.select(method=m, noise=z, fov=f)[0] for f in grids.FOV_DEG]
                 q = np.array([scalar(exp, c, results, summary_field(fld)) for c in conds])
-                _errorbars(ax, x + (k - 1.5) * 2.5, q, COLORS[m], LABELS[m] if i == j == 0 else None)
+                _errorbars(ax, x + (k - 1.5) * 2.5, q, color(m), label(m) if i == j == 0 else None)
             paper = PAPER_BEFORE[z]
             if z == 0.0:
                 ax.axhline(0.70, color="k", ls=":", lw=1.5, label="paper, no noise: LBA, RLA 0.70")
             else:
                 for m in ("lba", "rla-cyclical"):
                     ax.axhline(
-                        paper[m], color=COLORS[m], ls=":", lw=1.5, label=f"paper: {LABELS[m]} {paper[m]:g}"
+                        paper[m], color=color(m), ls=":", lw=1.5, label=f"paper: {label(m)} {paper[m]:g}"
                     )
             ax.axhline(
                 0.37,

@@ -28,8 +28,8 @@ FOV_NOISE_DEG = (0.0, 15.0)
 #: Fig. 11: NAS time series for these periods (all in the sensitivity grid)
 PERIOD_SERIES = (1.0, 10.0, 100.0, 500.0)
 METHODS = ("beeclust", "lba", "rla-cyclical", "rla-vdbe")
-#: the method names ``method_overrides`` knows: the three methods and the two RLA schedules the grids use
-METHOD_NAMES = ("beeclust", "lba", "rla", "rla-cyclical", "rla-vdbe")
+#: labels beyond the registered method names: RLA with the schedules the grids use, spelled out
+RLA_LABELS = ("rla-cyclical", "rla-vdbe")
 REAL_METHODS = ("beeclust", "lba", "rla-cyclical")
 REAL_SCENARIOS = ("real-4", "real-6")
 
@@ -114,17 +114,38 @@ class Experiment:
         return [c for c in self.conditions if all(dict(c.tags).get(k) == v for k, v in tags.items())]
 
 
-def method_overrides(method: str, **rla: float) -> Overrides:
-    """The overrides that select a method by name: the one place a method name is looked up.
+def method_names() -> tuple[str, ...]:
+    """The labels ``method_overrides`` knows: every registered method, then the RLA schedule labels."""
+    from kobot_agent.methods.registry import names
 
-    ``beeclust``, ``lba`` and ``rla`` select the method with the preset's parameters; the
+    return (*names(), *RLA_LABELS)
+
+
+def method_of(label: str) -> str:
+    """The registered method a label runs (``rla-vdbe`` -> ``rla``)."""
+    return "rla" if label in RLA_LABELS else label
+
+
+def learns(label: str) -> bool:
+    """Whether the method a label runs keeps a learning state (a "learning method" in the claims)."""
+    from kobot_agent.methods.registry import learns as method_learns
+
+    return method_learns(method_of(label))
+
+
+def method_overrides(method: str, **rla: float) -> Overrides:
+    """The overrides that select a method by label: the one place a method label is looked up.
+
+    A registered method's name (``kobot_agent.methods.registry``: the built-in ``beeclust``,
+    ``lba``, ``rla`` and any installed plugin) selects it with the preset's parameters; the
     labels ``rla-cyclical`` and ``rla-vdbe`` also spell out every parameter the schedule
     reads (p = 100, AMP = 1; sigma = 1 unless given), so equal conditions of different
-    experiments produce equal keys.  Raises ``ValueError`` naming the known methods.
+    experiments produce equal keys.  Raises ``ValueError`` naming the known labels.
     """
-    if method not in METHOD_NAMES:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHOD_NAMES)})")
-    if method in ("beeclust", "lba", "rla"):
+    known = method_names()
+    if method not in known:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(known)})")
+    if method not in RLA_LABELS:
         return (("controller.method", method),)
     schedule = method.removeprefix("rla-")
     out: list[tuple[str, Any]] = [("controller.method", "rla"), ("controller.rla.schedule", schedule)]

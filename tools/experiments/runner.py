@@ -35,13 +35,18 @@ Result = dict[str, Any]
 
 @functools.cache
 def code_version(root: Path = ROOT) -> str:
-    """SHA-256 (first 16 hex) of every .py and .yaml file under kobot_agent/, hal/ and sim_hal/."""
+    """SHA-256 (first 16 hex) of every .py and .yaml file under kobot_agent/, hal/ and sim_hal/,
+    and of every installed method plugin's sources (an edited plugin invalidates its runs)."""
+    from kobot_agent.methods.registry import plugin_sources
+
     h = hashlib.sha256()
     for pkg in CODE_PACKAGES:
         for path in sorted((root / pkg).rglob("*")):
             if path.suffix in (".py", ".yaml") and "__pycache__" not in path.parts:
                 h.update(str(path.relative_to(root)).encode() + b"\0")
                 h.update(path.read_bytes() + b"\0")
+    for path in plugin_sources():
+        h.update(b"plugin:" + path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:16]
 
 
