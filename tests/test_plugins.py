@@ -253,3 +253,11 @@ def test_claims_and_figures_take_a_new_method_without_miscounting_it(plugin):
     assert lines[:2] == ["learners lba,rla-cyclical,rla-vdbe,repeat", "figures 3"]
     verdicts = [line for line in lines[2:] if "above BEECLUST" in line or "better than BEECLUST" in line]
     assert len(verdicts) == 2 and all(line.endswith("| holds | holds |") for line in verdicts)
+
+
+@pytest.mark.robot
+def test_kobot_hil_runs_a_plugin_method_on_the_kobot_path(plugin):
+    pytest.importorskip("cv2")
+    pytest.importorskip("serial")
+    out = summary(run(plugin, "sim_hal.hil", "--method", "repeat", "--duration", "30", "--json", "--quiet"))
+    assert out["method"] == "repeat" and out["hil_ticks"] > 0
