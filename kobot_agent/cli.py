@@ -34,8 +34,9 @@ from kobot_agent.config import (
     load_config,
     with_state_dir,
 )
-from kobot_agent.learning import LearningState, StateMismatch
+from kobot_agent.learning import LearningState, StateMismatch, load_state
 from kobot_agent.logsetup import setup_logging
+from kobot_agent.methods.registry import learns
 from kobot_agent.runtime import Runtime, parse_speed
 from kobot_agent.store import LoadStatus
 
@@ -111,20 +112,16 @@ def show_state(cfg: AgentConfig) -> int:
         saved_at=result.saved_at.isoformat() if result.saved_at else None,
     )
     try:
-        state = LearningState.from_dict(result.payload)
+        state = load_state(result.payload)
     except StateMismatch as exc:
         summary.update(status="unloadable", error=str(exc))
         print(strict_json(summary))
         return 1
-    summary.update(
-        method=state.method,
-        epoch=state.epoch,
-        shape=list(state.shape),
-        fingerprint=state.fingerprint,
-        lba_vectors=len(state.lba_vectors),
-    )
+    summary.update(method=state.method, epoch=state.epoch, fingerprint=state.fingerprint)
+    if isinstance(state, LearningState):
+        summary.update(shape=list(state.shape), lba_vectors=len(state.lba_vectors))
     try:
-        LearningState.from_dict(result.payload, expect=cfg.controller)
+        load_state(result.payload, expect=cfg.controller)
         summary["matches_config"] = True
     except StateMismatch as exc:
         summary.update(matches_config=False, error=str(exc))
@@ -171,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-agent")
     if args.show_state:
         return show_state(cfg)
-    learning_method = cfg.controller.method != "beeclust"
+    learning_method = learns(cfg.controller.method)
     try:
         if learning_method:
             check_state_dir(cfg, state_why)

@@ -8,6 +8,7 @@ import time
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from kobot_agent import __version__
+from kobot_agent.methods.registry import names as method_names
 from sim_hal.cli import print_summary
 from sim_hal.hil.run import MCUS, HilRun
 from sim_hal.scenario import PRESETS, load_scenario
@@ -25,7 +26,9 @@ def build_parser() -> Parser:
     )
     p.add_argument("--duration", type=float, default=300.0, help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="random seed")
-    p.add_argument("--method", choices=("beeclust", "lba", "rla"), help="aggregation method")
+    p.add_argument(
+        "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
+    )
     p.add_argument(
         "--noise-deg",
         dest="noise_deg",
