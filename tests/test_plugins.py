@@ -151,7 +151,7 @@ def test_kobot_sim_runs_a_plugin_method_measured_from_its_events(plugin):
     assert rep["actions"] > 0 and len(rows) > 0
     rewards = [float(r["reward"]) for r in rows if r["outcome"] == "reached"]
     assert rep["mean_reward"] == pytest.approx(sum(rewards) / len(rewards), rel=1e-3, abs=1e-3)
-    assert {r["epsilon"] for r in rows} <= {"1.000000", "0.200000"}
+    assert {float(r["epsilon"]) for r in rows} <= {1.0, 0.2}  # printed rounded to 4 decimals
     state = json.loads((out / "learning" / "robot-000.json").read_text())
     assert state["method"] == "repeat" and state["epoch"] > 0
 
