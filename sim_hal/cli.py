@@ -2,6 +2,7 @@
 
 kobot-sim --scenario paper-static --method beeclust --robots 10 --duration 50000 --seed 1
           [--set KEY=VALUE ...] [--out DIR] [--snapshot FILE.png] [--json]
+          [--trajectory FILE.csv] [--animate FILE.gif|FILE.mp4] (sim_hal/watch.py)
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from kobot_agent import __version__
 from kobot_agent.methods.base import Outcome
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
+from sim_hal.watch import add_options as add_watch_options
+from sim_hal.watch import plan as plan_watch
 
 OUTCOMES = {int(o): o.name.lower() for o in Outcome}
 #: the CSV files' columns (numbers rounded by hal.cliutil's policy, by column name)
@@ -81,6 +84,7 @@ def build_parser() -> Parser:
     p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    add_watch_options(p)
     for action in p._actions:  # a shorthand's default is its key's value in the scenario
         if action.dest in SHORTHANDS:
             action.help = f"{action.help} (sets {SHORTHANDS[action.dest]}; default: the scenario's)"
@@ -105,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.snapshot is not None and args.snapshot.suffix.lower() != ".png":
         fail(f"--snapshot {args.snapshot}: expected a .png file name", "kobot-sim")
     check_outputs(args)
+    watch = plan_watch(args, scenario)
     tty = sys.stderr.isatty()
 
     def progress(t: float) -> None:
@@ -115,7 +120,10 @@ def main(argv: list[str] | None = None) -> int:
 
     start = time.perf_counter()
     try:
-        swarm.run(scenario.duration, progress)
+        if watch is None:
+            swarm.run(scenario.duration, progress)
+        else:
+            watch.run(swarm, scenario.duration, progress)
     except KeyboardInterrupt:
         print(file=sys.stderr)
         fail("interrupted", "kobot-sim", code=130)
@@ -126,9 +134,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         write_outputs(args.out, swarm, summary)
     if args.snapshot is not None:
-        from sim_hal.snapshot import render, write_png
+        from sim_hal.snapshot import render_swarm, write_png
 
-        write_png(args.snapshot, render(swarm.world))
+        write_png(args.snapshot, render_swarm(swarm))
+    if watch is not None:
+        watch.write(swarm)
     print_summary(summary, args.json)
     return 0
 
