@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sim_hal.record import Sample
-from sim_hal.snapshot import NO_STATE, STATE_COLOURS, Painter
+from sim_hal.snapshot import NO_STATE, PANEL, STATE_COLOURS, Painter
 from sim_hal.world import World
 
 FORMATS = (".gif", ".mp4")
@@ -44,7 +44,7 @@ def default_scale(world: World) -> float:
 
 
 def animation_problem(path: str | os.PathLike[str]) -> str | None:
-    """None when ``path`` can be written as an animation here; else one line saying why, with the fix."""
+    """None when ``path`` can be written as an animation here; else one line (``path: why``) with the fix."""
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
         return f"{path}: expected a .gif or .mp4 file name"
@@ -52,9 +52,9 @@ def animation_problem(path: str | os.PathLike[str]) -> str | None:
         try:
             importlib.import_module("PIL.Image")
         except ImportError:
-            return f"Pillow (PIL) is not installed (a .gif animation needs it): {PILLOW_FIX}"
+            return f"{path}: Pillow (PIL) is not installed (a .gif animation needs it): {PILLOW_FIX}"
     elif shutil.which("ffmpeg") is None:
-        return f"ffmpeg is not on PATH (an .mp4 animation needs it): {FFMPEG_FIX}"
+        return f"{path}: ffmpeg is not on PATH (an .mp4 animation needs it): {FFMPEG_FIX}"
     return None
 
 
@@ -88,7 +88,8 @@ def write_animation(
         os.chmod(tmp, 0o666 & ~_umask())  # as open() would have made it, not mkstemp's 0600
         os.replace(tmp, path)
     except (AnimationError, OSError) as exc:
-        raise AnimationError(f"{path}: {exc}") from exc
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise AnimationError(f"{path}: {reason}") from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -153,7 +154,7 @@ def _write_mp4(path: str, painter: Painter, samples: Sequence[Sample], fps: floa
         "-pix_fmt", "yuv420p", "-f", "mp4", path,
     ]  # fmt: skip
     frame = np.empty((even_h, even_w, 3), np.uint8)
-    frame[:] = painter.draw(samples[0])[-1, -1]
+    frame[:] = PANEL  # the padding, if any, continues the panel
     with subprocess.Popen(command, stdin=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
         assert proc.stdin is not None and proc.stderr is not None
         try:

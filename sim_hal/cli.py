@@ -137,9 +137,10 @@ def main(argv: list[str] | None = None) -> int:
         from sim_hal.snapshot import render_swarm, write_png
 
         write_png(args.snapshot, render_swarm(swarm))
-    if watch is not None:
-        watch.write(swarm)
+    problem = watch.write(swarm) if watch is not None else None
     print_summary(summary, args.json)
+    if problem is not None:  # the run and its other outputs are kept; the animation is not
+        fail(problem, "kobot-sim", code=1)
     return 0
 
 

@@ -102,16 +102,17 @@ class Watch:
             if self.trajectory is not None:
                 self.rows = csv.rows
 
-    def write(self, swarm: Swarm) -> None:
-        """Write the animation (one line and exit 1 when the encoder fails)."""
+    def write(self, swarm: Swarm) -> str | None:
+        """Write the animation; None, or the one line saying why it could not be written."""
         if self.animate is None or self.frames is None:
-            return
+            return None
         from sim_hal.animate import AnimationError, write_animation
 
         try:
             write_animation(self.animate, swarm.world, self.frames.samples, self.fps)
         except AnimationError as exc:
-            fail(f"--animate {exc}", PROG, code=1)
+            return f"--animate {exc}"
+        return None
 
 
 def plan(args: Any, scenario: Scenario) -> Watch | None:

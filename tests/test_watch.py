@@ -1,0 +1,371 @@
+"""Watching the swarm (issue 14, item 4): kobot-sim --trajectory, --animate and the annotated
+--snapshot, and the recorder that only observes a run (a watched run is the same run)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_hal.record import STATES, TRAJECTORY_COLUMNS, Sample, observe, record
+from sim_hal.scenario import load_scenario
+from sim_hal.snapshot import SCALE_BAR, STATE_COLOURS, TEXT, Painter, render, render_swarm
+from sim_hal.swarm import Swarm
+
+BIN = Path(sys.executable).parent
+
+
+def kobot_sim(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None, timeout: float = 120):
+    script = BIN / "kobot-sim"
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "sim_hal.cli"]
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
+
+
+def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "Traceback" not in p.stderr, p.stderr[-2000:]
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr[-2000:]
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def summary_of(p: subprocess.CompletedProcess[str]) -> dict:
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out.pop("wall_seconds")
+    return out
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# -- the acceptance commands ------------------------------------------------------------------
+
+
+def test_animate_gif_of_a_600_s_run_has_at_least_50_frames(tmp_path: Path) -> None:
+    from PIL import Image
+
+    p = kobot_sim("--animate", "out.gif", "--duration", "600", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    with Image.open(tmp_path / "out.gif") as gif:
+        assert gif.format == "GIF"
+        assert gif.n_frames >= 50
+        assert gif.info["duration"] == 100  # 10 frames a second by default
+        world = Swarm(load_scenario("paper-static"), 1).world
+        from sim_hal.animate import default_scale
+
+        h, w, _ = Painter(world, default_scale(world)).shape
+        assert gif.size == (w, h)
+        first = np.asarray(gif.convert("RGB")).copy()
+        gif.seek(gif.n_frames - 1)
+        last = np.asarray(gif.convert("RGB"))
+    assert (first != last).any()  # the robots moved, the time changed
+    assert oct(os.stat(tmp_path / "out.gif").st_mode & 0o777) != oct(0o600)  # as any file the user writes
+
+
+def test_trajectory_has_one_row_per_robot_per_sample(tmp_path: Path) -> None:
+    traj, out = tmp_path / "t.csv", tmp_path / "o"
+    p = kobot_sim(
+        "--robots", "4", "--duration", "200", "--trajectory", str(traj), "--out", str(out), "--json"
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    with open(traj) as fh:
+        assert fh.readline().strip() == ",".join(TRAJECTORY_COLUMNS)
+    rows = read_csv(traj)
+    times = sorted({float(r["t"]) for r in rows})
+    assert len(times) == 21  # every 10 s (the scenario's NAS interval) from 0 to 200 s
+    assert len(rows) == 4 * len(times)
+    for k, t in enumerate(times):
+        at = [r for r in rows if float(r["t"]) == t]
+        assert [int(r["robot"]) for r in at] == [0, 1, 2, 3]
+        assert 10 * k <= t < 10 * k + 0.512  # the first tick at or after the asked time
+    assert {r["state"] for r in rows} <= set(STATES)
+    assert all(0 < float(r["x"]) < 2.82 and 0 < float(r["y"]) < 5.65 for r in rows)
+    assert all(-3.1416 <= float(r["theta"]) <= 3.1416 for r in rows)
+    # the samples line up with the NAS series: the same ticks
+    nas_times = [float(r["t"]) for r in read_csv(out / "nas.csv")]
+    assert nas_times == times[: len(nas_times)]
+
+
+def test_trajectory_every_sets_the_interval(tmp_path: Path) -> None:
+    traj = tmp_path / "t.csv"
+    p = kobot_sim("--robots", "3", "--duration", "100", "--trajectory", str(traj), "--trajectory-every", "25")
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = read_csv(traj)
+    assert len(rows) == 3 * 5  # 0, 25, 50, 75, 100 s
+    assert sorted({round(float(r["t"]) / 25) for r in rows}) == [0, 1, 2, 3, 4]
+
+
+def test_watching_gives_the_same_run_as_not_watching(tmp_path: Path) -> None:
+    # a dynamic scenario (the cue moves mid-run) with a learning method, fast path on
+    common = ("--scenario", "paper-dynamic", "--method", "rla", "--duration", "800", "--seed", "7", "--json")
+    plain = summary_of(kobot_sim(*common))
+    watched = summary_of(
+        kobot_sim(
+            *common,
+            "--trajectory", str(tmp_path / "t.csv"), "--trajectory-every", "3",
+            "--animate", str(tmp_path / "a.gif"), "--animate-from", "300", "--animate-every", "7.7",
+            "--snapshot", str(tmp_path / "s.png"),
+        )
+    )  # fmt: skip
+    assert watched == plain
+    assert plain["actions"] > 0  # the run did something a changed run would show
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_recorded_samples_are_the_runs_truth(exact: bool) -> None:
+    overrides = [("robots", 6), ("sim.exact", exact)]
+    swarm = Swarm(load_scenario("paper-static", overrides), 3)
+    rec = record(swarm, 300.0, every=30.0)
+    assert rec.x.shape == rec.y.shape == rec.theta.shape == rec.state.shape == (11, 6)
+    for k, t in enumerate(rec.t):
+        alone = Swarm(load_scenario("paper-static", overrides), 3)
+        alone.run(float(30 * k))  # one plain run straight to the sample's time
+        assert alone.t == t
+        for i in range(6):
+            assert alone.world.pose(i) == (rec.x[k, i], rec.y[k, i], rec.theta[k, i])
+            assert alone.controllers[i].state.name == rec.state[k, i]
+        assert alone.world.nas() == rec.nas[k]
+    assert dict(swarm.samples)[rec.t[5]] == rec.nas[5]  # the NAS series holds the same value
+
+
+def test_record_goes_on_where_it_stopped() -> None:
+    scenario = load_scenario("paper-static", [("robots", 4)])
+    once = Swarm(scenario, 2)
+    whole = record(once, 200.0)
+    twice = Swarm(scenario, 2)
+    first, second = record(twice, 100.0), record(twice, 200.0)
+    assert list(first.t) + list(second.t[1:]) == list(whole.t)
+    assert second.t[0] == first.t[-1]
+    assert (np.vstack([first.x, second.x[1:]]) == whole.x).all()
+    assert twice.summary() == once.summary()
+
+
+# -- the snapshot's annotations ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def swarm() -> Swarm:
+    s = Swarm(load_scenario("paper-static"), 1)
+    s.run(300.0)
+    return s
+
+
+def longest_run(row: np.ndarray) -> int:
+    best = k = 0
+    for v in row:
+        k = k + 1 if v else 0
+        best = max(best, k)
+    return best
+
+
+def test_snapshot_has_a_scale_bar_of_the_length_it_says(swarm: Swarm) -> None:
+    scale = 100.0
+    painter = Painter(swarm.world, scale)
+    assert painter.bar_m == 1.0  # the longest nice length within 40 % of the 2.82 m width
+    img = render_swarm(swarm, scale)
+    bar = (img == SCALE_BAR).all(axis=2)
+    runs = [longest_run(bar[r]) for r in range(painter.arena_h, img.shape[0])]
+    assert max(runs) == 100  # 1 m at 100 px per m
+    assert not bar[: painter.arena_h].any()  # nothing else is drawn in its colour
+    assert Painter(Swarm(load_scenario("real-4"), 1).world, scale).bar_m == 1.0
+    assert Painter(Swarm(load_scenario("real-4", [("arena.width", 1.0)]), 1).world, scale).bar_m == 0.25
+
+
+def test_snapshot_shows_time_and_nas_and_differs_only_there(swarm: Swarm) -> None:
+    sample = observe(swarm)
+    later = Sample(**{**sample.__dict__, "t": sample.t + 1000.0})
+    fuller = Sample(**{**sample.__dict__, "nas": 1.0})
+    painter = Painter(swarm.world, 120.0)
+    a, b, c = painter.draw(sample), painter.draw(later), painter.draw(fuller)
+    text_rows = slice(painter.arena_h, painter.arena_h + 6 + 7 * painter.font)  # the panel's first line
+    for other in (b, c):
+        changed = (a != other).any(axis=2)
+        assert changed[text_rows].any()
+        changed[text_rows] = False
+        assert not changed.any()
+    bare = render(swarm.world, 120.0)  # no sample: no time, no NAS
+    assert not (bare[text_rows] == TEXT).all(axis=2).any()
+    assert (a[text_rows] == TEXT).all(axis=2).sum() > 100
+
+
+def test_snapshot_labels_every_landmark_with_its_id(swarm: Swarm) -> None:
+    painter = Painter(swarm.world, 120.0)
+    img = painter.draw(None)
+    patches = []
+    for lm in swarm.world.landmarks:
+        cx, cy = painter._to_px(lm.x + 0.15 * lm.nx, lm.y + 0.15 * lm.ny)
+        patch = (img[int(cy) - 12 : int(cy) + 12, int(cx) - 18 : int(cx) + 18] == TEXT).all(axis=2)
+        assert patch.sum() >= 10, f"no label by landmark {lm.marker_id}"
+        patches.append(patch)
+    assert len({p.tobytes() for p in patches}) == len(patches)  # six different ids
+
+
+def test_snapshot_colours_each_robot_by_its_state(swarm: Swarm) -> None:
+    sample = observe(swarm)
+    painter = Painter(swarm.world, 120.0)
+    for state, colour in STATE_COLOURS.items():
+        img = painter.draw(Sample(**{**sample.__dict__, "state": (state,) * swarm.world.n}))
+        for i in range(swarm.world.n):  # a point on the body, off the heading line
+            th = sample.theta[i] + np.pi / 2
+            cx, cy = painter._to_px(sample.x[i] + 0.5 * swarm.world.radius * np.cos(th), sample.y[i])
+            cy -= 0.5 * swarm.world.radius * 120.0 * np.sin(th)
+            assert tuple(img[round(cy), round(cx)]) == colour
+    assert set(STATE_COLOURS) == set(STATES)
+
+
+def test_cli_snapshot_is_annotated(tmp_path: Path) -> None:
+    from PIL import Image
+
+    p = kobot_sim("--duration", "300", "--snapshot", str(tmp_path / "s.png"))
+    assert p.returncode == 0, p.stderr[-2000:]
+    img = np.asarray(Image.open(tmp_path / "s.png").convert("RGB"))
+    swarm = Swarm(load_scenario("paper-static"), 1)
+    swarm.run(300.0)
+    assert (img == render_swarm(swarm)).all()  # the swarm at the end, with every annotation
+
+
+def test_an_animation_shows_the_cue_where_it_was() -> None:
+    swarm = Swarm(load_scenario("paper-dynamic", [("duration", 40.0), ("robots", 2)]), 1)
+    rec = record(swarm, 40.0, every=10.0)
+    painter = Painter(swarm.world, 60.0)
+    before, after = painter.draw(rec.samples[0]), painter.draw(rec.samples[-1])
+    for frame, (x, y) in ((before, (1.41, 1.41)), (after, (1.41, 4.23))):
+        cx, cy = painter._to_px(x, y)
+        assert frame[round(cy), round(cx)][0] < 120  # the cue's dark centre
+
+
+# -- windows, formats and frame rate ----------------------------------------------------------
+
+
+def test_animation_window_every_and_fps(tmp_path: Path) -> None:
+    from PIL import Image
+
+    gif = tmp_path / "w.gif"
+    p = kobot_sim(
+        "--duration", "300", "--animate", str(gif), "--animate-from", "100", "--animate-to", "200",
+        "--animate-every", "10", "--fps", "5",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    with Image.open(gif) as im:
+        assert im.n_frames == 11
+        assert im.info["duration"] == 200
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed")
+def test_animate_mp4_with_ffmpeg(tmp_path: Path) -> None:
+    mp4 = tmp_path / "out.mp4"
+    p = kobot_sim("--duration", "300", "--animate", str(mp4), "--animate-every", "5")
+    assert p.returncode == 0, p.stderr[-2000:]
+    probe = subprocess.run(
+        ["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0",
+         "-show_entries", "stream=nb_read_frames", "-of", "default=nw=1:nk=1", str(mp4)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert probe.returncode == 0, probe.stderr
+    assert int(probe.stdout.strip()) == 61
+
+
+# -- bad input: one line, exit 2, before the run ------------------------------------------------
+
+
+@pytest.fixture
+def a_file(tmp_path: Path) -> Path:
+    path = tmp_path / "plain-file"
+    path.write_text("x")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["--animate", "{d}/out.avi"], ["--animate", "expected a .gif or .mp4"]),
+        (["--trajectory", "{d}/t.txt"], ["--trajectory", "expected a .csv"]),
+        (["--animate", "{f}/out.gif"], ["--animate", "not writable"]),
+        (["--trajectory", "{f}/t.csv"], ["--trajectory", "not writable"]),
+        (
+            ["--animate", "{d}/a.gif", "--animate-to", "100001"],
+            ["--animate-to 100001", "after the run's end"],
+        ),
+        (["--animate", "{d}/a.gif", "--animate-from", "100000"], ["--animate-from 100000", "not before"]),
+        (["--animate", "{d}/a.gif", "--animate-from", "-5"], ["--animate-from -5", "before the run's start"]),
+        (["--animate", "{d}/a.gif", "--animate-from", "50", "--animate-to", "20"], ["not before"]),
+        (
+            ["--animate", "{d}/a.gif", "--animate-every", "0.1"],
+            ["--animate-every 0.1", "shorter than one tick"],
+        ),
+        (["--animate", "{d}/a.gif", "--animate-every", "1"], ["100001 frames", "(1000)"]),
+        (["--animate", "{d}/a.gif", "--fps", "0"], ["--fps 0"]),
+        (["--animate", "{d}/a.gif", "--fps", "inf"], ["--fps", "finite"]),
+        (["--trajectory", "{d}/t.csv", "--trajectory-every", "0"], ["--trajectory-every 0", "> 0"]),
+        (["--trajectory", "{d}/t.csv", "--trajectory-every", "nan"], ["--trajectory-every", "finite"]),
+        (["--trajectory-every", "5"], ["--trajectory-every needs --trajectory"]),
+        (["--animate-to", "50"], ["--animate-to needs --animate"]),
+        (["--fps", "20"], ["--fps needs --animate"]),
+    ],
+)
+def test_bad_watch_options_are_one_line_exit_2_before_the_run(
+    tmp_path: Path, a_file: Path, args: list[str], needles: list[str]
+) -> None:
+    d = tmp_path / "outputs"
+    args = [a.format(d=d, f=a_file) for a in args]
+    p = kobot_sim("--duration", "100000", *args, timeout=60)
+    one_line_exit_2(p, *needles)
+    assert "kobot-sim: t" not in p.stderr  # no progress line: the run never started
+    assert not d.exists() or not any(d.iterdir())  # and nothing was written
+
+
+def test_a_gif_without_pillow_names_the_fix_before_the_run(tmp_path: Path) -> None:
+    code = (
+        "import runpy, sys\n"
+        "sys.modules['PIL'] = None  # import PIL raises ImportError, as when not installed\n"
+        "sys.argv = ['sim_hal.cli', *sys.argv[1:]]\n"
+        "runpy.run_module('sim_hal.cli', run_name='__main__', alter_sys=True)\n"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code, "--duration", "100000", "--animate", str(tmp_path / "a.gif")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    one_line_exit_2(p, "Pillow (PIL) is not installed", "pip install")
+    assert not (tmp_path / "a.gif").exists()
+
+
+def test_an_mp4_without_ffmpeg_names_the_fix_before_the_run(tmp_path: Path) -> None:
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    env = {**os.environ, "PATH": str(empty)}
+    p = kobot_sim("--duration", "100000", "--animate", str(tmp_path / "a.mp4"), env=env, timeout=60)
+    one_line_exit_2(p, "--animate", "a.mp4: ffmpeg is not on PATH", "apt install ffmpeg", "or write a .gif")
+    assert "kobot-sim: t" not in p.stderr
+
+
+def test_a_failing_encoder_is_one_line_exit_1_and_keeps_the_rest(tmp_path: Path) -> None:
+    fake = tmp_path / "bin" / "ffmpeg"  # an ffmpeg that refuses, as one without an MP4 encoder does
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\necho 'Unknown encoder libx264' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake.parent}:{os.environ.get('PATH', '')}"}
+    out = tmp_path / "o"
+    out.mkdir()
+    p = kobot_sim(
+        "--duration", "100", "--animate", str(out / "a.mp4"), "--trajectory", str(out / "t.csv"), "--json",
+        env=env,
+    )  # fmt: skip
+    assert p.returncode == 1, p.stderr[-2000:]
+    assert p.stderr.strip().splitlines()[-1] == (
+        f"kobot-sim: error: --animate {out / 'a.mp4'}: ffmpeg failed: Unknown encoder libx264"
+    )
+    assert json.loads(p.stdout.strip().splitlines()[-1])["sim_seconds"] > 100  # the summary is kept
+    assert sorted(f.name for f in out.iterdir()) == ["t.csv"]  # no half-written animation left
+    assert len(read_csv(out / "t.csv")) == 10 * 11
