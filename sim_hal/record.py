@@ -26,12 +26,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from hal.cliutil import csv_line
+from kobot_agent.controller import State
 from sim_hal.swarm import Swarm
 
 #: the trajectory CSV's columns: time (s), robot index, true pose (m, m, rad), behaviour state
 TRAJECTORY_COLUMNS = ("t", "robot", "x", "y", "theta", "state")
 #: the controller's behaviour states (docs/controller.md), in the order the legend shows them
-STATES = ("WALK", "TURN", "WAIT", "DRIVE")
+STATES = tuple(s.name for s in State)
 
 
 @dataclass(frozen=True)

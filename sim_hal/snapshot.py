@@ -77,14 +77,14 @@ class Painter:
         self.scale = float(scale)
         self.arena_w = int(world.width * scale) + 2 * BORDER
         self.arena_h = int(world.height * scale) + 2 * BORDER
-        self.font = 2 if self.arena_w >= 300 else 1
+        self.font_scale = 2 if self.arena_w >= 300 else 1
         self._legend = self._layout_legend()
         rows = len(self._legend) + 3  # time and NAS, the legend's lines, the scale bar (2 lines)
-        self.panel_h = rows * LINE * self.font + BORDER
+        self.panel_h = rows * LINE * self.font_scale + BORDER
         self.shape = (self.arena_h + self.panel_h, self.arena_w, 3)
         self.bar_m = scale_bar_length(world.width)
         #: where the scale bar is drawn: (top row, left column, length in px)
-        self.bar = (self._row(len(self._legend) + 1) + 2 * self.font, BORDER, round(self.bar_m * scale))
+        self.bar = (self._row(len(self._legend) + 1) + 2 * self.font_scale, BORDER, round(self.bar_m * scale))
         cols = (np.arange(self.arena_w) - BORDER + 0.5) / scale
         rows_m = world.height - (np.arange(self.arena_h) - BORDER + 0.5) / scale
         self._px, self._py = np.meshgrid(cols, rows_m)
@@ -94,11 +94,11 @@ class Painter:
 
     def _row(self, line: int) -> int:
         """The top pixel row of the panel's text line ``line`` (0 first)."""
-        return self.arena_h + BORDER + line * LINE * self.font
+        return self.arena_h + BORDER + line * LINE * self.font_scale
 
     def _layout_legend(self) -> list[list[tuple[int, str]]]:
         """The legend's items (x, state) on as many lines as the width needs."""
-        f = self.font
+        f = self.font_scale
         lines: list[list[tuple[int, str]]] = [[]]
         x = BORDER
         for name in STATES:
@@ -120,7 +120,7 @@ class Painter:
         return self._backgrounds[key]
 
     def _draw_background(self, cue_at: tuple[float, float]) -> np.ndarray:
-        world, f = self.world, self.font
+        world, f = self.world, self.font_scale
         h, w = self.arena_h, self.arena_w
         img = np.empty(self.shape, np.uint8)
         img[:] = PANEL
@@ -157,16 +157,16 @@ class Painter:
 
     def _landmark_id(self, img: np.ndarray, lm: Landmark) -> None:
         """The landmark's id, just inside the arena from its marker."""
-        f = self.font
+        f = self.font_scale
         text = str(lm.marker_id)
         tw, th = text_size(text, f)
         gap = 0.07 + (tw / 2 + 3 * f) / self.scale  # clear of the marker, whatever the text's width
-        cx, cy = self._to_px(lm.x + gap * lm.nx, lm.y + gap * lm.ny)
+        cx, cy = self.to_px(lm.x + gap * lm.nx, lm.y + gap * lm.ny)
         draw_text(img, text, round(cx - tw / 2), round(cy - th / 2), TEXT, f)
 
     # -- per frame -------------------------------------------------------------------------
 
-    def _to_px(self, x: float, y: float) -> tuple[float, float]:
+    def to_px(self, x: float, y: float) -> tuple[float, float]:
         """(column, row) of arena point (x, y), as floats."""
         return BORDER + x * self.scale - 0.5, BORDER + (self.world.height - y) * self.scale - 0.5
 
@@ -192,14 +192,14 @@ class Painter:
         s = self.scale
         r = world.radius * s
         for i in range(len(xs)):
-            cx, cy = self._to_px(float(xs[i]), float(ys[i]))
+            cx, cy = self.to_px(float(xs[i]), float(ys[i]))
             colour = STATE_COLOURS.get(states[i], NO_STATE) if states is not None else NO_STATE
             self._disc_px(img, cx, cy, r, colour)
             c, sn = math.cos(float(ths[i])), math.sin(float(ths[i]))
             for k in range(1, 8):  # the heading: a line of dots from the centre to the rim
                 self._disc_px(img, cx + r * k / 8 * c, cy - r * k / 8 * sn, max(0.1 * r, 0.8), HEADING)
         if sample is not None:
-            f = self.font
+            f = self.font_scale
             text = f"t {sample.t:.1f} s   NAS {sample.nas:.4f}"
             draw_text(img, text, BORDER, self._row(0), TEXT, f)
         return img

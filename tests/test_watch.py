@@ -9,12 +9,13 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sim_hal.record import STATES, TRAJECTORY_COLUMNS, Sample, observe, record
+from sim_hal.record import STATES, TRAJECTORY_COLUMNS, observe, record
 from sim_hal.scenario import load_scenario
 from sim_hal.snapshot import SCALE_BAR, STATE_COLOURS, TEXT, Painter, render, render_swarm
 from sim_hal.swarm import Swarm
@@ -185,11 +186,11 @@ def test_snapshot_has_a_scale_bar_of_the_length_it_says(swarm: Swarm) -> None:
 
 def test_snapshot_shows_time_and_nas_and_differs_only_there(swarm: Swarm) -> None:
     sample = observe(swarm)
-    later = Sample(**{**sample.__dict__, "t": sample.t + 1000.0})
-    fuller = Sample(**{**sample.__dict__, "nas": 1.0})
+    later = replace(sample, t=sample.t + 1000.0)
+    fuller = replace(sample, nas=1.0)
     painter = Painter(swarm.world, 120.0)
     a, b, c = painter.draw(sample), painter.draw(later), painter.draw(fuller)
-    text_rows = slice(painter.arena_h, painter.arena_h + 6 + 7 * painter.font)  # the panel's first line
+    text_rows = slice(painter.arena_h, painter.arena_h + 6 + 7 * painter.font_scale)  # the panel's first line
     for other in (b, c):
         changed = (a != other).any(axis=2)
         assert changed[text_rows].any()
@@ -205,7 +206,7 @@ def test_snapshot_labels_every_landmark_with_its_id(swarm: Swarm) -> None:
     img = painter.draw(None)
     patches = []
     for lm in swarm.world.landmarks:
-        cx, cy = painter._to_px(lm.x + 0.15 * lm.nx, lm.y + 0.15 * lm.ny)
+        cx, cy = painter.to_px(lm.x + 0.15 * lm.nx, lm.y + 0.15 * lm.ny)
         patch = (img[int(cy) - 12 : int(cy) + 12, int(cx) - 18 : int(cx) + 18] == TEXT).all(axis=2)
         assert patch.sum() >= 10, f"no label by landmark {lm.marker_id}"
         patches.append(patch)
@@ -216,10 +217,10 @@ def test_snapshot_colours_each_robot_by_its_state(swarm: Swarm) -> None:
     sample = observe(swarm)
     painter = Painter(swarm.world, 120.0)
     for state, colour in STATE_COLOURS.items():
-        img = painter.draw(Sample(**{**sample.__dict__, "state": (state,) * swarm.world.n}))
+        img = painter.draw(replace(sample, state=(state,) * swarm.world.n))
         for i in range(swarm.world.n):  # a point on the body, off the heading line
             th = sample.theta[i] + np.pi / 2
-            cx, cy = painter._to_px(sample.x[i] + 0.5 * swarm.world.radius * np.cos(th), sample.y[i])
+            cx, cy = painter.to_px(sample.x[i] + 0.5 * swarm.world.radius * np.cos(th), sample.y[i])
             cy -= 0.5 * swarm.world.radius * 120.0 * np.sin(th)
             assert tuple(img[round(cy), round(cx)]) == colour
     assert set(STATE_COLOURS) == set(STATES)
@@ -242,7 +243,7 @@ def test_an_animation_shows_the_cue_where_it_was() -> None:
     painter = Painter(swarm.world, 60.0)
     before, after = painter.draw(rec.samples[0]), painter.draw(rec.samples[-1])
     for frame, (x, y) in ((before, (1.41, 1.41)), (after, (1.41, 4.23))):
-        cx, cy = painter._to_px(x, y)
+        cx, cy = painter.to_px(x, y)
         assert frame[round(cy), round(cx)][0] < 120  # the cue's dark centre
 
 
