@@ -1,8 +1,9 @@
 """A 5 x 7 bitmap font for the labels on snapshots and animation frames (numpy, no font files).
 
-Just the characters the pictures need: digits, capitals, a few lower-case letters (``t``, ``s``,
-``m``) and punctuation.  A lower-case letter without a glyph is drawn as its capital, any other
-unknown character as a blank.  :func:`draw_text` paints into an RGB image in place.
+Just the characters the pictures need: digits, capitals, the lower-case letters of units and
+times (``c``, ``m``, ``s``, ``t``) and punctuation.  A lower-case letter without a glyph is drawn
+as its capital, any other unknown character as a blank.  :func:`draw_text` paints into an RGB
+image in place.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ _ROWS = {
     "X": "11 11 0A 04 0A 11 11",
     "Y": "11 11 11 0A 04 04 04",
     "Z": "1F 01 02 04 08 10 1F",
+    "c": "00 00 0E 10 10 11 0E",
     "m": "00 00 1A 15 15 11 11",
     "s": "00 00 0E 10 0E 01 1E",
     "t": "08 08 1C 08 08 09 06",
