@@ -171,7 +171,12 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
         fh.write(",".join(NAS_COLUMNS) + "\n")
         fh.writelines(csv_line(NAS_COLUMNS, sample) for sample in swarm.samples)
     (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")
-    (out / "world.json").write_text(strict_json(swarm.world_description(), indent=2) + "\n")
+    world = swarm.world_description()
+    # where the run left every robot (ground truth): the trajectory CSV has the whole run
+    world["robots"] = [
+        {**swarm.world.pose(i)._asdict(), "state": c.state.name} for i, c in enumerate(swarm.controllers)
+    ]
+    (out / "world.json").write_text(strict_json(world, indent=2) + "\n")
     states = [c.method.learning_state() for c in swarm.controllers]
     if any(s is not None for s in states):
         learning = out / "learning"

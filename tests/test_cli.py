@@ -72,7 +72,9 @@ def test_json_summary_on_the_last_line_and_outputs(tmp_path):
     summary = json.loads(p.stdout.strip().splitlines()[-1])
     for key in (
         "nas_steady",
+        "nas_tail_mean",
         "nas_mean",
+        "blocked_s",
         "sim_seconds",
         "wall_seconds",
         "robot_ticks",
@@ -93,6 +95,10 @@ def test_json_summary_on_the_last_line_and_outputs(tmp_path):
     rows = (tmp_path / "o" / "nas.csv").read_text().splitlines()
     assert rows[0] == "t,nas" and len(rows) == 1 + 40
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["seed"] == 3
+    world = json.loads((tmp_path / "o" / "world.json").read_text())
+    robots = world["robots"]  # where the run left each robot, and in which state
+    assert len(robots) == 10 and all(0 < r["x"] < 3.0 and 0 < r["y"] < 5.65 for r in robots)
+    assert {r["state"] for r in robots} <= {"WALK", "TURN", "WAIT", "DRIVE"}
     assert snap.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "kobot-sim: t" in p.stderr  # the progress line
 
