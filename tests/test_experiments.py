@@ -19,8 +19,14 @@ from tools.experiments.simulate import simulate
 
 def test_grids_match_spec_section_7():
     g = grids.build()
-    assert set(g) == {"environment", "noise", "sensitivity", "period", "traces", "policy", "real", "fov"}
-    assert grids.PAPER == ("environment", "noise", "sensitivity", "period", "traces", "policy", "real")
+    paper = ("environment", "noise", "sensitivity", "period", "traces", "policy", "real")
+    assert set(g) == {*paper, "late-move", "fov"}
+    assert (*paper, "late-move") == grids.PAPER and set(grids.BEYOND) == {"late-move", "fov"}
+    late = g["late-move"].conditions  # beyond the paper: the cue moves at 100000 s
+    assert {(c.scenario, c.duration) for c in late} == {("paper-dynamic", 200000.0)}
+    assert [(c.tag("method"), dict(c.tags).get("sigma")) for c in late] == [
+        ("beeclust", None), ("rla-cyclical", None), ("rla-vdbe", 1.0), ("rla-vdbe", 50.0),
+    ]  # fmt: skip
     assert all(e.trials == 5 and list(e.seeds) == [0, 1, 2, 3, 4] for e in g.values())
     noise = g["noise"]
     assert {c.tag("noise") for c in noise.conditions} == {0, 5, 15, 30, 45, 60, 90, 135, 180}
@@ -342,15 +348,20 @@ def test_figures_are_png_files_that_say_what_they_show(tmp_path, monkeypatch):
     exps = list(grids.build(quick=True).values())
     results = _synthetic(exps, lambda c: 0.5)
     written = figures.draw_all(tmp_path, exps, results)
-    assert len(written) == 9 and (tmp_path / "fov_sweep.png") in written
+    assert (
+        len(written) == 10
+        and (tmp_path / "fov_sweep.png") in written
+        and (tmp_path / "late_move.png") in written
+    )
     for path in written:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
-    assert len(captions) == 9  # every figure has a footer naming the trials, seeds and run length
+    assert len(captions) == 10  # every figure has a footer naming the trials, seeds and run length
     for text in captions:
         assert "2 trials (seeds 0..1)" in text or "first trial (seed 0)" in text, text
         assert " s," in text or " s." in text
     text = report.render(exps, results, {"command": "test"}, written)
     assert text.count("![fig") == 8 and "## Learned actions" in text and "![fov_sweep]" in text
+    assert "![late_move]" in text and "*(beyond the paper)*" in text
     assert "largest |median - 0.70|" in text
     assert not any(math.isnan(v) for v in figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0))
     assert figures.world_vector({"nx": 1.0, "ny": 0.0}, 1.0, 90.0) == pytest.approx((1.0, 0.0))

@@ -350,3 +350,53 @@ def traces(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value],
         ),
     ]
     return values, out
+
+
+def late_move(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
+    """Beyond the paper: Fig. 10's moved-cue claims with twice the learning time before the move.
+
+    At the paper's t_change our robots have taken too few actions for VDBE's epsilon to have
+    decayed (docs/model.md §7.2); moved later, each schedule has learned about twice as much.
+    """
+
+    def label(c: Any) -> str:
+        extra = ", ".join(f"{k} = {c.tag(k):g}" for k in ("period", "sigma") if k in dict(c.tags))
+        return c.tag("method") + (f" ({extra})" if extra else "")
+
+    values = []
+    for c in exp.conditions:
+        for fld, when in ((rd.before, "before"), (rd.after, "after")):
+            values.append(
+                Value(f"{label(c)}, {when} the move", "-", scalar(exp, c, results, summary_field(fld)))
+            )
+        if c.tag("method") != "beeclust":
+            values += learned_by_the_move(exp, results, c, label(c))
+            eps_after = values_of(exp, c, results, lambda r: r.get("rla", {}).get("eps_after"))
+            values.append(Value(f"{label(c)}: mean epsilon after the move", "-", quartiles(eps_after), False))
+    bee = pairs(exp, exp.select(method="beeclust")[0], results, rd)
+    s50 = pairs(exp, exp.select(method="rla-vdbe", sigma=50.0)[0], results, rd)
+    cyc = pairs(exp, exp.select(method="rla-cyclical")[0], results, rd)
+    (b50, a50), (bc, ac), (_, abee) = pair_medians(s50), pair_medians(cyc), pair_medians(bee)
+    out = [
+        Claim(
+            "Moved at twice t_change, VDBE sigma = 50 fails after the move: falls by > 0.1 and to "
+            "BEECLUST's NAS after the move or below",
+            "(Fig. 10: ~0.7 before, ~0.3 after)",
+            f"{fmt(b50)} before, {fmt(a50)} after (BEECLUST after {fmt(abee)})",
+            [
+                judge("before - after", [s50], lambda m: m[0][:, 0] - m[0][:, 1], ">", 0.1),
+                judge(
+                    "VDBE after - BEECLUST after", [s50, bee], lambda m: m[0][:, 1] - m[1][:, 1], "<=", 0.0
+                ),
+            ],
+            f"VDBE sigma = 50 goes from {fmt(b50)} to {fmt(a50)}: it recovers even with the late move.",
+        ),
+        Claim(
+            "Moved at twice t_change, cyclical p = 100 recovers: after the move within 0.1 of before",
+            "(Fig. 10: the same before and after)",
+            f"{fmt(bc)} before, {fmt(ac)} after",
+            [judge("before - after", [cyc], lambda m: m[0][:, 0] - m[0][:, 1], "<=", 0.1)],
+            "cyclical loses more than 0.1 after the late move.",
+        ),
+    ]
+    return values, out

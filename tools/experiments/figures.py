@@ -422,6 +422,34 @@ def fov(exp: Experiment, results: Results, path: Path) -> None:
     save(fig, path)
 
 
+def late_move(exp: Experiment, results: Results, path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.4))
+    styles = {1.0: "-", 50.0: "--"}
+    for c in exp.conditions:
+        m = c.tag("method")
+        tags = dict(c.tags)
+        name = label(m) + (f" sigma = {tags['sigma']:g}" if "sigma" in tags else "")
+        name += f" p = {tags['period']:g}" if "period" in tags else ""
+        runs = trials(exp, c, results)
+        t, q1, q2, q3 = band([_nas(r) for r in runs])
+        if len(t):
+            ls = styles.get(tags.get("sigma", 1.0), "-")
+            ax.plot(t, q2, color=color(m), ls=ls, lw=1.2, label=name)
+            ax.fill_between(t, q1, q3, color=color(m), alpha=0.15, lw=0)
+    _change_line(ax, exp, results)
+    ax.set(xlabel="time (s)", ylabel=NAS_AXIS + ", 500 s windows", ylim=(0, 1))
+    ax.legend(loc="lower left", fontsize=8)
+    caption(
+        fig,
+        f"{setup_text(exp)}, {trials_text(exp, results)}; the cue moves at half time (twice the "
+        "paper's t_change in the full grid). Lines: median over the trials of NAS in 500 s windows; shades: "
+        f"{QUARTILES}; dashed vertical: the cue moves. Paper (Fig. 10, moved at 50000 s): VDBE sigma = 50 "
+        "about 0.7 before and 0.3 after.",
+    )
+    save(fig, path)
+
+
 def save(fig: Any, path: Path) -> None:
     """Lay out (leaving room for a footer), write the PNG and close the figure."""
     fig.tight_layout(rect=(0, 0.07 if getattr(fig, "_kobot_caption", False) else 0, 1, 1))
@@ -437,6 +465,7 @@ DRAW = {
     "traces": [("fig12_epsilon", epsilon), ("fig13_reward", reward)],
     "policy": [("fig08_policy", policy)],
     "real": [("fig14_real", real)],
+    "late-move": [("late_move", late_move)],
     "fov": [("fov_sweep", fov)],
 }
 

@@ -199,8 +199,20 @@ def fov_conditions(duration: float) -> tuple[Condition, ...]:
     return tuple(out)
 
 
-#: the experiments ``all`` runs (the paper's figures); ``fov`` is the calibration, beyond the paper
-PAPER = ("environment", "noise", "sensitivity", "period", "traces", "policy", "real")
+#: the experiments ``all`` runs: the paper's figures, then the late move (beyond the paper: the
+#: paper's claims about the moved cue, looked at again with twice the learning time before the
+#: move); ``fov`` is the calibration, beyond the paper too, run on its own
+PAPER = ("environment", "noise", "sensitivity", "period", "traces", "policy", "real", "late-move")
+#: the experiments whose claims are not the paper's (the report counts them apart)
+BEYOND = ("late-move", "fov")
+#: the late move: the cue moves at this multiple of paper-dynamic's t_change
+LATE_FACTOR = 2.0
+LATE_METHODS = (
+    ("beeclust", {}),
+    ("rla-cyclical", {"period": 100.0, "amp": 1.0}),
+    ("rla-vdbe", {"sigma": 1.0}),
+)
+LATE_METHODS += (("rla-vdbe", {"sigma": 50.0}),)
 
 
 def build(quick: bool = False, trials: int | None = None, seed_base: int = 0) -> dict[str, Experiment]:
@@ -227,6 +239,8 @@ def build(quick: bool = False, trials: int | None = None, seed_base: int = 0) ->
         for m in REAL_METHODS
     )
     fov = fov_conditions(sta)
+    late_dur = dyn if quick else LATE_FACTOR * dyn  # quick runs stay smoke tests of at most 10000 s
+    late = tuple(condition(DYNAMIC, late_dur, m, 0.0, **p) for m, p in LATE_METHODS)
     k = seed_base
     exps = [
         Experiment("environment", "fig07_environment", "Environment (Fig. 7)", env, n, k),
@@ -236,6 +250,14 @@ def build(quick: bool = False, trials: int | None = None, seed_base: int = 0) ->
         Experiment("traces", "fig12_epsilon", "Epsilon and reward traces (Fig. 12, 13)", traces, n, k),
         Experiment("policy", "fig08_policy", "Learned actions (Fig. 8)", policy, n, k),
         Experiment("real", "fig14_real", "Real-robot scenarios in simulation (Fig. 14)", real, n, k),
+        Experiment(
+            "late-move",
+            "late_move",
+            "The cue moves later (beyond the paper: Fig. 10's sigma = 50)",
+            late,
+            n,
+            k,
+        ),
         Experiment("fov", "fov_sweep", "Field of view (beyond the paper)", fov, n, k),
     ]
     return {e.name: e for e in exps}

@@ -28,6 +28,7 @@ CHECKS: dict[str, Check] = {
     "traces": claims_dynamic.traces,
     "policy": claims_static.policy,
     "real": claims_static.real,
+    "late-move": claims_dynamic.late_move,
     "fov": claims_static.fov,
 }
 #: how a count of each verdict reads: "3 hold", "1 does not hold"
@@ -171,9 +172,16 @@ def render(
     rows = _numbered(checked)
     disagree = [(lab, cl) for lab, _, cl in rows if cl[0].reads_nas and cl[0].verdict != cl[1].verdict]
     lines = _header(experiments, results, meta)
+    paper = [r for r in rows if r[1] not in grids.BEYOND]
+    beyond = [r for r in rows if r[1] in grids.BEYOND]
+    lines += [f"**The paper's claims: steady NAS {_count(paper, 0)}; tail mean {_count(paper, 1)}.**", ""]
+    if beyond:
+        lines += [
+            f"Claims beyond the paper (not counted above): steady NAS {_count(beyond, 0)}; "
+            f"tail mean {_count(beyond, 1)}.",
+            "",
+        ]
     lines += [
-        f"**Steady NAS: {_count(rows, 0)}. Tail mean: {_count(rows, 1)}.**",
-        "",
         "How to read: each claim's line gives the medians over the trials, then the quantity it tests "
         "against a threshold fixed in advance "
         f"('above' is a difference of medians > 0, 'near' within {NEAR} NAS, 'flat' a range of medians of "
@@ -191,9 +199,10 @@ def render(
         "| # | claim | steady NAS | tail mean |",
         "| --- | --- | --- | --- |",
     ]
-    for lab, _, cl in rows:
+    for lab, name, cl in rows:
         tail = VERDICT_TEXT[cl[1].verdict] if cl[0].reads_nas else "(same)"
-        lines.append(f"| {lab} | {cl[0].text} | {VERDICT_TEXT[cl[0].verdict]} | {tail} |")
+        text = cl[0].text + (" *(beyond the paper)*" if name in grids.BEYOND else "")
+        lines.append(f"| {lab} | {text} | {VERDICT_TEXT[cl[0].verdict]} | {tail} |")
     lines += [""]
     if disagree:
         lines.append(
