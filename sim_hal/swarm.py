@@ -13,6 +13,10 @@ Two ways to step, with bit-identical results (tests/test_fast_path.py):
   surely holds, which ``Senses.silent`` tells exactly and cheaply; a waiting
   robot sleeps in a calendar until its wait ends; ticks in which nobody is
   awake are jumped.
+
+Either way runs in Python or, when the optional compiled kernel is installed
+(``pip install ./simkernel``, ``sim.kernel``), in C with the same results
+(sim_hal/kernel.py); ``world`` stays the view in both.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 
 from hal.commands import STOP, MotionCommand
 from kobot_agent.controller import make_controller
+from sim_hal.kernel import open_kernel
 from sim_hal.scenario import Scenario
 from sim_hal.sensing import Senses
 from sim_hal.world import World
@@ -67,6 +72,8 @@ class Swarm:
         #: fast path: the robots that are not asleep (in order), and (tick, robot) wake-ups
         self._awake = list(range(n))
         self._calendar: list[tuple[int, int]] = []
+        #: the compiled kernel that steps this swarm, or None (Python)
+        self.kernel = open_kernel(self)
 
     def world_description(self) -> dict[str, Any]:
         """Arena, cue (start and now) and landmarks, for tools that draw learned actions."""
@@ -95,6 +102,9 @@ class Swarm:
 
     def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
         """Advance one tick; ``external`` gives this tick's commands of external robots."""
+        if self.kernel is not None:
+            self.kernel.step(external)
+            return
         t = self.ticks * self.scenario.dt
         if self.change_time is not None and not self.cue_moved and t >= self.change_time:
             self.world.move_cue(*self.scenario.cue.move_to)
@@ -168,6 +178,8 @@ class Swarm:
         last = time.monotonic()
         while self.ticks < end:
             chunk = min(end, self.ticks + 2000)
+            if self.kernel is not None:
+                self.kernel.run(chunk)
             while self.ticks < chunk:
                 if not self._awake and not self.exact:
                     self._sleep_until(chunk)
