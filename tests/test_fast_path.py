@@ -4,7 +4,10 @@ Plain stepping senses and steps every robot every tick and ignores every promise
 controller makes, as a robot's runtime does; the fast path keeps the promises
 (``hold_until``, ``while_silent``) instead of stepping, sleeps through waits and jumps
 empty ticks.  Both must give the very same floats: trajectories, NAS series,
-summaries (``blocked_s`` included), learning states and action traces.
+summaries (``blocked_s`` included), learning states and action traces.  So must the
+compiled kernel (``sim.kernel: compiled``, sim_hal/kernel.py), which also steps its
+controllers exactly when the Python fast path does; those cases skip, saying why, only
+when the kernel is not installed (.ci/run builds it).
 """
 
 import copy
@@ -14,8 +17,12 @@ import numpy as np
 import pytest
 
 from hal.commands import SILENT_FLOOR, MotionCommand
+from sim_hal.kernel import INSTALL, available
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
+
+KERNEL = available()
+NO_KERNEL = f"the compiled kernel is not installed ({INSTALL}; .ci/run builds it)"
 
 METHODS = {
     "beeclust": [("controller.method", "beeclust")],
@@ -27,10 +34,13 @@ METHODS = {
 NOISE = ("paper", "independent", "drift")
 
 
-def _run(preset: str, overrides: list, seed: int, exact: bool, every: int = 25) -> dict:
-    """One run, recording the true poses and odometry every ``every`` ticks."""
-    sc = load_scenario(preset, [*overrides, ("sim.exact", exact)])
+def _run(
+    preset: str, overrides: list, seed: int, exact: bool, every: int = 25, kernel: str = "python"
+) -> dict:
+    """One run (``kernel``: sim.kernel), recording the true poses and odometry every ``every`` ticks."""
+    sc = load_scenario(preset, [*overrides, ("sim.exact", exact), ("sim.kernel", kernel)])
     swarm = Swarm(sc, seed, trace=True)
+    assert (swarm.kernel is not None) == (kernel == "compiled")
     issued: list[MotionCommand] = []
     for c in swarm.controllers:
         step = c.step
@@ -80,6 +90,10 @@ def test_fast_path_is_bit_identical_to_plain_stepping(preset, method, noise):
     fast = _run(preset, overrides, seed, exact=False)
     plain = _run(preset, overrides, seed, exact=True)
     _assert_same(fast, plain)
+    if KERNEL:
+        compiled = _run(preset, overrides, seed, exact=False, kernel="compiled")
+        _assert_same(compiled, plain)
+        assert compiled["issued"] == fast["issued"], "the kernel stepped the controllers differently"
     # the run shows what it should: waits, and (LBA, RLA) drives under their promise
     assert any(c.hold_until and not c.while_silent for c in plain["issued"]), "no robot waited"
     if method != "beeclust":
@@ -95,13 +109,50 @@ def test_trajectories_are_identical_tick_by_tick(method):
     fast = _run("paper-static", overrides, 5, exact=False, every=1)
     plain = _run("paper-static", overrides, 5, exact=True, every=1)
     _assert_same(fast, plain)
+    if KERNEL:
+        _assert_same(_run("paper-static", overrides, 5, exact=False, every=1, kernel="compiled"), plain)
 
 
-def test_external_robot_and_blocked_time_are_the_same_either_way():
+@pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
+@pytest.mark.parametrize("method", ["beeclust", "lba", "rla-vdbe"])
+def test_kernel_at_a_thousand_robots_is_bit_identical(method):
+    """The arena scaled to keep the paper's density (benchmarks/bench_sim.py), 1000 robots."""
+    k = math.sqrt(1000 / 10)
+    scaled = [
+        ("robots", 1000),
+        ("duration", 150.0),
+        ("arena.width", 2.82 * k),
+        ("arena.height", 5.65 * k),
+        ("cue.x", 1.41 * k),
+        ("cue.y", 1.41 * k),
+        ("cue.radius", 1.0 * k),
+        ("noise.sigma_deg", 10.0),
+    ]
+    overrides = [*METHODS[method], *scaled]
+    fast = _run("paper-static", overrides, 3, exact=False, every=60)
+    compiled = _run("paper-static", overrides, 3, exact=False, every=60, kernel="compiled")
+    _assert_same(compiled, fast)
+    assert compiled["issued"] == fast["issued"]
+
+
+@pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
+def test_kernel_plain_stepping_is_python_plain_stepping():
+    """``sim.kernel: compiled`` with ``sim.exact``: the kernel steps every robot every tick."""
+    overrides = [*METHODS["rla-cyclical"], ("duration", 600.0), ("noise.sigma_deg", 10.0)]
+    plain = _run("paper-static", overrides, 4, exact=True)
+    compiled = _run("paper-static", overrides, 4, exact=True, kernel="compiled")
+    _assert_same(compiled, plain)
+    assert compiled["issued"] == plain["issued"]
+
+
+@pytest.mark.parametrize("kernel", ["python", "compiled"])
+def test_external_robot_and_blocked_time_are_the_same_either_way(kernel):
     """An outside-driven robot pushed into a wall (blocked_s counts it) among stepped peers."""
+    if kernel == "compiled" and not KERNEL:
+        pytest.skip(NO_KERNEL)
     runs = []
-    for exact in (False, True):
-        sc = load_scenario("paper-static", [("robots", 6), ("sim.exact", exact)])
+    for exact, how in ((False, kernel), (True, "python")):
+        sc = load_scenario("paper-static", [("robots", 6), ("sim.exact", exact), ("sim.kernel", how)])
         swarm = Swarm(sc, seed=4, external=(0,))
         swarm.world.put(0, swarm.world.radius, 3.0, math.pi)  # touching the x = 0 wall, facing it
         for k in range(600):
@@ -151,6 +202,7 @@ def test_every_promise_holds_under_plain_stepping(method):
 def test_plain_stepping_is_the_default_off_and_a_scenario_key():
     assert load_scenario("paper-static").sim.exact is False
     assert load_scenario("paper-static", [("sim.exact", True)]).sim.exact is True
+    assert load_scenario("paper-static").sim.kernel == "auto"
     sc = load_scenario("paper-static", [("duration", 300.0)])
     a, b = Swarm(sc, 3), Swarm(sc, 3)
     a.run(sc.duration)

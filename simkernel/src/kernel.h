@@ -66,14 +66,43 @@ typedef struct {
     PyObject *CLEAR, *NOTHING, *DARK_FLOOR, *NO_LANDMARKS, *OBSTACLE, *ROBOT, *STOP;
 } Kernel;
 
+/* Each source file defines one of these: 1 when a * b + c is rounded twice, as Python rounds it
+ * (0: the file was compiled with floating-point contraction, and the module refuses to load). */
+#define DEFINE_CONTRACTION_CHECK(name)                                                             \
+    int name(void)                                                                                 \
+    {                                                                                              \
+        volatile double a = 1.0 + 0x1p-30, b = 1.0 - 0x1p-30, c = -1.0;                            \
+        double x = a, y = b, z = c;                                                                \
+        return x * y + z == 0.0; /* fused: -2^-60 */                                               \
+    }
+int rounds_module(void);
+int rounds_world(void);
+int rounds_senses(void);
+int rounds_pymath(void);
+
 /* pymath.c: Python's float semantics */
 double py_mod(double vx, double wx);
 double py_floordiv(double vx, double wx);
 double py_atan2(double y, double x);
 double py_pow(double x, double y);
-long py_imod(long a, long b);
-double py_min(double a, double b);
-double py_max(double a, double b);
+
+/* a % b for Python ints (b > 0): never negative */
+static inline long py_imod(long a, long b)
+{
+    long m = a % b;
+    return m < 0 ? m + b : m;
+}
+
+/* min(a, b) and max(a, b): the first argument unless the second is strictly beyond it */
+static inline double py_min(double a, double b)
+{
+    return b < a ? b : a;
+}
+
+static inline double py_max(double a, double b)
+{
+    return b > a ? b : a;
+}
 
 /* world.c */
 void grid_enter(Kernel *k, Py_ssize_t i, long c);

@@ -13,6 +13,8 @@
 
 #include "kernel.h"
 
+DEFINE_CONTRACTION_CHECK(rounds_module)
+
 /* --- configuration helpers ------------------------------------------------------------- */
 
 static PyObject *cfg_item(PyObject *cfg, const char *key)
@@ -147,9 +149,40 @@ static int set_command(Kernel *k, Py_ssize_t i, PyObject *cmd, int store)
 
 /* --- pull and push: the Python World and Swarm are the view -------------------------------- */
 
+/* ``s`` as an interned str, made once per call site (the names below are literals) */
+static PyObject *interned(const char *s)
+{
+    static const char *keys[64];
+    static PyObject *values[64];
+    static int count;
+    int j;
+    for (j = 0; j < count; j++)
+        if (keys[j] == s)
+            return values[j];
+    if (count == 64)
+        return NULL;
+    values[count] = PyUnicode_InternFromString(s);
+    if (values[count] == NULL)
+        return NULL;
+    keys[count] = s;
+    return values[count++];
+}
+
+static PyObject *getattr_s(PyObject *obj, const char *name)
+{
+    PyObject *key = interned(name);
+    return key != NULL ? PyObject_GetAttr(obj, key) : PyObject_GetAttrString(obj, name);
+}
+
+static int setattr_s(PyObject *obj, const char *name, PyObject *v)
+{
+    PyObject *key = interned(name);
+    return key != NULL ? PyObject_SetAttr(obj, key, v) : PyObject_SetAttrString(obj, name, v);
+}
+
 static PyObject *get_list(PyObject *obj, const char *name, Py_ssize_t n)
 {
-    PyObject *v = PyObject_GetAttrString(obj, name);
+    PyObject *v = getattr_s(obj, name);
     if (v == NULL)
         return NULL;
     if (!PyList_CheckExact(v) || PyList_GET_SIZE(v) != n) {
@@ -162,7 +195,7 @@ static PyObject *get_list(PyObject *obj, const char *name, Py_ssize_t n)
 
 static int get_double_attr(PyObject *obj, const char *name, double *out)
 {
-    PyObject *v = PyObject_GetAttrString(obj, name);
+    PyObject *v = getattr_s(obj, name);
     if (v == NULL)
         return -1;
     *out = PyFloat_AsDouble(v);
@@ -172,7 +205,7 @@ static int get_double_attr(PyObject *obj, const char *name, double *out)
 
 static int get_long_attr(PyObject *obj, const char *name, long *out)
 {
-    PyObject *v = PyObject_GetAttrString(obj, name);
+    PyObject *v = getattr_s(obj, name);
     if (v == NULL)
         return -1;
     *out = PyLong_AsLong(v);
@@ -186,7 +219,7 @@ static int set_attr_double(PyObject *obj, const char *name, double value)
     int rc;
     if (v == NULL)
         return -1;
-    rc = PyObject_SetAttrString(obj, name, v);
+    rc = setattr_s(obj, name, v);
     Py_DECREF(v);
     return rc;
 }
@@ -197,7 +230,7 @@ static int set_attr_long(PyObject *obj, const char *name, long value)
     int rc;
     if (v == NULL)
         return -1;
-    rc = PyObject_SetAttrString(obj, name, v);
+    rc = setattr_s(obj, name, v);
     Py_DECREF(v);
     return rc;
 }
@@ -287,7 +320,7 @@ static int pull(Kernel *k)
         get_long_attr(k->meter, "episodes", &k->b_episodes) < 0 ||
         get_double_attr(k->meter, "longest_s", &k->b_longest) < 0)
         return -1;
-    cue = PyObject_GetAttrString(k->world, "cue");
+    cue = getattr_s(k->world, "cue");
     if (cue == NULL)
         return -1;
     if (get_double_attr(cue, "x", &k->cue_x) < 0 || get_double_attr(cue, "y", &k->cue_y) < 0) {
@@ -303,7 +336,7 @@ static int pull(Kernel *k)
     Py_XSETREF(k->controllers, get_list(k->swarm, "controllers", k->n));
     Py_XSETREF(k->rngs, get_list(k->swarm, "rngs", k->n));
     Py_XSETREF(k->commands, get_list(k->swarm, "commands", k->n));
-    Py_XSETREF(k->samples, PyObject_GetAttrString(k->swarm, "samples"));
+    Py_XSETREF(k->samples, getattr_s(k->swarm, "samples"));
     if (k->controllers == NULL || k->rngs == NULL || k->commands == NULL || k->samples == NULL)
         return -1;
     if (!PyList_Check(k->samples)) {
@@ -388,7 +421,7 @@ done:
         set_attr_long(k->meter, "episodes", k->b_episodes) < 0 ||
         set_attr_double(k->meter, "longest_s", k->b_longest) < 0)
         return -1;
-    cue = PyObject_GetAttrString(k->world, "cue");
+    cue = getattr_s(k->world, "cue");
     if (cue == NULL)
         return -1;
     if (set_attr_double(cue, "x", k->cue_x) < 0 || set_attr_double(cue, "y", k->cue_y) < 0) {
@@ -397,7 +430,7 @@ done:
     }
     Py_DECREF(cue);
     if (set_attr_long(k->swarm, "ticks", k->ticks) < 0 ||
-        PyObject_SetAttrString(k->swarm, "cue_moved", k->cue_moved ? Py_True : Py_False) < 0 ||
+        setattr_s(k->swarm, "cue_moved", k->cue_moved ? Py_True : Py_False) < 0 ||
         set_attr_double(k->swarm, "_next_sample", k->next_sample) < 0)
         return -1;
     return 0;
@@ -624,7 +657,7 @@ static PyObject *Kernel_apply(Kernel *k, PyObject *args)
     if (enter(k) < 0)
         return NULL;
     {
-        PyObject *a = PyObject_GetAttrString(cmd, "v"), *b = PyObject_GetAttrString(cmd, "omega");
+        PyObject *a = getattr_s(cmd, "v"), *b = getattr_s(cmd, "omega");
         ok = (a == NULL || b == NULL) ? -1 : 0;
         if (ok == 0) {
             v = PyFloat_AsDouble(a);
@@ -1010,6 +1043,12 @@ static struct PyModuleDef kernel_module = {
 PyMODINIT_FUNC PyInit_kobot_simkernel(void)
 {
     PyObject *m;
+    if (!(rounds_module() && rounds_world() && rounds_senses() && rounds_pymath())) {
+        PyErr_SetString(PyExc_ImportError, "kobot_simkernel was built with floating-point contraction "
+                                           "(a * b + c fused): its results would differ from Python's; "
+                                           "rebuild it with -ffp-contract=off (pip install ./simkernel)");
+        return NULL;
+    }
     if (PyType_Ready(&KernelType) < 0)
         return NULL;
     STEP_NAME = PyUnicode_InternFromString("step");

@@ -9,6 +9,8 @@
 
 #include "kernel.h"
 
+DEFINE_CONTRACTION_CHECK(rounds_pymath)
+
 /* float_rem: x % y, the remainder with the sign of the divisor */
 double py_mod(double vx, double wx)
 {
@@ -88,22 +90,4 @@ double py_pow(double iv, double iw)
         return negate ? -1.0 : 1.0;
     ix = pow(iv, iw);
     return negate ? -ix : ix;
-}
-
-/* a % b for Python ints (b > 0): never negative */
-long py_imod(long a, long b)
-{
-    long m = a % b;
-    return m < 0 ? m + b : m;
-}
-
-/* min(a, b) and max(a, b): the first argument unless the second is strictly beyond it */
-double py_min(double a, double b)
-{
-    return b < a ? b : a;
-}
-
-double py_max(double a, double b)
-{
-    return b > a ? b : a;
 }

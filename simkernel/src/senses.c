@@ -8,6 +8,8 @@
 
 #include "kernel.h"
 
+DEFINE_CONTRACTION_CHECK(rounds_senses)
+
 PyObject *make_tuple(PyTypeObject *type, Py_ssize_t n, PyObject **items)
 {
     Py_ssize_t j;

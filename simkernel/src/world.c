@@ -8,6 +8,8 @@
 
 #include "kernel.h"
 
+DEFINE_CONTRACTION_CHECK(rounds_world)
+
 /* World._enter: move robot i's grid entry to cell c, keeping the block counts */
 void grid_enter(Kernel *k, Py_ssize_t i, long c)
 {
