@@ -4,12 +4,15 @@
 
 1. The same workload (paper-static, 10 robots, ``--duration`` simulated seconds) as
    whole processes, alternating: the peer (``--peer``, default
-   ``../shared/reference/refsim.py`` from the project root) then ``kobot-sim``, for
-   BEECLUST and for RLA with the cyclical schedule, ``--pairs`` pairs each.  Prints
-   each time and the median of the per-pair ratios peer / kobot-sim (above 1:
-   kobot-sim is faster).  Interleaving keeps the ratio fair under other load.
+   ``../shared/reference/refsim.py`` from the project root), then ``kobot-sim`` on the
+   compiled kernel (``--set sim.kernel=compiled``, when it is installed: ``pip install
+   ./simkernel``), then ``kobot-sim`` in pure Python (``--set sim.kernel=python``), for
+   BEECLUST and for RLA with the cyclical schedule, ``--pairs`` rounds each.  Prints each
+   time and the median of the per-round ratios peer / kobot-sim (above 1: kobot-sim is
+   faster).  Interleaving keeps the ratios fair under other load.
 2. The cost per robot-tick (CPU time in this process) at N = 10, 100 and 1000, the
-   arena (and cue) scaled by sqrt(N / 10) to keep the paper's density.
+   arena (and cue) scaled by sqrt(N / 10) to keep the paper's density, on each
+   implementation.
 
 The machine (CPU model, cores) and its load average before and after are printed too.
 """
@@ -53,24 +56,35 @@ def wall(cmd: list[str]) -> float:
     return time.perf_counter() - start
 
 
-def side_by_side(peer: Path, pairs: int, duration: float) -> None:
+def kobot_sim(method: str, seed: str, duration: float, args: list[str], kernel: str) -> list[str]:
+    """The ``kobot-sim`` command line of one run on ``kernel`` (sim.kernel)."""
+    sim = [sys.executable, "-m", "sim_hal.cli", "--method", method, "--seed", seed, "--quiet"]
+    return [*sim, "--duration", f"{duration:g}", *args, "--set", f"sim.kernel={kernel}"]
+
+
+def side_by_side(peer: Path, pairs: int, duration: float, kernels: list[str]) -> None:
     for name, (peer_args, sim_args) in WORKLOADS.items():
         method = name.split("-")[0]
-        ratios, peer_s, sim_s = [], [], []
+        peer_s: list[float] = []
+        sim_s: dict[str, list[float]] = {k: [] for k in kernels}
+        ratios: dict[str, list[float]] = {k: [] for k in kernels}
         for k in range(pairs):
             seed = str(k + 1)
             p = wall([sys.executable, str(peer), method, seed, f"{duration:g}", *peer_args])
-            sim = [sys.executable, "-m", "sim_hal.cli", "--method", method, "--seed", seed, "--quiet"]
-            s = wall([*sim, "--duration", f"{duration:g}", *sim_args])
             peer_s.append(p)
-            sim_s.append(s)
-            ratios.append(p / s)
-            print(f"  {name:12s} pair {k + 1}: peer {p:6.2f} s, kobot-sim {s:6.2f} s, ratio {p / s:5.2f}")
-        print(
-            f"{name:12s} N=10 {duration:.0f} s: peer median {statistics.median(peer_s):.2f} s, "
-            f"kobot-sim median {statistics.median(sim_s):.2f} s, "
-            f"median ratio peer / kobot-sim {statistics.median(ratios):.2f}"
-        )
+            line = f"  {name:12s} round {k + 1}: peer {p:6.2f} s"
+            for kernel in kernels:
+                s = wall(kobot_sim(method, seed, duration, sim_args, kernel))
+                sim_s[kernel].append(s)
+                ratios[kernel].append(p / s)
+                line += f", kobot-sim ({kernel}) {s:6.2f} s, ratio {p / s:5.2f}"
+            print(line)
+        print(f"{name:12s} N=10 {duration:.0f} s: peer median {statistics.median(peer_s):.2f} s")
+        for kernel in kernels:
+            print(
+                f"{'':12s}   kobot-sim ({kernel}) median {statistics.median(sim_s[kernel]):.2f} s, "
+                f"median ratio peer / kobot-sim {statistics.median(ratios[kernel]):.2f}"
+            )
 
 
 def scaled(n: int, duration: float) -> list[tuple[str, object]]:
@@ -86,12 +100,12 @@ def scaled(n: int, duration: float) -> list[tuple[str, object]]:
     ]
 
 
-def per_robot_tick(n: int, duration: float, seed: int) -> float:
-    """CPU microseconds per robot-tick of one in-process run."""
+def per_robot_tick(n: int, duration: float, seed: int, kernel: str) -> float:
+    """CPU microseconds per robot-tick of one in-process run on ``kernel`` (sim.kernel)."""
     from sim_hal.scenario import load_scenario
     from sim_hal.swarm import Swarm
 
-    scenario = load_scenario("paper-static", scaled(n, duration))
+    scenario = load_scenario("paper-static", [*scaled(n, duration), ("sim.kernel", kernel)])
     swarm = Swarm(scenario, seed)
     cpu = time.process_time()
     swarm.run(scenario.duration)
@@ -100,7 +114,7 @@ def per_robot_tick(n: int, duration: float, seed: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", type=int, default=3, help="interleaved peer / kobot-sim pairs per workload")
+    ap.add_argument("--pairs", type=int, default=3, help="interleaved peer / kobot-sim rounds per workload")
     ap.add_argument("--duration", type=float, default=100000.0, help="simulated seconds of each run")
     ap.add_argument("--peer", type=Path, default=PEER, help="the plain peer simulation (refsim.py)")
     ap.add_argument("--scaling-duration", type=float, default=1000.0, help="simulated s at N = 100, 1000")
@@ -110,18 +124,25 @@ def main() -> None:
         f"machine: {cpu_model()}, {os.cpu_count()} cores, {platform.machine()}, "
         f"Python {platform.python_version()}; load average (1, 5, 15 min) before: {load()}"
     )
+    from sim_hal.kernel import available
+
+    kernels = ["compiled", "python"] if available() else ["python"]
+    if "compiled" not in kernels:
+        print("the compiled kernel is not installed (pip install ./simkernel): timing pure Python only")
     if args.peer.is_file():
-        side_by_side(args.peer, args.pairs, args.duration)
+        side_by_side(args.peer, args.pairs, args.duration, kernels)
     else:
         print(f"peer {args.peer} not found: skipping the side-by-side timing (give its path with --peer)")
-    costs = {}
-    for n in (10, 100, 1000):
-        duration = args.scaling_duration * (10 if n == 10 else 1)
-        runs = [per_robot_tick(n, duration, s) for s in range(1, args.repeats + 1)]
-        costs[n] = statistics.median(runs)
-        each = ", ".join(f"{c:.2f}" for c in runs)
-        print(f"N={n:5d}: {costs[n]:5.2f} us CPU per robot-tick (median of {args.repeats}: {each})")
-    print(f"ratio N=1000 / N=10: {costs[1000] / costs[10]:.2f}")
+    for kernel in kernels:
+        costs = {}
+        for n in (10, 100, 1000):
+            duration = args.scaling_duration * (10 if n == 10 else 1)
+            runs = [per_robot_tick(n, duration, s, kernel) for s in range(1, args.repeats + 1)]
+            costs[n] = statistics.median(runs)
+            each = ", ".join(f"{c:.3f}" for c in runs)
+            median = f"{costs[n]:6.3f} us CPU per robot-tick (median of {args.repeats}: {each})"
+            print(f"{kernel:8s} N={n:5d}: {median}")
+        print(f"{kernel:8s} ratio N=1000 / N=10: {costs[1000] / costs[10]:.2f}")
     print(f"load average after: {load()}")
 
 
