@@ -8,8 +8,9 @@
    compiled kernel (``--set sim.kernel=compiled``, when it is installed: ``pip install
    ./simkernel``), then ``kobot-sim`` in pure Python (``--set sim.kernel=python``), for
    BEECLUST and for RLA with the cyclical schedule, ``--pairs`` rounds each.  Prints each
-   time and the median of the per-round ratios peer / kobot-sim (above 1: kobot-sim is
-   faster).  Interleaving keeps the ratios fair under other load.
+   wall and CPU time (user + system) and the median of the per-round ratios peer / kobot-sim
+   (above 1: kobot-sim is faster), by wall time and by CPU time.  Interleaving keeps the
+   wall-time ratios fair under other load; the CPU-time ratios are steadier still.
 2. The cost per robot-tick (CPU time in this process) at N = 10, 100 and 1000, the
    arena (and cue) scaled by sqrt(N / 10) to keep the paper's density, on each
    implementation.
@@ -49,11 +50,16 @@ def load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def wall(cmd: list[str]) -> float:
-    """Wall time of one whole process (it must succeed)."""
+def timed(cmd: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of one whole process (it must succeed)."""
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
-    return time.perf_counter() - start
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, cwd=ROOT)
+    _, status, usage = os.wait4(proc.pid, 0)
+    elapsed = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd)
+    return elapsed, usage.ru_utime + usage.ru_stime
 
 
 def kobot_sim(method: str, seed: str, duration: float, args: list[str], kernel: str) -> list[str]:
@@ -63,27 +69,33 @@ def kobot_sim(method: str, seed: str, duration: float, args: list[str], kernel: 
 
 
 def side_by_side(peer: Path, pairs: int, duration: float, kernels: list[str]) -> None:
+    """Peer and kobot-sim (each of ``kernels``) alternating: wall and CPU times, median ratios."""
     for name, (peer_args, sim_args) in WORKLOADS.items():
         method = name.split("-")[0]
-        peer_s: list[float] = []
-        sim_s: dict[str, list[float]] = {k: [] for k in kernels}
-        ratios: dict[str, list[float]] = {k: [] for k in kernels}
+        peer_t: list[tuple[float, float]] = []
+        sim_t: dict[str, list[tuple[float, float]]] = {k: [] for k in kernels}
         for k in range(pairs):
             seed = str(k + 1)
-            p = wall([sys.executable, str(peer), method, seed, f"{duration:g}", *peer_args])
-            peer_s.append(p)
-            line = f"  {name:12s} round {k + 1}: peer {p:6.2f} s"
+            p = timed([sys.executable, str(peer), method, seed, f"{duration:g}", *peer_args])
+            peer_t.append(p)
+            line = f"  {name:12s} round {k + 1}: peer {p[0]:5.2f} s ({p[1]:5.2f} s CPU)"
             for kernel in kernels:
-                s = wall(kobot_sim(method, seed, duration, sim_args, kernel))
-                sim_s[kernel].append(s)
-                ratios[kernel].append(p / s)
-                line += f", kobot-sim ({kernel}) {s:6.2f} s, ratio {p / s:5.2f}"
+                s = timed(kobot_sim(method, seed, duration, sim_args, kernel))
+                sim_t[kernel].append(s)
+                line += f"; {kernel} {s[0]:5.2f} s ({s[1]:5.2f} s CPU), ratio {p[0] / s[0]:5.2f}"
             print(line)
-        print(f"{name:12s} N=10 {duration:.0f} s: peer median {statistics.median(peer_s):.2f} s")
+        print(
+            f"{name:12s} N=10 {duration:.0f} s: peer median {statistics.median(w for w, _ in peer_t):.2f} s "
+            f"({statistics.median(c for _, c in peer_t):.2f} s CPU)"
+        )
         for kernel in kernels:
+            walls = statistics.median(p[0] / s[0] for p, s in zip(peer_t, sim_t[kernel], strict=True))
+            cpus = statistics.median(p[1] / s[1] for p, s in zip(peer_t, sim_t[kernel], strict=True))
+            runs = sim_t[kernel]
             print(
-                f"{'':12s}   kobot-sim ({kernel}) median {statistics.median(sim_s[kernel]):.2f} s, "
-                f"median ratio peer / kobot-sim {statistics.median(ratios[kernel]):.2f}"
+                f"{'':12s}   kobot-sim ({kernel}) median {statistics.median(w for w, _ in runs):.2f} s "
+                f"({statistics.median(c for _, c in runs):.2f} s CPU): "
+                f"median ratio peer / kobot-sim {walls:.2f} (by CPU time {cpus:.2f})"
             )
 
 
