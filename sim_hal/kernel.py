@@ -13,7 +13,9 @@ the same order), so results are bit-identical to the pure-Python simulator
 The Python :class:`~sim_hal.world.World` stays the view every tool reads: each kernel call
 first takes the World's and the Swarm's state (so ``World.put`` between steps counts) and
 hands its own back before it returns (poses, odometry, the grid, the blocked meter, the
-swarm's tick, NAS samples and commands).
+swarm's tick, NAS samples and commands).  A tool that reads the world at chosen times (every
+robot's pose at the NAS sample times, say) runs the swarm to each of them (``Swarm.run(t)``):
+every call returns with the World up to date, and the controllers are Python objects anyway.
 
 ``sim.kernel`` picks the implementation: ``auto`` (the default) uses the kernel when it is
 installed and ``sim.exact`` is false; ``python`` never does; ``compiled`` requires it (and
