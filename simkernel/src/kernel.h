@@ -76,6 +76,8 @@ typedef struct {
         return x * y + z == 0.0; /* fused: -2^-60 */                                               \
     }
 int rounds_module(void);
+int rounds_config(void);
+int rounds_sync(void);
 int rounds_world(void);
 int rounds_senses(void);
 int rounds_pymath(void);
@@ -114,6 +116,17 @@ double cue_intensity(Kernel *k, double px, double py);
 /* senses.c */
 int senses_silent(Kernel *k, Py_ssize_t i, long sensors); /* 1 silent, 0 not, -1 error */
 PyObject *senses_frame(Kernel *k, Py_ssize_t i, PyObject *t);
+
+/* sync.c: the Python World and Swarm as the view */
+int set_command(Kernel *k, Py_ssize_t i, PyObject *cmd, int store);
+int kernel_pull(Kernel *k);
+int kernel_push(Kernel *k);
+
+/* config.c: set-up from sim_hal/kernel.py's configuration dict, and the GC life cycle */
+int Kernel_init(Kernel *k, PyObject *args, PyObject *kwds);
+int Kernel_traverse(Kernel *k, visitproc visit, void *arg);
+int Kernel_clear(Kernel *k);
+void Kernel_dealloc(Kernel *k);
 
 /* a NamedTuple instance of ``type`` from ``n`` new references (stolen), as tuple.__new__ does */
 PyObject *make_tuple(PyTypeObject *type, Py_ssize_t n, PyObject **items);
