@@ -33,8 +33,8 @@ import numpy as np
 
 from hal.commands import STOP, MotionCommand
 from kobot_agent.controller import make_controller
-from sim_hal.recorder import Recorder, mean_reward
 from sim_hal.kernel import open_kernel
+from sim_hal.recorder import Recorder, mean_reward
 from sim_hal.scenario import Scenario
 from sim_hal.sensing import Senses
 from sim_hal.world import World

@@ -30,7 +30,14 @@ setup(
     ext_modules=[
         Extension(
             "kobot_simkernel",
-            sources=["src/module.c", "src/config.c", "src/sync.c", "src/world.c", "src/senses.c", "src/pymath.c"],
+            sources=[
+                "src/module.c",
+                "src/config.c",
+                "src/sync.c",
+                "src/world.c",
+                "src/senses.c",
+                "src/pymath.c",
+            ],
             depends=["src/kernel.h"],
             extra_compile_args=FLAGS,
         )
