@@ -215,8 +215,19 @@ def test_cli_quick_real_writes_outputs_and_reuses_cache(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 0
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 12
     capsys.readouterr()
-    assert cli.main(["real", "--quick", "--out", str(tmp_path)]) == 0
+    notes = tmp_path / "notes.md"
+    notes.write_text("## Notes on this run\n\nLBA is within 0.01 of BEECLUST on real-6.\n")
+    assert cli.main(["real", "--quick", "--out", str(tmp_path), "--notes", str(notes)]) == 0
     assert "0 computed, 12 cached" in capsys.readouterr().err
+    report_text = (tmp_path / "REPORT.md").read_text()
+    assert report_text.rstrip().endswith("LBA is within 0.01 of BEECLUST on real-6.")
+
+
+def test_unreadable_notes_are_refused_before_any_work(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["real", "--quick", "--out", str(tmp_path / "o"), "--notes", str(tmp_path / "missing.md")])
+    assert exc.value.code == 2 and "--notes" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 # ---------------------------------------------------------------- the summary's tail mean

@@ -91,6 +91,14 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="use this code version in cache keys instead of hashing the sources "
         "(to re-render from a cache made before an unrelated edit)",
     )
+    p.add_argument(
+        "--notes",
+        type=Path,
+        default=None,
+        metavar="FILE.md",
+        help="append this Markdown file to REPORT.md as its notes (the reading of this run's claims); "
+        "docs/REPORT.md is written with --notes docs/report-notes.md",
+    )
     s = p.add_argument_group("sweep")
     s.add_argument(
         "--methods",
@@ -145,6 +153,11 @@ def preflight(args: argparse.Namespace) -> None:
             import distributed  # noqa: F401
         except ImportError:
             fail("--executor dask needs the 'cluster' extra: pip install 'kobot-agent[cluster]'", PROG)
+    if args.notes is not None:
+        try:
+            args.notes_text = args.notes.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            fail(f"--notes {args.notes}: cannot be read ({getattr(exc, 'strerror', None) or exc})", PROG)
     dirs = [("--out", args.out)]
     if not args.no_cache:
         dirs.append(("--cache", args.cache or args.out / "cache"))
@@ -224,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     written = figures.draw_all(out, chosen, results)
     meta |= {"load": os.getloadavg(), "wall_s": time.monotonic() - started}
-    report.write(out / "REPORT.md", chosen, results, meta, figures=written)
+    notes = getattr(args, "notes_text", None)
+    report.write(out / "REPORT.md", chosen, results, meta, figures=written, notes=notes)
     print(
         f"done in {time.monotonic() - started:.0f} s ({stats.computed} computed, {stats.cached} cached); "
         f"{len(written)} figures and REPORT.md in {out}",

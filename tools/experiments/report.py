@@ -174,7 +174,8 @@ def render(
     lines = _header(experiments, results, meta)
     paper = [r for r in rows if r[1] not in grids.BEYOND]
     beyond = [r for r in rows if r[1] in grids.BEYOND]
-    lines += [f"**The paper's claims: steady NAS {_count(paper, 0)}; tail mean {_count(paper, 1)}.**", ""]
+    if paper:
+        lines += [f"**The paper's claims: steady NAS {_count(paper, 0)}; tail mean {_count(paper, 1)}.**", ""]
     if beyond:
         lines += [
             f"Claims beyond the paper (not counted above): steady NAS {_count(beyond, 0)}; "
@@ -245,6 +246,10 @@ def write(
     results: Results,
     meta: dict[str, Any],
     figures: Sequence[Path] = (),
+    notes: str | None = None,
 ) -> None:
-    """Write REPORT.md (see ``render``)."""
-    Path(path).write_text(render(experiments, results, meta, figures))
+    """Write REPORT.md (see ``render``), with ``notes`` (Markdown) appended as its last section."""
+    text = render(experiments, results, meta, figures)
+    if notes:
+        text += "\n" + notes.rstrip() + "\n"
+    Path(path).write_text(text)
