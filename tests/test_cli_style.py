@@ -208,14 +208,6 @@ def test_agent_kobot_backend_without_its_module_names_the_fix(
 # -- unwritable outputs ---------------------------------------------------------------------------
 
 
-@pytest.fixture
-def a_file(tmp_path: Path) -> Path:
-    """A regular file: nothing can be created under it, not even by root."""
-    path = tmp_path / "plain-file"
-    path.write_text("x")
-    return path
-
-
 @pytest.mark.parametrize(
     ("flag", "name", "needle"),
     [("--out", "o", "--out"), ("--snapshot", "end.png", "--snapshot")],

@@ -281,13 +281,6 @@ def test_animate_mp4_with_ffmpeg(tmp_path: Path) -> None:
 # -- bad input: one line, exit 2, before the run ------------------------------------------------
 
 
-@pytest.fixture
-def a_file(tmp_path: Path) -> Path:
-    path = tmp_path / "plain-file"
-    path.write_text("x")
-    return path
-
-
 @pytest.mark.parametrize(
     ("args", "needles"),
     [
