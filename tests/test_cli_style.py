@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import one_line_exit_2
 
 from hal.cliutil import (
     DefaultsHelpFormatter,
@@ -56,16 +57,6 @@ def command(tool: str) -> list[str]:
         return [sys.executable, str(ROOT / "deploy" / "fleet")]
     script = BIN / tool
     return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
-
-
-def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
-    assert p.returncode == 2, p.stderr[-2000:]
-    assert "Traceback" not in p.stderr, p.stderr[-2000:]
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr[-2000:]
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
 
 
 # -- --version ----------------------------------------------------------------------------------

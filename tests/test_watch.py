@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import one_line_exit_2
 
 from sim_hal.record import STATES, TRAJECTORY_COLUMNS, observe, record
 from sim_hal.scenario import load_scenario
@@ -27,16 +28,6 @@ def kobot_sim(*args: str, cwd: Path | None = None, env: dict[str, str] | None = 
     script = BIN / "kobot-sim"
     cmd = [str(script)] if script.exists() else [sys.executable, "-m", "sim_hal.cli"]
     return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
-
-
-def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
-    assert p.returncode == 2, p.stderr[-2000:]
-    assert "Traceback" not in p.stderr, p.stderr[-2000:]
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr[-2000:]
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
 
 
 def summary_of(p: subprocess.CompletedProcess[str]) -> dict:
