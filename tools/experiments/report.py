@@ -177,9 +177,9 @@ def render(
     if paper:
         lines += [f"**The paper's claims: steady NAS {_count(paper, 0)}; tail mean {_count(paper, 1)}.**", ""]
     if beyond:
+        apart = " (not counted above)" if paper else ""
         lines += [
-            f"Claims beyond the paper (not counted above): steady NAS {_count(beyond, 0)}; "
-            f"tail mean {_count(beyond, 1)}.",
+            f"Claims beyond the paper{apart}: steady NAS {_count(beyond, 0)}; tail mean {_count(beyond, 1)}.",
             "",
         ]
     lines += [

@@ -172,7 +172,7 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
     """
     import numpy as np
 
-    from tools.experiments.figures import COLORS, QUARTILES, _plt, caption, save
+    from tools.experiments.figures import COLORS, NAS_AXIS, QUARTILES, _plt, caption, save
     from tools.experiments.stats import quartiles
 
     plt = _plt()
@@ -222,7 +222,7 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
             ax.set_xticks(pos, [_label(x) for x in xs])
             ax.set(ylim=(0, 1), title=f"{name}{', ' + when if when else ''}")
             if c == 0:
-                ax.set_ylabel(f"{name} (share of robots on the cue)")
+                ax.set_ylabel(NAS_AXIS)
     axes[0, 0].legend(fontsize=7)
     fixed = [f"{k} = {_label(v[0])}" for k, v in sweep.keys if len(v) == 1]
     caption(
