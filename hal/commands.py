@@ -27,7 +27,8 @@ class MotionCommand(NamedTuple):
     - ``while_silent`` alone (bits above): as long as those sensors stay silent, the
       controller keeps issuing this same command (walking);
     - both: until ``hold_until`` *and* as long as those sensors stay silent (the
-      full-speed stretch of a landmark action's drive).
+      full-speed stretch of a landmark action's drive; ``hold_until`` is +inf for an
+      open-ended drive, which goes on until a sensor speaks).
 
     While a promise holds, each tick's step would return a command with the same
     ``v`` and ``omega``, change nothing in the controller and draw nothing from its

@@ -61,8 +61,11 @@ class FiniteGuard:
         return self._repair(frame)
 
     def drive(self, command: MotionCommand) -> None:
-        if not (_isfinite(command.v) and _isfinite(command.omega) and _isfinite(command.hold_until)):
-            self._drop("command", f"v={command.v!r} omega={command.omega!r}")
+        # hold_until is a promise, not a motor value: +inf is an open-ended drive (no end
+        # before its sensors speak), so only NaN is refused there.
+        if not (_isfinite(command.v) and _isfinite(command.omega)) or math.isnan(command.hold_until):
+            v, omega, until = command.v, command.omega, command.hold_until
+            self._drop("command", f"v={v!r} omega={omega!r} hold_until={until!r}")
             command = STOP
         self.backend.drive(command)
 

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -89,6 +93,28 @@ def test_a_non_finite_command_never_reaches_the_motors():
     g.drive(MotionCommand(0.1, INF))
     g.drive(MotionCommand(0.1, 0.2))
     assert inner.driven == [STOP, STOP, MotionCommand(0.1, 0.2)] and g.dropped["command"] == 2
+    g.drive(MotionCommand(0.1, 0.0, NAN))
+    assert inner.driven[-1] == STOP and g.dropped["command"] == 3
+
+
+def test_an_open_ended_drive_promise_reaches_the_motors():
+    # LBA's trips are open-ended (docs/model.md §6): the drive's promise has hold_until = +inf.
+    # It is a promise, not a motor value; refusing it stopped every learned trip on the agent.
+    inner = Scripted()
+    g = guard(inner)
+    command = MotionCommand(0.14, 0.0, INF, 0b111)
+    g.drive(command)
+    assert inner.driven == [command] and g.dropped["command"] == 0
+
+
+def test_lba_trips_through_the_real_agent_drive_the_robot(tmp_path: Path) -> None:
+    """The same through ``kobot-agent --hal sim``: the guard once turned every learned trip into STOP."""
+    argv = [sys.executable, "-m", "kobot_agent.cli", "--hal", "sim", "--set", "controller.method=lba"]
+    argv += ["--set", f"state.dir={tmp_path}", "--duration", "3600", "--speed", "max"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "non-finite" not in p.stderr, p.stderr[-3000:]
+    learned = json.loads((tmp_path / "state.json").read_text())["payload"]
+    assert learned["epoch"] > 0 and learned["lba_vectors"], learned  # trips were taken
 
 
 def test_a_non_finite_frame_time_is_a_backend_fault():
