@@ -495,3 +495,25 @@ def test_client_counters_stop_at_the_wire_limit(tmp_path: Path) -> None:
     path.write_text(json.dumps({"sender": "op", "counter": 2**64}))
     with pytest.raises(link.CounterError, match="beyond 2\\*\\*64 - 1"):
         LinkClient(KEY, "op", path).next_counters(1)
+
+
+def test_a_reply_too_large_for_a_datagram_is_shortened_not_lost(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A STATUS after a long fault message once exceeded 1024 bytes and became a bare error."""
+    fault = "could not open port /dev/serial/by-id/usb-Arduino_0043_95735353130351F0E1C1-if00: " * 3
+
+    def handler(command: str, args: dict[str, Any]) -> dict[str, Any]:
+        hal = {"mcu_state": "fault", "last_fault": fault, "serial": {f"c{i}": 10**9 for i in range(60)}}
+        return {"ok": True, "state": "RUNNING", "epoch": 7, "hal": hal, "wheels": [0, 0]}
+
+    client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")
+    srv = LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", handler, robot_id="kobot-01")
+    with srv, polling(srv), caplog.at_level("DEBUG", logger="kobot_agent.link.server"):
+        replies = [client.request(*srv.address, "STATUS", timeout=2.0, to="kobot-01") for _ in range(3)]
+    first = replies[0]
+    assert (first["ok"], first["state"], first["epoch"], first["wheels"]) == (True, "RUNNING", 7, [0, 0])
+    assert first["hal"] == {"mcu_state": "fault", "last_fault": fault}
+    assert first["shortened"] == ["hal.serial"]
+    assert srv.shortened == 3
+    assert sum(r.levelname == "ERROR" and "shortened" in r.getMessage() for r in caplog.records) == 1

@@ -235,16 +235,21 @@ class KobotBackend:
             "mcu_port": link.config.port,
             "mcu_firmware": ".".join(map(str, mcu.firmware_version)) if mcu else None,
             "mcu_faults": self.mcu_faults,
-            "last_fault": link.outage_reason,
+            "last_fault": _clip(link.outage_reason),
             "fault_s": 0.0 if since is None else round(time.monotonic() - since, 3),
             "reconnect_window_s": self.window_s,
-            "last_mcu_error": f"0x{error.code:02x} {error.text}" if error else None,
+            "last_mcu_error": _clip(f"0x{error.code:02x} {error.text}") if error else None,
             "serial": dataclasses.asdict(self.link.stats()),
             "wheels_mm_s": list(self.wheels),
         }
         if self.camera is not None:
             out["camera"] = {"frames": self.camera.frames, "detections": self.camera.detections}
         return out
+
+
+def _clip(text: str | None, limit: int = 120) -> str | None:
+    """A message cut to ``limit`` characters for STATUS, which must fit in one datagram."""
+    return text if text is None or len(text) <= limit else text[: limit - 3] + "..."
 
 
 def open_backend(

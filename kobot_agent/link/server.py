@@ -94,6 +94,8 @@ class LinkServer:
         self.accepted = 0
         self.send_errors = 0
         self.socket_errors = 0
+        #: replies sent shortened because they did not fit in a datagram
+        self.shortened = 0
         #: senders forgotten because the table was full (their counters live on in the floor)
         self.evicted = 0
         #: counters accepted in memory but not yet on disk (a failed write); retried with backoff
@@ -240,10 +242,20 @@ class LinkServer:
 
     def _reply(self, frame: Frame, addr: Any, body: dict[str, Any]) -> None:
         body["link_rejected"] = self.rejected
-        try:
-            data = encode_frame(self._key, KIND_REPLY, frame.sender, frame.counter, body)
-        except (TypeError, ValueError) as exc:
-            log.error("link: cannot encode reply: %s", exc)
+        data = None
+        for depth in (2, 1, 0):  # the whole reply; without objects inside objects; scalars only
+            try:
+                data = encode_frame(self._key, KIND_REPLY, frame.sender, frame.counter, _pruned(body, depth))
+                break
+            except (TypeError, ValueError) as exc:
+                error = exc
+        if data is None or depth < 2:
+            self.shortened += 1
+            level = logging.ERROR if self.shortened == 1 else logging.DEBUG
+            log.log(
+                level, "link: reply to %s %s: %s", frame.sender, "shortened" if data else "dropped", error
+            )
+        if data is None:
             err = {"ok": False, "error": "reply not encodable", "link_rejected": self.rejected}
             data = encode_frame(self._key, KIND_REPLY, frame.sender, frame.counter, err)
         try:
@@ -251,6 +263,29 @@ class LinkServer:
         except OSError as exc:
             self.send_errors += 1
             log.warning("link: reply to %s failed: %s", addr[0], exc)
+
+
+def _pruned(body: dict[str, Any], depth: int) -> dict[str, Any]:
+    """``body`` with objects and lists nested deeper than ``depth`` left out, and named.
+
+    A reply that does not fit in a datagram (a STATUS after a long fault message) keeps its
+    top-level figures and says in ``shortened`` what it left out, instead of being lost.
+    """
+    if depth >= 2:
+        return body
+    out: dict[str, Any] = {}
+    left: list[str] = []
+    for key, value in body.items():
+        if isinstance(value, dict) and depth > 0:
+            inner = {k: v for k, v in value.items() if not isinstance(v, (dict, list))}
+            left += [f"{key}.{k}" for k in value if k not in inner]
+            out[key] = inner
+        elif isinstance(value, (dict, list)) and depth == 0:
+            left.append(key)
+        else:
+            out[key] = value
+    out["shortened"] = left
+    return out
 
 
 def _load_counters(path: Path) -> tuple[dict[str, int], int]:
