@@ -963,6 +963,40 @@ def test_collect_does_not_write_through_a_symlink_out_of_dest(rig: Rig, tmp_path
 
 @needs_ssh
 @needs_root
+@pytest.mark.parametrize("transfer", ["rsync", "scp"])
+def test_collect_does_not_write_through_a_state_symlink(rig: Rig, tmp_path: Path, transfer: str) -> None:
+    """DEST/<id>/state as a symlink: rsync --delete would have written and deleted through it."""
+    dest, outside = tmp_path / "collected", tmp_path / "outside"
+    (dest / "robot-a").mkdir(parents=True)
+    outside.mkdir()
+    (outside / "keep.txt").write_text("mine")
+    (dest / "robot-a" / "state").symlink_to(outside)
+    code, rows, out = rig.fleet(rig.inventory(["robot-a"]), "collect", "--dest", dest, "--transfer", transfer)
+    assert code == 1 and rows[0]["result"] == "invalid" and "symlink" in rows[0]["message"], out
+    assert [p.name for p in outside.iterdir()] == ["keep.txt"]
+
+
+@needs_ssh
+@needs_root
+def test_collect_over_scp_into_a_fresh_dest_and_a_failing_log_command_fails(rig: Rig, tmp_path: Path) -> None:
+    """scp once copied into a DEST/<id> that nobody had made; a failing log command was reported ok."""
+    inventory = rig.inventory(["robot-a"])
+    dest = tmp_path / "fresh" / "collected"
+    code, rows, out = rig.fleet(inventory, "collect", "--dest", dest, "--transfer", "scp")
+    assert code == 0 and rows[0]["result"] == "ok", out
+    learning = json.loads((dest / "robot-a" / "state" / "state.json").read_text())
+    assert learning["format"] == "kobot-agent-state-file"
+    log = rig.robots["robot-a"].run / "agent.log"
+    moved = log.rename(log.with_name("agent.log.moved"))  # the rig's logs command is `cat agent.log`
+    try:
+        code, rows, out = rig.fleet(inventory, "collect", "--dest", dest)
+    finally:
+        moved.rename(log)
+    assert code == 1 and rows[0]["result"] == "failed" and rows[0]["message"].startswith("logs:"), out
+
+
+@needs_ssh
+@needs_root
 def test_rollback_switches_back_to_the_previous_release(rig: Rig, capsys: pytest.CaptureFixture[str]) -> None:
     inventory = rig.inventory(["robot-a"])
     code, rows, out = rig.fleet(inventory, "rollback", "--key-file", rig.key_file)
