@@ -180,11 +180,10 @@ def run_observed(
     extended); a fresh swarm's ``0`` is its start.  ``progress(t)``, as for ``Swarm.run``, is
     called at most once a wall second, and at the end.
     """
-    past = swarm.t - swarm.scenario.dt + 1e-9  # the present tick is the first at or after any later t
     wanted: dict[float, list[Observer]] = {}
     for obs in observers:
         for t in obs.times:
-            if past < t <= until:
+            if t <= until and swarm.tick_at(t) >= swarm.ticks:  # its first tick is not yet past
                 wanted.setdefault(float(t), []).append(obs)
     last = [-math.inf]
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from kobot_agent.events import ActionChosen, ActionFinished, Encounter, Event, Wait
+from kobot_agent.events import ActionChosen, ActionFinished, Event
 from kobot_agent.methods.base import Outcome
 
 
@@ -39,9 +39,6 @@ class Recorder:
         #: the sum and the number of the rewards given (NaN rewards left out)
         self.reward_sum = 0.0
         self.rewarded = 0
-        self.encounters = 0
-        self.waits = 0
-        self.wait_s = 0.0
         self.rows: list[TraceRow] | None = [] if keep else None
         self._epsilon = math.nan
 
@@ -67,11 +64,6 @@ class Recorder:
                         reward,
                     )
                 )
-        elif kind is Encounter:
-            self.encounters += 1
-        elif kind is Wait:
-            self.waits += 1
-            self.wait_s += event.seconds
 
 
 def mean_reward(recorders: list[Recorder]) -> float:

@@ -94,7 +94,7 @@ class Swarm:
         """Simulated time of the next tick (s)."""
         return self.ticks * self.scenario.dt
 
-    def _tick_at(self, t: float) -> int:
+    def tick_at(self, t: float) -> int:
         """The first tick whose start time (``tick * dt``, as :meth:`step` computes it) is >= t."""
         dt = self.scenario.dt
         k = max(0, math.ceil(t / dt))
@@ -169,15 +169,14 @@ class Swarm:
             commands[i] = cmd
             if _sleeping(cmd, t):
                 # a wait: nothing to sense, step or move until it ends
-                heapq.heappush(calendar, (self._tick_at(cmd.hold_until), i))
+                heapq.heappush(calendar, (self.tick_at(cmd.hold_until), i))
                 asleep = True
         if asleep:
             self._awake = [i for i in awake if i in external or not _sleeping(commands[i], t)]
 
     def run(self, duration: float, progress: Callable[[float], None] | None = None) -> None:
         """Run until ``duration`` simulated seconds; ``progress(t)`` each wall second and at the end."""
-        dt = self.scenario.dt
-        end = math.ceil(duration / dt - 1e-9)
+        end = self.tick_at(duration)  # every tick that starts before duration, by step's own arithmetic
         step = self.step
         last = time.monotonic()
         while self.ticks < end:
@@ -196,11 +195,11 @@ class Swarm:
 
     def _sleep_until(self, limit: int) -> None:
         """Jump over ticks in which nothing happens: everybody asleep, no NAS sample, no cue move."""
-        target = min(limit, self._tick_at(self._next_sample))
+        target = min(limit, self.tick_at(self._next_sample))
         if self._calendar:
             target = min(target, self._calendar[0][0])
         if self.change_time is not None and not self.cue_moved:
-            target = min(target, self._tick_at(self.change_time))
+            target = min(target, self.tick_at(self.change_time))
         self.ticks = max(self.ticks, target)
 
     def summary(self) -> dict[str, Any]:

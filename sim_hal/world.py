@@ -261,10 +261,12 @@ class World:
         """Integrate ``commands[i]`` for each of ``robots``, in that order, over one tick.
 
         The same as :meth:`apply` for each, with the commonest case inlined: a forward move
-        with nothing within reach (no wall, no other body in the robot's grid block), which
-        is exactly what :meth:`_drive` does then.
+        of at least 1 mm with nothing within reach (no wall, no other body in the robot's grid
+        block), which is exactly what :meth:`_drive` does then.
         """
-        if self.noise.drift_active:
+        # Ticks so short that a free move at half speed is under 1 mm (dt < 14 ms): such a move
+        # counts for the blocked-time meter, which only _drive keeps, as in the kernel.
+        if self.noise.drift_active or self._half_speed * self.dt < 0.001:
             for i in robots:
                 command = commands[i]
                 if command.v or command.omega:

@@ -162,6 +162,17 @@ def test_external_robot_and_blocked_time_are_the_same_either_way(kernel):
     assert runs[0][1]["blocked_s"] > 5.0
 
 
+def test_short_ticks_meter_blocked_time_the_same_on_every_path():
+    """At dt = 5 ms a free full-speed move is 0.7 mm, under the meter's 1 mm a tick: the inlined
+    free move once skipped the meter that plain stepping and the kernel keep."""
+    overrides = [*METHODS["beeclust"], ("dt", 0.005), ("duration", 40.0)]
+    plain = _run("paper-static", overrides, 3, exact=True, every=400)
+    assert plain["summary"]["blocked_s"] > 0  # the literal definition counts these moves
+    _assert_same(_run("paper-static", overrides, 3, exact=False, every=400), plain)
+    if KERNEL:
+        _assert_same(_run("paper-static", overrides, 3, exact=False, every=400, kernel="compiled"), plain)
+
+
 @pytest.mark.parametrize("method", ["beeclust", "lba", "rla-cyclical"])
 def test_every_promise_holds_under_plain_stepping(method):
     """Wherever the fast path would skip a robot, stepping it changes nothing at all.

@@ -31,7 +31,7 @@ from kobot_agent import __version__
 from tools.experiments import grids
 from tools.experiments.export import write_csv
 from tools.experiments.progress import Progress
-from tools.experiments.runner import Cache, code_version, execute
+from tools.experiments.runner import CODE_PACKAGES, Cache, code_version, execute
 
 PROG = "kobot-experiments"
 NAMES = grids.PAPER
@@ -283,7 +283,7 @@ def _git_head() -> str:
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
         )
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "kobot_agent", "hal", "sim_hal"],
+            ["git", "status", "--porcelain", "--", *CODE_PACKAGES],
             cwd=root, capture_output=True, text=True,
         )  # fmt: skip
     except OSError:
