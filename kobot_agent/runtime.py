@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.backend import Backend, backend_status
+from hal.backend import Backend, BackendFault, backend_status
 from kobot_agent import notify
 from kobot_agent.agent import Agent
 from kobot_agent.store import SaveThrottle, StateStore
@@ -175,7 +175,12 @@ class Runtime:
                     self._status(frame.t, frame.intensity)
                 self._feed_watchdog(begin)
                 deadline = self._wait(deadline)
-        except Exception:
+        except BackendFault as exc:  # the hardware's designed way out: its message says it all
+            with contextlib.suppress(Exception):
+                backend.stop()
+            log.error("tick failed: %s; motors stopped, exiting", exc)
+            code = 1
+        except Exception:  # a bug: the traceback is what its reader needs
             with contextlib.suppress(Exception):
                 backend.stop()
             log.exception("tick failed: motors stopped, exiting")

@@ -489,6 +489,7 @@ def test_the_agent_rides_out_mcu_resets_and_ends_only_after_the_window(tmp_path:
     assert err.count("the MCU restarted") == 2  # each reset noticed at once by the link
     assert "motors stopped, waiting up to 2 s for the microcontroller" in err  # the last silence
     assert "reconnect_window_s is 2 s" in err and robot.last == (0, 0)
+    assert "Traceback" not in err  # the designed way out is one line, not a crash report
 
 
 def test_the_agent_waits_for_a_firmware_update_instead_of_exiting(tmp_path: Path) -> None:
