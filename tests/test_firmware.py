@@ -28,15 +28,9 @@ def test_the_core_unit_tests_pass_under_address_and_undefined_behaviour_sanitize
     assert "KOBOT_SANITIZE:BOOL=ON" in cache
     symbols = subprocess.run(["nm", str(build / "core_tests")], capture_output=True, text=True).stdout
     assert "__asan_init" in symbols and "__ubsan_handle" in symbols  # really instrumented
-    proc = subprocess.run(
-        ["ctest", "--test-dir", str(build), "--output-on-failure"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
     run = subprocess.run([str(build / "core_tests")], capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0 and re.search(r"^(\d+) tests, 0 failed$", run.stdout, re.MULTILINE)
+    assert run.returncode == 0, run.stdout + run.stderr  # ASan/UBSan reports abort the run
+    assert re.search(r"^(\d+) tests, 0 failed$", run.stdout, re.MULTILINE), run.stdout
     assert int(re.search(r"^(\d+) tests", run.stdout, re.MULTILINE).group(1)) >= 15
 
 

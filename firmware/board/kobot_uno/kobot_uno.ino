@@ -9,17 +9,19 @@
 
 namespace {
 
-volatile int32_t encoder_count[2];  // left, right; written by the interrupts below
+// left, right; written by the interrupts below.  Unsigned, so that it wraps (defined) after 2^32
+// counts like the host expects, where a signed counter would overflow (undefined) after 2^31.
+volatile uint32_t encoder_count[2];
 
 // x2 decoding: an interrupt on both edges of channel A; channel B tells the direction.
 void on_left_a() {
     bool forward = digitalRead(ENC_LEFT_A) == digitalRead(ENC_LEFT_B);
-    encoder_count[0] += forward ? ENC_LEFT_SIGN : -ENC_LEFT_SIGN;
+    encoder_count[0] += static_cast<uint32_t>(forward ? ENC_LEFT_SIGN : -ENC_LEFT_SIGN);
 }
 
 void on_right_a() {
     bool forward = digitalRead(ENC_RIGHT_A) == digitalRead(ENC_RIGHT_B);
-    encoder_count[1] += forward ? ENC_RIGHT_SIGN : -ENC_RIGHT_SIGN;
+    encoder_count[1] += static_cast<uint32_t>(forward ? ENC_RIGHT_SIGN : -ENC_RIGHT_SIGN);
 }
 
 void drive_motor(uint8_t pwm, uint8_t in1, uint8_t in2, int16_t duty) {
@@ -51,9 +53,10 @@ class UnoBoard : public kobot::Board {
 
     void read_encoders(int32_t& left, int32_t& right) override {
         noInterrupts();  // a 32-bit read takes four instructions on an 8-bit MCU
-        left = encoder_count[0];
-        right = encoder_count[1];
+        uint32_t l = encoder_count[0], r = encoder_count[1];
         interrupts();
+        left = static_cast<int32_t>(l);  // two's complement: the wire carries the same 32 bits
+        right = static_cast<int32_t>(r);
     }
 
     void set_motors(int16_t left, int16_t right) override {

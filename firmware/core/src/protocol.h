@@ -85,7 +85,10 @@ inline void put_u32(uint8_t* p, uint32_t v) {
     put_u16(p, static_cast<uint16_t>(v));
     put_u16(p + 2, static_cast<uint16_t>(v >> 16));
 }
-inline uint16_t get_u16(const uint8_t* p) { return static_cast<uint16_t>(p[0] | (p[1] << 8)); }
+// unsigned: a byte promotes to int, and 0xff << 8 overflows the ATmega's 16-bit int
+inline uint16_t get_u16(const uint8_t* p) {
+    return static_cast<uint16_t>(p[0] | (static_cast<unsigned>(p[1]) << 8));
+}
 inline int16_t get_i16(const uint8_t* p) { return static_cast<int16_t>(get_u16(p)); }
 
 // Body encoders: write the body into out (room for its fixed size) and return its length.
