@@ -95,14 +95,6 @@ class MethodState(Protocol):
         ...
 
 
-def new_state(params: ControllerParams) -> MethodState | None:
-    """An empty learning state for ``params.method`` (None when the method learns nothing)."""
-    from kobot_agent.methods.registry import method_class
-
-    cls = method_class(params.method).state_class
-    return None if cls is None else cls.empty(params)
-
-
 def load_state(data: Any, expect: ControllerParams | None = None) -> MethodState:
     """Any method's stored state, read back by its method's ``state_class``.
 

@@ -5,24 +5,31 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
-def wait_until(condition: Callable[[], object], timeout: float = 2.0) -> bool:
-    """Poll ``condition`` every 5 ms until it is truthy or ``timeout`` passes."""
+def wait_until(condition: Callable[[], T], timeout: float = 2.0, every: float = 0.005) -> T | None:
+    """Poll ``condition`` every ``every`` s: its first truthy value, or None after ``timeout`` s."""
     deadline = time.monotonic() + timeout
-    while not condition():
+    while not (value := condition()):
         if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
+            return None
+        time.sleep(every)
+    return value
 
 
 def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
-    """Assert a tool refused with exit 2 and one stderr line (no traceback) holding every needle."""
+    """Assert a tool refused with exit 2 and one short stderr line (no traceback) holding every needle.
+
+    Short: under 700 characters, so an error never echoes a huge value back (issue 12 item 5).
+    """
     assert p.returncode == 2, p.stderr[-2000:]
     assert "Traceback" not in p.stderr, p.stderr[-2000:]
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr[-2000:]
+    assert len(lines[0]) < 700, f"{len(lines[0])} characters"
     for needle in needles:
         assert needle in lines[0], lines[0]
     return lines[0]

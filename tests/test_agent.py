@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 from faultkit import LYING_AGENT, FullDisk
+from helpers import wait_until
 
 from hal.commands import STOP
 from hal.frames import CLEAR, DARK_FLOOR, Pose, SensorFrame
@@ -384,17 +385,6 @@ def status(robot) -> dict:
     return row
 
 
-def eventually(condition, timeout: float, every: float = 0.2):
-    """``condition()``'s first truthy value within ``timeout`` s, else None."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(every)
-    return None
-
-
 def replies(sock: socket.socket, wait: float, want: int | None = None) -> list:
     """Every datagram that arrives within ``wait`` s (or the first ``want`` of them)."""
     got, deadline = [], time.monotonic() + wait
@@ -413,17 +403,20 @@ def test_a_full_disk_fails_saves_quietly_shows_in_status_and_saves_once_it_clear
         proc = start_agent(robot)
         disk.watch(proc.pid)
         try:
-            assert eventually(lambda: (robot["state"] / "state.json").exists(), 10), proc.head
+            assert wait_until(lambda: (robot["state"] / "state.json").exists(), 10, every=0.2), proc.head
             healthy = status(robot)
             assert healthy["last_save_ok"] is True and healthy["hal"]["nonfinite_dropped"] == 0
             disk.fill()
-            assert eventually(lambda: status(robot)["last_save_ok"] is False, 20)
-            time.sleep(3.0)  # many ticks, several retries
-            failing = status(robot)
-            assert failing["last_save_ok"] is False and failing["save_failures"] >= 2
-            assert failing["unsaved_s"] >= 2.5 and failing["state"] == "RUNNING"
+            assert wait_until(lambda: status(robot)["last_save_ok"] is False, 20, every=0.2)
+            # many ticks, several retries: saves keep failing and are never taken for done
+            failing = wait_until(
+                lambda: (s := status(robot))["save_failures"] >= 2 and s["unsaved_s"] >= 2.5 and s,
+                20,
+                every=0.2,
+            )
+            assert failing and failing["last_save_ok"] is False and failing["state"] == "RUNNING"
             disk.clear()
-            healed = eventually(lambda: (s := status(robot))["last_save_ok"] is True and s, 30)
+            healed = wait_until(lambda: (s := status(robot))["last_save_ok"] is True and s, 30, every=0.2)
             assert healed and healed["save_failures"] == 0 and healed["unsaved_s"] < 2.0
         finally:
             code, _, log = stop(proc)
@@ -443,7 +436,7 @@ def test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay(robot)
         proc = start_agent(robot)
         disk.watch(proc.pid)
         try:
-            assert eventually(lambda: status(robot)["epoch"] > 0, 20)
+            assert wait_until(lambda: status(robot)["epoch"] > 0, 20, every=0.2)
             disk.fill()
             body = {"cmd": "RESET-LEARNING", "args": {}, "to": "r1"}
             captured = encode_frame(KEY, ord("Q"), "op-laptop", time.time_ns(), body)
@@ -524,13 +517,14 @@ def test_nan_and_infinity_from_the_backend_never_reach_the_controller_and_are_co
     proc = start_agent(robot, program=(sys.executable, "-c", LYING_AGENT, str(Path(__file__).parent)))
     try:
         kinds = ("landmark", "proximity", "odometry")
-        seen = eventually(
+        seen = wait_until(
             lambda: (
                 (s := status(robot))["epoch"] > 0
                 and all(s["hal"]["nonfinite_by_kind"].get(k) for k in kinds)
                 and s
             ),
             30,
+            every=0.2,
         )
         assert seen, proc.poll()
         by_kind = seen["hal"]["nonfinite_by_kind"]

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 cv2 = pytest.importorskip("cv2")
 pytestmark = pytest.mark.robot
@@ -346,13 +347,13 @@ def test_the_camera_thread_shows_that_its_replay_ended(tmp_path):
     _, detector = rig((320, 240))
     camera = LandmarkCamera(ReplaySource(tmp_path, fps=200), detector, idle_s=0.001).start()
     try:
-        wait_for(lambda: camera.source_ended)
+        assert wait_until(lambda: camera.source_ended, 5.0)
         assert camera.frames == 3 and camera.detections == 3 and camera.running
     finally:
         camera.stop()
     looping = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=200), detector).start()
     try:
-        wait_for(lambda: looping.frames >= 7)
+        assert wait_until(lambda: looping.frames >= 7, 5.0)
         assert not looping.source_ended
     finally:
         looping.stop()
@@ -372,13 +373,6 @@ class OneFrame:
         self.closed.set()
 
 
-def wait_for(predicate, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.005)
-
-
 def test_landmark_camera_drops_stale_sightings():
     renderer, detector = rig((320, 240))
     m = marker_seen_at(0.3, 0.0, 0.0)
@@ -387,7 +381,7 @@ def test_landmark_camera_drops_stale_sightings():
     camera = LandmarkCamera(source, detector, max_age_s=0.5, clock=lambda: now[0])
     assert camera.latest() is None
     with camera:
-        wait_for(lambda: camera.frames == 1)
+        assert wait_until(lambda: camera.frames == 1, 5.0)
         now[0] = 100.4
         got = camera.latest()
         assert got is not None and got.capture_time == 100.0
@@ -404,7 +398,7 @@ def test_landmark_camera_thread_on_a_live_replay(tmp_path):
     _, detector = rig((320, 240))
     camera = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=100), detector, max_age_s=0.3).start()
     try:
-        wait_for(lambda: camera.frames >= 10)
+        assert wait_until(lambda: camera.frames >= 10, 5.0)
         got = camera.latest()
         assert got is not None and [s.marker_id for s in got.sightings] == [5]
         assert 0.0 <= time.monotonic() - got.capture_time <= 0.35  # stamped on the monotonic clock
@@ -429,6 +423,6 @@ def test_landmark_camera_survives_a_failing_read():
 
     source = Flaky(time.monotonic(), frame)
     with LandmarkCamera(source, detector, max_age_s=10.0, idle_s=0.001) as camera:
-        wait_for(lambda: camera.frames == 1)
+        assert wait_until(lambda: camera.frames == 1, 5.0)
         assert camera.errors == 1 and len(camera.sightings()) == 1
     assert source.closed.is_set()

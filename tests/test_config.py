@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from helpers import one_line_exit_2
 
 ROOT = Path(__file__).resolve().parents[1]
 BOMB_6 = "".join(
@@ -42,18 +43,6 @@ def agent(*args: str | Path, timeout: float = 30) -> subprocess.CompletedProcess
     """``kobot-agent ARGS`` as a subprocess (no /etc config is read: tests pass --config or none)."""
     argv = [sys.executable, "-m", "kobot_agent.cli", *map(str, args)]
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
-
-
-def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
-    """Assert exit 2, no traceback, exactly one short stderr line containing every needle."""
-    assert p.returncode == 2, p.stderr[-2000:]
-    assert "Traceback" not in p.stderr, p.stderr[-2000:]
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr[-2000:]
-    assert len(lines[0]) < 700, f"{len(lines[0])} characters"
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
 
 
 # --- issue 11 item 2: typed backend settings -------------------------------------------------

@@ -74,6 +74,12 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "link",
+        "a reply larger than one datagram (STATUS with long fault messages)",
+        "sent shortened (nested objects left out, named in 'shortened'), logged once, never lost",
+        "tests/test_link.py::test_a_reply_too_large_for_a_datagram_is_shortened_not_lost",
+    ),
+    Fault(
+        "link",
         "authentic datagrams with arbitrary bodies (fuzzed)",
         "answered or dropped and counted; the handler runs only for a valid, addressed command",
         "tests/test_faults.py::test_fuzzed_authentic_datagrams_through_the_real_server",
@@ -165,6 +171,12 @@ FAULTS: list[Fault] = [
         "a non-finite motion command",
         "the motors get a stop instead",
         "tests/test_finite.py::test_a_non_finite_command_never_reaches_the_motors",
+    ),
+    Fault(
+        "hal",
+        "an open-ended drive (LBA's trips: hold_until = +inf, a promise, not a motor value)",
+        "reaches the motors; the guard once turned every learned trip into STOP",
+        "tests/test_finite.py::test_lba_trips_through_the_real_agent_drive_the_robot",
     ),
     Fault(
         "hal",
@@ -327,6 +339,18 @@ FAULTS: list[Fault] = [
         "a symlink out of --dest where collect writes",
         "not followed, nothing written outside",
         "tests/test_deploy.py::test_collect_does_not_write_through_a_symlink_out_of_dest",
+    ),
+    Fault(
+        "deploy",
+        "DEST/<id>/state a symlink out of --dest (rsync --delete or scp would follow it)",
+        "refused as invalid, nothing written or deleted outside",
+        "tests/test_deploy.py::test_collect_does_not_write_through_a_state_symlink",
+    ),
+    Fault(
+        "deploy",
+        "collect over scp into a fresh --dest; the robot's log command failing",
+        "the folder is made; a failing log command fails the row instead of writing an empty log as ok",
+        "tests/test_deploy.py::test_collect_over_scp_into_a_fresh_dest_and_a_failing_log_command_fails",
     ),
     Fault(
         "deploy",
@@ -560,7 +584,8 @@ def test_fuzzed_authentic_datagrams_through_the_real_server(fuzz_server, body, s
 
     srv, sock, calls = fuzz_server
     try:
-        data = encode_frame(FUZZ_KEY, KIND_REQUEST, sender, next(_counter), body)
+        data_counter = next(_counter)
+        data = encode_frame(FUZZ_KEY, KIND_REQUEST, sender, data_counter, body)
     except ValueError:  # too big for one datagram: not a frame anyone can send
         return
     before_calls, before_rejected = len(calls), srv.rejected
@@ -579,13 +604,21 @@ def test_fuzzed_authentic_datagrams_through_the_real_server(fuzz_server, body, s
     )
     assert len(calls) - before_calls == (1 if valid else 0)  # and never twice
     assert srv.rejected - before_rejected == (0 if valid else 1) + (1 if replay else 0)
-    time.sleep(0.001)
-    while True:  # every reply is signed and answers this request
+    # An authentic fresh request with an args object and a string "to" gets exactly one signed
+    # reply answering it; anything else, and the replay, none.  poll() has sent every reply
+    # by now (loopback delivers at once), so whatever is not queued never will be.
+    wanted = 1 if isinstance(args, dict) and isinstance(to, str) else 0
+    replies, deadline = [], time.monotonic() + 2.0
+    while time.monotonic() < deadline:
         try:
-            reply = decode_frame(FUZZ_KEY, sock.recv(2048))
+            replies.append(decode_frame(FUZZ_KEY, sock.recv(2048)))
         except BlockingIOError:
-            break
-        assert reply.sender == sender and reply.body["ok"] is valid
+            if len(replies) >= wanted:
+                break
+            time.sleep(0.001)
+    assert len(replies) == wanted
+    for reply in replies:
+        assert (reply.sender, reply.counter, reply.body["ok"]) == (sender, data_counter, valid)
 
 
 if __name__ == "__main__":
