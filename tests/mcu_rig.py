@@ -67,6 +67,17 @@ def deadman_delay(mcu: Any, calls: list[tuple[float, int, int]]) -> float:
     return log[-1][0] - max(t for t, left, right in log[:-1] if (left, right) != (0, 0))
 
 
+def longest_pass(mcu: Any) -> float:
+    """The longest time between two passes of the MCU's loop so far, in seconds.
+
+    On a host both MCUs are processes the OS schedules; a deadline can be noticed up to one pass
+    late, so timing checks are bounded by this rather than by a guess at the machine's load.
+    """
+    if hasattr(mcu, "max_pass_s"):
+        return float(mcu.max_pass_s)
+    return mcu.stats()["max_pass_us"] / 1e6
+
+
 @pytest.fixture(params=MCUS, name="mcu_kind")
 def mcu_kind_fixture(request: pytest.FixtureRequest) -> str:
     """Each kind of MCU in turn (import ``mcu_kind_fixture`` into a test module to use it)."""

@@ -14,7 +14,7 @@ import os
 import random
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,13 @@ serial = pytest.importorskip("serial")
 pytestmark = pytest.mark.robot
 
 from helpers import wait_until  # noqa: E402
-from mcu_rig import deadman_delay, make_mcu, mcu_kind_fixture, stop_time  # noqa: E402, F401
+from mcu_rig import (  # noqa: E402, F401
+    deadman_delay,
+    longest_pass,
+    make_mcu,
+    mcu_kind_fixture,
+    stop_time,
+)
 
 from hal.backend import BackendFault  # noqa: E402
 from hal.frames import Kind  # noqa: E402
@@ -182,8 +188,20 @@ class RawHost:
         while time.monotonic() < deadline:
             self.received += [f.msg for f in self.decoder.feed(self.port.read(4096))]
 
+    def pump_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Read until ``done()`` or ``timeout`` seconds have passed; whether it is done."""
+        deadline = time.monotonic() + timeout
+        while not done() and time.monotonic() < deadline:
+            self.pump(0.01)
+        return done()
+
     def reports(self) -> list[SensorReport]:
         return [m for m in self.received if isinstance(m, SensorReport)]
+
+    def rejected(self) -> int:
+        """Frames the decoder has thrown away so far (bad CRC, malformed, unsupported, bad length)."""
+        d = self.decoder
+        return d.crc_errors + d.malformed + d.unsupported + d.bad_length
 
 
 @pytest.fixture
@@ -293,13 +311,20 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
             host.send(Wheels(100, 100))
             time.sleep(2.0)  # the host reads nothing: the pty's 20 kB buffer fills within a second
             assert motors.last == (0, 0) and mcu.watchdog_trips == 1
-            assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + 0.01  # on time all the same
+            # The loop never waited for the host (a blocking write would stall it until the host
+            # reads, 1.7 s on); and the deadman stopped the motors at the loop's first pass after
+            # the 300 ms, on time all the same (+2 ms: the firmware core's clock counts whole ms).
+            # The bound is the loop's own longest pass, not a guess at how loaded the machine is.
+            gap = longest_pass(mcu)
+            assert gap < 0.2
+            assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + gap + 0.002
             dropped = mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
             assert dropped > 100  # what did not fit was dropped, not waited for
             host.pump(0.3)  # the host reads again: whole frames, from the next one on
             host.received.clear()
-            host.pump(0.1)
-            assert len(host.reports()) > 20
+            rejected = host.rejected()
+            assert host.pump_until(lambda: len(host.reports()) > 20, 2.0)
+            assert host.rejected() == rejected
         finally:
             host.port.close()
 

@@ -14,7 +14,7 @@
 //   fault CODE TEXT                       the board reports a fault (ERROR CODE with TEXT)
 //   reset                                 the MCU reboots: state, sequence numbers, counts from zero
 //   unplug | plug                         close the pty / open a new one ("pty PATH" again)
-//   stats                                 print the core's counters
+//   stats                                 print the core's counters and the longest loop pass
 //   quit                                  exit (so does end of input)
 //
 // Events on stdout, T in seconds on CLOCK_MONOTONIC (Python's time.monotonic):
@@ -23,7 +23,8 @@
 //   lost T                 a WHEELS frame lost on the wire (drop-wheels)
 //   trip T                 the deadman stopped the motors
 //   hello T                a HELLO was answered
-//   stats k=v ...          after "stats"
+//   stats k=v ...          after "stats"; max_pass_us is the longest time between two passes of
+//                          the loop so far (the host's scheduling, which a real MCU does not have)
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
@@ -195,6 +196,7 @@ int main(int argc, char** argv) {
     int lost_seen = 0;
     std::string line_buf;
     double last = monotonic();
+    double max_pass = 0.0;  // the longest time between two passes of the loop
     bool running = true;
     fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
 
@@ -204,6 +206,7 @@ int main(int argc, char** argv) {
         pollfd* p = pty.master >= 0 ? fds : fds + 1;
         poll(p, nfds, 1);
         double now = monotonic();
+        if (now - last > max_pass) max_pass = now - last;
         uint32_t now_ms = static_cast<uint32_t>(static_cast<uint64_t>((now - boot) * 1000.0));
         if (pty.master >= 0) {
             uint8_t buf[4096];
@@ -282,9 +285,10 @@ int main(int argc, char** argv) {
                 const kobot::Counters& c = fw->counters();
                 printf("stats frames_rx=%u crc_errors=%u malformed=%u unknown_type=%u bad_length=%u "
                        "bad_version=%u ignored=%u frames_lost=%u frames_tx=%u tx_dropped=%u "
-                       "watchdog_trips=%u hellos=%u\n",
+                       "watchdog_trips=%u hellos=%u max_pass_us=%u\n",
                        c.frames_rx, c.crc_errors, c.malformed, c.unknown_type, c.bad_length, c.bad_version,
-                       c.ignored, c.frames_lost, c.frames_tx, c.tx_dropped, c.watchdog_trips, c.hellos);
+                       c.ignored, c.frames_lost, c.frames_tx, c.tx_dropped, c.watchdog_trips, c.hellos,
+                       static_cast<unsigned>(max_pass * 1e6));
             } else if (what == "quit") {
                 running = false;
             }

@@ -94,6 +94,8 @@ class McuEmulator:
         self.silent = False
         self.wheels_rx = self.heartbeats_rx = self.hellos_rx = self.watchdog_trips = 0
         self.frames_tx = self.tx_dropped = 0
+        #: the longest time between two passes of the loop so far (the host's scheduling; seconds)
+        self.max_pass_s = 0.0
         #: when each WHEELS frame arrived (also the ones lost by drop_wheels), and each deadman trip
         self.wheels_arrivals: deque[float] = deque(maxlen=100_000)
         self.trip_log: deque[float] = deque(maxlen=1000)
@@ -206,7 +208,7 @@ class McuEmulator:
 
     # ------------------------------------------------------------------ the thread
     def _run(self) -> None:
-        next_report = time.monotonic()
+        next_report = last_pass = time.monotonic()
         while not self._stop.is_set():
             if self._reset.is_set():
                 self._boot()
@@ -227,6 +229,7 @@ class McuEmulator:
             elif self._fds is None:
                 self._stop.wait(0.01)
             now = time.monotonic()
+            self.max_pass_s, last_pass = max(self.max_pass_s, now - last_pass), now
             self._check_watchdog(now)
             if now >= next_report:
                 next_report = max(next_report + self.report_period, now)

@@ -262,7 +262,11 @@ class FirmwareMcu:
             raise FirmwareCrashed(f"kobot-mcu-sim did not reopen its pty: {self._stderr_tail()}")
 
     def stats(self, timeout: float = 2.0) -> dict[str, int]:
-        """The core's counters (frames_rx, crc_errors, ..., watchdog_trips)."""
+        """The core's counters (frames_rx, crc_errors, ..., watchdog_trips) and max_pass_us.
+
+        ``max_pass_us`` is the longest time between two passes of the program's loop so far: the
+        host's scheduling, which bounds how late any deadline (the deadman's) can be noticed.
+        """
         while not self._stats.empty():
             self._stats.get_nowait()
         self._command("stats")
