@@ -201,7 +201,8 @@ def test_calibrate_ir_records_floor_and_bright(monkeypatch: pytest.MonkeyPatch, 
     from hal.kobot.backend import parse_settings  # the snippet is valid backend config
 
     parsed = parse_settings({"odometry": {"ticks_per_rev": 1000}, "floor": floor})
-    assert parsed.floor.bright == pytest.approx(BRIGHT, abs=0.31)
+    assert parsed.floor.bright == pytest.approx(tuple(floor["bright"]))  # read back as written
+    assert parsed.floor.floor == pytest.approx(tuple(floor["floor"]))
 
 
 def test_calibrate_ir_non_interactive_flags_missing_contrast(capsys) -> None:
