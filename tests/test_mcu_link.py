@@ -246,14 +246,22 @@ def test_wheels_at_zero_within_300_ms_and_one_report_of_the_last_wheels_frame(
     t_last = time.monotonic()  # the last WHEELS frame: the host sends nothing more
     deadline = t_last + 1.0
     flagged = None
+    host_pass, last_pass = 0.0, t_last  # the host's longest pass of its read loop
     while flagged is None and time.monotonic() < deadline:
         for f in raw_host.decoder.feed(raw_host.port.read(4096)):
             if isinstance(f.msg, SensorReport) and f.msg.flags & FLAG_WATCHDOG:
                 flagged = time.monotonic()  # the host sees the stop
+        now = time.monotonic()
+        host_pass, last_pass = max(host_pass, now - last_pass), now
     assert flagged is not None and motors.last == (0, 0) and emulator.watchdog_trips == 1
-    budget = 0.3 + emulator.report_period
-    assert 0.299 <= deadman_delay(emulator, motors.calls) < budget  # the motors, at the MCU
-    assert flagged - t_last < budget + 0.05  # ... and the report saying so, at the host
+    # Each bound is the sum of measured delays, not a guess at the machine's load: the MCU stops
+    # the motors at its loop's first pass after 300 ms (+2 ms: the firmware core counts whole ms),
+    # its next report says so, and the host reads it within one pass of its own loop.
+    gap = longest_pass(emulator)
+    assert gap < 0.2  # neither MCU's loop stalled
+    at_mcu = 0.3 + gap + 0.002
+    assert 0.299 <= deadman_delay(emulator, motors.calls) < at_mcu  # the motors, at the MCU
+    assert flagged - t_last < at_mcu + emulator.report_period + gap + host_pass  # the report, at the host
 
 
 def test_a_stopped_robot_does_not_trip_the_deadman(raw_host: RawHost, emulator: Any, motors: Motors) -> None:
