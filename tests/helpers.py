@@ -3,11 +3,39 @@
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
 from collections.abc import Callable
 from typing import TypeVar
 
 T = TypeVar("T")
+
+
+class Lateness:
+    """How late this process's threads run: a thread sleeping 1 ms at a time keeps its worst wake-up.
+
+    A timing check on a shared machine adds :attr:`worst` to the bound its design gives, instead
+    of a guess at how loaded the machine (CI's two cores) will be; at normal load it is ~1 ms.
+    """
+
+    def __init__(self) -> None:
+        self.worst = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lateness", daemon=True)
+
+    def _run(self) -> None:
+        before = time.monotonic()
+        while not self._stop.wait(0.001):
+            now = time.monotonic()
+            self.worst, before = max(self.worst, now - before - 0.001), now
+
+    def __enter__(self) -> Lateness:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
 
 
 def wait_until(condition: Callable[[], T], timeout: float = 2.0, every: float = 0.005) -> T | None:

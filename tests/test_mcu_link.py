@@ -23,7 +23,7 @@ import pytest
 serial = pytest.importorskip("serial")
 pytestmark = pytest.mark.robot
 
-from helpers import wait_until  # noqa: E402
+from helpers import Lateness, wait_until  # noqa: E402
 from mcu_rig import (  # noqa: E402, F401
     deadman_delay,
     longest_pass,
@@ -342,10 +342,15 @@ def test_silent_mcu_is_a_fault_within_max_age_and_the_motors_are_stopped(
 ) -> None:
     link.set_wheels(100, 100)
     assert wait_until(lambda: motors.last == (100, 100), 0.2)
-    emulator.silent = True
-    t0 = time.monotonic()
-    assert wait_until(lambda: link.fault is not None, 1.0)
-    assert time.monotonic() - t0 < link.config.max_age + 0.05
+    with Lateness() as late:
+        emulator.silent = True
+        t0 = time.monotonic()
+        assert wait_until(lambda: link.fault is not None, 1.0, every=0.001)
+        took = time.monotonic() - t0
+    # By design the link notices at its first pass after max_age, and it passes once a keepalive
+    # period; on top of that, how late this process's threads ran (CI saw 0.366 s against 0.35).
+    assert late.worst < 0.2  # no thread here stalled
+    assert took < link.config.max_age + link.config.keepalive_period + late.worst + 0.002
     with pytest.raises(BackendFault, match="old"):
         link.fresh_report()
     assert wait_until(lambda: motors.last == (0, 0), 0.2)  # the link commands zero itself
