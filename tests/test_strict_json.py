@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -52,16 +53,23 @@ def test_kobot_sim_prints_a_nan_summary_value_as_null(capsys: pytest.CaptureFixt
 
 @pytest.mark.robot
 def test_kobot_hil_json_is_strict_over_five_seeds() -> None:
-    """The issue's command (it printed landmark_range_err_m: NaN with OpenCV 5.1), 5 seeds at once."""
+    """The issue's command (it printed landmark_range_err_m: NaN with OpenCV 5.1), over 5 seeds.
+
+    As many runs at a time as there are cores: five 10-robot HIL runs on CI's two cores made its
+    lockstep waits time out (``sync_timeouts``), which is the machine, not the JSON.
+    """
     pytest.importorskip("cv2")
     pytest.importorskip("serial")
     base = [sys.executable, "-m", "sim_hal.hil", "--robots", "10", "--duration", "600", "--json", "--quiet"]
-    runs = [
-        subprocess.Popen([*base, "--seed", str(s)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for s in SEEDS
-    ]
+    at_once = max(1, os.cpu_count() or 1)
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True}
+    runs: list[subprocess.Popen[str]] = []
+    outputs: list[tuple[str, str]] = []
     try:
-        outputs = [p.communicate(timeout=240) for p in runs]
+        for i in range(0, len(SEEDS), at_once):
+            batch = [subprocess.Popen([*base, "--seed", str(s)], **pipes) for s in SEEDS[i : i + at_once]]
+            runs += batch
+            outputs += [p.communicate(timeout=240) for p in batch]
     finally:
         for p in runs:
             if p.poll() is None:
