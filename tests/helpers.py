@@ -10,6 +10,10 @@ from typing import TypeVar
 
 T = TypeVar("T")
 
+#: A thread or process that did not run for this long is stalled (a blocked write, a deadlock),
+#: not merely late: timing checks that add the measured lateness to their bound require less.
+STALL_S = 0.5
+
 
 class Lateness:
     """How late this process's threads run: a thread sleeping 1 ms at a time keeps its worst wake-up.

@@ -23,7 +23,7 @@ import pytest
 serial = pytest.importorskip("serial")
 pytestmark = pytest.mark.robot
 
-from helpers import Lateness, wait_until  # noqa: E402
+from helpers import STALL_S, Lateness, wait_until  # noqa: E402
 from mcu_rig import (  # noqa: E402, F401
     deadman_delay,
     longest_pass,
@@ -246,22 +246,22 @@ def test_wheels_at_zero_within_300_ms_and_one_report_of_the_last_wheels_frame(
     t_last = time.monotonic()  # the last WHEELS frame: the host sends nothing more
     deadline = t_last + 1.0
     flagged = None
-    host_pass, last_pass = 0.0, t_last  # the host's longest pass of its read loop
-    while flagged is None and time.monotonic() < deadline:
-        for f in raw_host.decoder.feed(raw_host.port.read(4096)):
-            if isinstance(f.msg, SensorReport) and f.msg.flags & FLAG_WATCHDOG:
-                flagged = time.monotonic()  # the host sees the stop
-        now = time.monotonic()
-        host_pass, last_pass = max(host_pass, now - last_pass), now
+    with Lateness() as late:
+        while flagged is None and time.monotonic() < deadline:
+            for f in raw_host.decoder.feed(raw_host.port.read(4096)):
+                if isinstance(f.msg, SensorReport) and f.msg.flags & FLAG_WATCHDOG:
+                    flagged = time.monotonic()  # the host sees the stop
     assert flagged is not None and motors.last == (0, 0) and emulator.watchdog_trips == 1
-    # Each bound is the sum of measured delays, not a guess at the machine's load: the MCU stops
-    # the motors at its loop's first pass after 300 ms (+2 ms: the firmware core counts whole ms),
-    # its next report says so, and the host reads it within one pass of its own loop.
+    # Each bound is the sum of designed and measured delays, not a guess at the machine's load:
+    # the MCU stops the motors at its loop's first pass after 300 ms (+2 ms: the firmware core
+    # counts whole ms), its next report says so, and the host's read (10 ms timeout) returns it,
+    # as late as this process's threads ran.
     gap = longest_pass(emulator)
-    assert gap < 0.2  # neither MCU's loop stalled
+    assert gap < STALL_S and late.worst < STALL_S
     at_mcu = 0.3 + gap + 0.002
     assert 0.299 <= deadman_delay(emulator, motors.calls) < at_mcu  # the motors, at the MCU
-    assert flagged - t_last < at_mcu + emulator.report_period + gap + host_pass  # the report, at the host
+    at_host = at_mcu + emulator.report_period + gap + raw_host.port.timeout + late.worst
+    assert flagged - t_last < at_host  # ... and the report saying so, at the host
 
 
 def test_a_stopped_robot_does_not_trip_the_deadman(raw_host: RawHost, emulator: Any, motors: Motors) -> None:
@@ -320,11 +320,11 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
             time.sleep(2.0)  # the host reads nothing: the pty's 20 kB buffer fills within a second
             assert motors.last == (0, 0) and mcu.watchdog_trips == 1
             # The loop never waited for the host (a blocking write would stall it until the host
-            # reads, 1.7 s on); and the deadman stopped the motors at the loop's first pass after
-            # the 300 ms, on time all the same (+2 ms: the firmware core's clock counts whole ms).
-            # The bound is the loop's own longest pass, not a guess at how loaded the machine is.
+            # reads, 1.7 s on, far over STALL_S); and the deadman stopped the motors at the loop's
+            # first pass after the 300 ms, on time all the same (+2 ms: the firmware core's clock
+            # counts whole ms). The bound is the loop's own longest pass, not a guess at the load.
             gap = longest_pass(mcu)
-            assert gap < 0.2
+            assert gap < STALL_S
             assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + gap + 0.002
             dropped = mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
             assert dropped > 100  # what did not fit was dropped, not waited for
@@ -349,7 +349,7 @@ def test_silent_mcu_is_a_fault_within_max_age_and_the_motors_are_stopped(
         took = time.monotonic() - t0
     # By design the link notices at its first pass after max_age, and it passes once a keepalive
     # period; on top of that, how late this process's threads ran (CI saw 0.366 s against 0.35).
-    assert late.worst < 0.2  # no thread here stalled
+    assert late.worst < STALL_S
     assert took < link.config.max_age + link.config.keepalive_period + late.worst + 0.002
     with pytest.raises(BackendFault, match="old"):
         link.fresh_report()
