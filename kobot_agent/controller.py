@@ -101,6 +101,7 @@ class Controller:
         self._wait_end = 0.0
         self._hold = MotionCommand(0.0, 0.0)
         self._escape_until = -math.inf
+        self._rest_until = -math.inf  # no landmark action before this (after an action a robot cut short)
         self._target: Target | None = None
         self._drive_from = (0.0, 0.0)
         self._drive_length = 0.0
@@ -148,7 +149,7 @@ class Controller:
             if command is not None:
                 return command
         if self.state is _WALK:
-            if frame.landmarks and self.method.uses_landmarks:
+            if frame.landmarks and self.method.uses_landmarks and now >= self._rest_until:
                 command = self._consider_landmarks(frame, now, rng)
                 if command is not None:
                     return command
@@ -190,7 +191,8 @@ class Controller:
                 ox += _COS[k]
                 oy += _SIN[k]
         if robot and now >= self._escape_until:
-            if self._target is not None:
+            interrupted = self._target is not None
+            if interrupted:
                 self._end_action(Outcome.ROBOT, frame, now)
             self.method.encounter(frame, now)
             observer = self.observer
@@ -199,6 +201,8 @@ class Controller:
             wait = self.method.wait_s(frame.intensity)
             if not 0.0 <= wait < math.inf:
                 raise ValueError(f"method {self.method.name!r}: wait_s gave {wait!r}, expected 0 <= s < inf")
+            if interrupted:
+                self._rest_until = now + wait + self.params.action_rest_s
             if wait > 0.0:
                 if observer is not None:
                     observer(Wait(now, wait, frame.intensity))
@@ -209,6 +213,8 @@ class Controller:
             return self._turn(frame, rng.uniform(-math.pi, math.pi), _WALK)
         if obstacle or robot:
             if self._target is not None:
+                if not obstacle:
+                    self._rest_until = now + self.params.action_rest_s
                 self._end_action(Outcome.WALL if obstacle else Outcome.ROBOT, frame, now)
             away = math.atan2(oy, ox) if obstacle else math.atan2(ry, rx)
             away += math.pi + rng.uniform(-0.5 * math.pi, 0.5 * math.pi)

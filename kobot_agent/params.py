@@ -122,6 +122,10 @@ CORE_FIELDS: tuple[tuple[str, Any, Any, str], ...] = (
      "a turn is done when odometry's heading is this close to its goal (deg); a real drive cannot "
      "finish a turn exactly (whole mm/s wheel speeds leave up to 0.3 deg)"),
     ("drive_tolerance_m", float, 0.002, "a drive is done when this little of it is left (m)"),
+    ("action_rest_s", float, 5.0,
+     "after a landmark action a robot interrupted, the robot walks on this long (after its wait, if "
+     "it waits) before it takes another landmark action (s); without it robots jammed at a landmark "
+     "retake an action into the jam every few ticks (docs/model.md §5)"),
 )  # fmt: skip
 
 
@@ -131,6 +135,7 @@ def _check_core(self: Any) -> None:
     turn, drive = self.turn_tolerance_deg, self.drive_tolerance_m
     require(0 < turn <= 10, "turn_tolerance_deg", turn, "0 < deg <= 10")
     require(0 < drive <= 0.1, "drive_tolerance_m", drive, "0 < m <= 0.1")
+    require(self.action_rest_s >= 0, "action_rest_s", self.action_rest_s, ">= 0")
 
 
 def _controller_params() -> type:
@@ -187,6 +192,7 @@ if TYPE_CHECKING:
         landmark_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
         turn_tolerance_deg: float = 0.5
         drive_tolerance_m: float = 0.002
+        action_rest_s: float = 5.0
         beeclust: BeeclustParams = field(default_factory=BeeclustParams)
         rla: RlaParams = field(default_factory=RlaParams)
         lba: LbaParams = field(default_factory=LbaParams)

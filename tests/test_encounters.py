@@ -66,3 +66,41 @@ def test_no_robot_freezes_in_a_paper_run(method):
     swarm.run(sc.duration)
     assert swarm.summary()["blocked_s"] == 0.0
     assert np.isfinite(swarm.summary()["nas_steady"])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_jam_at_a_landmark_when_exploration_has_died_out(seed):
+    """Robots that no longer explore do not retake a cut-short action into a jam for ever.
+
+    With VDBE sigma = 50, a 360 deg view and the cue moved at 100000 s, epsilon falls below 0.01 and every
+    robot takes its greedy action.  Without the rest after an action a robot cut short
+    (``controller.action_rest_s``), robots jammed beside a landmark (seen all round, within
+    0.5 m) chose the same action into the jam every few ticks, were cut short again and never
+    left: on these seeds 5 and 6 of the 10 robots stood still for the last 20000 s while the
+    swarm's action rate rose sevenfold (docs/model.md §5).
+    """
+    overrides = [
+        ("controller.method", "rla"),
+        ("controller.rla.schedule", "vdbe"),
+        ("controller.rla.sigma", 50.0),
+        ("duration", 200000.0),
+        ("sensing.fov_deg", 360.0),  # where it was found: a landmark beside the robot is always in view
+    ]
+    sc = load_scenario("paper-dynamic", overrides)
+    swarm = Swarm(sc, seed=seed, trace=True)
+
+    def actions() -> int:
+        return sum(len(rec.rows) for rec in swarm.recorders)
+
+    swarm.run(80000.0)
+    before = actions()
+    swarm.run(100000.0)
+    rate_before = actions() - before  # in the 20000 s before the move
+    swarm.run(180000.0)
+    w = swarm.world
+    then = list(zip(w.xs, w.ys, strict=True))
+    late = actions()
+    swarm.run(sc.duration)
+    still = [i for i, (x, y) in enumerate(then) if math.hypot(w.xs[i] - x, w.ys[i] - y) < 0.01]
+    assert still == [], f"robots {still} did not move in the last 20000 s"
+    assert actions() - late < 2 * rate_before, "the action rate ran away: robots retake cut-short actions"
