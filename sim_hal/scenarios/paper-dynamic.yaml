@@ -6,7 +6,7 @@ arena: {width: 2.82, height: 5.65}
 cue: {x: 1.41, y: 1.41, radius: 1.0, move_to: [1.41, 4.23], change_at: 0.5}
 landmarks: {per_wall: 3}
 # the paper never gives its simulated camera's width: calibrated on Fig. 7a (docs/model.md §7.3)
-sensing: {fov_deg: 360}
+sensing: {fov_deg: 180}
 controller:
   beeclust: {w_max: 120, c: 5000}
   lba: {tau_e: 4}
