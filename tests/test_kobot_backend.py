@@ -486,8 +486,14 @@ def test_the_agent_rides_out_mcu_resets_and_ends_only_after_the_window(tmp_path:
             if proc.poll() is None:
                 proc.kill()
             err = proc.communicate()[1]
-    assert err.count("the MCU restarted") == 2  # each reset noticed at once by the link
-    assert "motors stopped, waiting up to 2 s for the microcontroller" in err  # the last silence
+    assert err.count("lost: the MCU restarted") == 2  # each reset noticed at once by the link
+    # the link is usually back in ~50 ms, before the agent's next tick; when a loaded machine makes
+    # the handshake need HELLO retries (100 ms apart; 203 ms was seen), the backend sees the outage
+    # too: it says so once, stops the motors, then says the microcontroller is back
+    announced = err.count("the MCU restarted (a HEARTBEAT during the session); motors stopped")
+    assert announced <= 2 and err.count("microcontroller back") == announced
+    # the last silence: stale sensor data, not one of the resets
+    assert "ms old (max 300 ms); motors stopped, waiting up to 2 s for the microcontroller" in err
     assert "reconnect_window_s is 2 s" in err and robot.last == (0, 0)
     assert "Traceback" not in err  # the designed way out is one line, not a crash report
 
