@@ -51,11 +51,12 @@ def test_the_built_ins_register_with_their_sections_and_beeclust_is_a_class_of_i
     )
     assert Beeclust is not Method and not learns("beeclust") and learns("rla") and learns("lba")
     fields = [f.name for f in dataclasses.fields(ControllerParams)]
-    assert fields[:7] == [
+    assert fields[:8] == [
         "method",
         "landmark_ids",
         "turn_tolerance_deg",
         "drive_tolerance_m",
+        "action_rest_s",
         "beeclust",
         "rla",
         "lba",
