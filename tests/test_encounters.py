@@ -72,12 +72,12 @@ def test_no_robot_freezes_in_a_paper_run(method):
 def test_no_jam_at_a_landmark_when_exploration_has_died_out(seed):
     """Robots that no longer explore do not retake a cut-short action into a jam for ever.
 
-    With VDBE sigma = 50, a 360 deg view and the cue moved at 100000 s, epsilon falls below 0.01 and every
-    robot takes its greedy action.  Without the rest after an action a robot cut short
-    (``controller.action_rest_s``), robots jammed beside a landmark (seen all round, within
+    With VDBE sigma = 50, a 360 deg view and the cue moved at 100000 s, epsilon falls below
+    0.01 and every robot takes its greedy action.  Without the rest after an action a robot cut
+    short (``controller.action_rest_s``), robots jammed beside a landmark (seen all round, within
     0.5 m) chose the same action into the jam every few ticks, were cut short again and never
-    left: on these seeds 5 and 6 of the 10 robots stood still for the last 20000 s while the
-    swarm's action rate rose sevenfold (docs/model.md §5).
+    left: on these seeds 5 and 6 of the 10 robots stood still for the last 20000 s, and the
+    swarm's actions per 20000 s rose from about 4500 to about 45000 (docs/model.md §5).
     """
     overrides = [
         ("controller.method", "rla"),
