@@ -93,6 +93,7 @@ def _method(name: str, **attrs) -> type:
         ("good", _method("other"), "name is 'other'"),
         ("good", int, "not a kobot_agent.methods.Method subclass"),
         ("method", _method("method"), "not a method name"),
+        ("action_rest_s", _method("action_rest_s"), "not a method name"),  # a controller key
         ("Bad-Name", _method("Bad-Name"), "not a method name"),
         ("good", _method("good", params_class=dataclasses.dataclass(_Params)), "not a frozen dataclass"),
         ("good", _method("good", params_class=_NoDefault), "fails with its defaults"),

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from kobot_agent.methods.base import Method
+from kobot_agent.params import CORE_FIELDS
 
 if TYPE_CHECKING:
     from kobot_agent.params import ControllerParams
@@ -41,7 +42,7 @@ BUILTIN = {
 #: a method's name is a config key: lower case, digits and underscores, at most 32 characters
 NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 #: ``controller.<x>`` keys that are not method sections, so no method may take these names
-RESERVED = frozenset({"method", "landmark_ids", "turn_tolerance_deg", "drive_tolerance_m"})
+RESERVED = frozenset({"method", *(name for name, *_ in CORE_FIELDS)})
 
 
 class UnknownMethod(ValueError):
