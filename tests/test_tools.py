@@ -150,7 +150,12 @@ FLOOR, BRIGHT = (60, 70, 80, 90), (900, 880, 860, 40)  # the last sensor reads l
 
 
 class FloorSensors:
-    """The emulator's sensor callback: a floor reading that jitters by +-3 around ``level``."""
+    """The emulator's sensor callback: a floor reading that jitters by +-3 around ``level``.
+
+    Never below 0, as no ADC reads: before the first prompt the level is 0, and a -3 there made
+    the emulator's report unencodable (unsigned counts), which stopped its thread and left the
+    tool with stale data whenever a loaded machine let a report go out before the prompt.
+    """
 
     def __init__(self) -> None:
         self.level = (0, 0, 0, 0)
@@ -161,7 +166,7 @@ class FloorSensors:
 
         self.calls += 1
         jitter = 3 if self.calls % 2 else -3
-        return SensorValues(tuple(v + jitter for v in self.level))
+        return SensorValues(tuple(max(0, v + jitter) for v in self.level))
 
 
 def test_calibrate_ir_records_floor_and_bright(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
