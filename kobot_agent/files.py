@@ -3,7 +3,8 @@
 A new file is written under a temporary name in the same directory, flushed and
 fsynced, renamed over the old one, and the directory is fsynced, so the name
 always points at either the old content or the new, never at half of it.
-:func:`user_state_home` says where a user's (not a service's) state files go.
+:func:`user_state_home` says where a user's (not a service's) state files go, and
+:func:`retry_delay` how long a writer whose write failed waits before it tries again.
 """
 
 from __future__ import annotations
@@ -15,6 +16,17 @@ import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+#: after a failed durable write, the first retry comes after this; each further failure
+#: doubles the delay up to the ceiling (s).  The learning-state saves and the link's
+#: counter file both use it.
+RETRY_FIRST_S = 1.0
+RETRY_MAX_S = 60.0
+
+
+def retry_delay(failures: int) -> float:
+    """Seconds to wait before the next attempt after ``failures`` (>= 1) failures in a row."""
+    return min(RETRY_MAX_S, RETRY_FIRST_S * 2.0 ** min(failures - 1, 16))
 
 
 def fsync_dir(directory: str | os.PathLike[str]) -> None:

@@ -36,6 +36,7 @@ import numpy as np
 from hal.backend import Backend, BackendFault, backend_status
 from kobot_agent import notify
 from kobot_agent.agent import Agent
+from kobot_agent.files import RETRY_MAX_S, retry_delay
 from kobot_agent.store import SaveThrottle, StateStore
 
 log = logging.getLogger("kobot_agent")
@@ -44,9 +45,6 @@ log = logging.getLogger("kobot_agent")
 LINK_BATCH = 16
 #: status lines are at least this far apart in wall time (s), whatever the speed
 STATUS_MIN_WALL_S = 1.0
-#: the first retry after a failed save, and the ceiling the delay doubles up to (s, monotonic)
-SAVE_RETRY_FIRST_S = 1.0
-SAVE_RETRY_MAX_S = 60.0
 
 
 class Runtime:
@@ -236,9 +234,7 @@ class Runtime:
         now = self.clock()
         self.last_save_ok = False
         self.save_failures += 1
-        self.next_save_retry = now + min(
-            SAVE_RETRY_MAX_S, SAVE_RETRY_FIRST_S * 2 ** min(self.save_failures - 1, 16)
-        )
+        self.next_save_retry = now + retry_delay(self.save_failures)
         if self.save_failures == 1:  # one line per episode: no traceback, no line per tick
             self._failing_since = now
             log.error(
@@ -247,7 +243,7 @@ class Runtime:
                 self.store.directory if self.store is not None else "?",
                 type(exc).__name__,
                 " ".join(str(exc).split())[:300],
-                SAVE_RETRY_MAX_S,
+                RETRY_MAX_S,
             )
 
     def _wait(self, deadline: float) -> float:

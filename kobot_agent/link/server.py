@@ -25,7 +25,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from kobot_agent.files import write_json_atomic
+from kobot_agent.files import retry_delay, write_json_atomic
 from kobot_agent.link.wire import (
     COMMANDS,
     KIND_REPLY,
@@ -47,10 +47,6 @@ from kobot_agent.link.wire import (
 log = logging.getLogger("kobot_agent.link")
 
 Handler = Callable[[str, dict[str, Any]], Mapping[str, Any]]
-
-#: retrying to persist counters that could not be written: first after this, doubling to the max (s)
-PERSIST_RETRY_FIRST_S = 1.0
-PERSIST_RETRY_MAX_S = 60.0
 
 
 class LinkServer:
@@ -208,8 +204,7 @@ class LinkServer:
             write_json_atomic(self._state_path, doc)
         except OSError as exc:
             self.persist_failures += 1
-            delay = PERSIST_RETRY_FIRST_S * 2 ** min(self.persist_failures - 1, 16)
-            self._retry_at = self._clock() + min(PERSIST_RETRY_MAX_S, delay)
+            self._retry_at = self._clock() + retry_delay(self.persist_failures)
             if self.persist_failures == 1:
                 log.error(
                     "link: cannot persist replay counters to %s (%s); START, STOP and RESET-LEARNING "
