@@ -20,7 +20,7 @@ from hal.frames import LandmarkSighting  # noqa: E402
 from hal.geometry import wrap_angle  # noqa: E402
 from hal.kobot import cvcompat  # noqa: E402
 from hal.kobot.aruco import CameraMount, LandmarkDetector, bilinear, marker_object_points  # noqa: E402
-from hal.kobot.camera import LandmarkCamera, ReplaySource, open_source  # noqa: E402
+from hal.kobot.camera import LandmarkCamera, ReplaySource, VideoCaptureSource, _to_gray, open_source  # noqa: E402
 from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer  # noqa: E402
 
 EDGE = 0.05  # 5 cm markers (docs/model.md §8)
@@ -317,6 +317,50 @@ def test_replay_source_reads_a_video_file(tmp_path):
     assert [s.marker_id for _ in range(3) for s in detector.detect(looping.read()[1])] == [2, 6, 2]
     once.close()
     looping.close()
+
+
+def test_video_capture_source_gives_gray_frames_and_ends_with_none(tmp_path):
+    """The live-camera path (VideoCapture: a USB camera, /dev/videoN) on a real colour video."""
+    renderer, detector = rig((320, 240))
+    path = tmp_path / "usb.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    if not writer.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    for marker_id in (5, 9):
+        gray = renderer.render(camera_pose(), [marker_seen_at(0.3, 0.0, 0.0, marker_id=marker_id)])
+        writer.write(cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR))  # a camera delivers BGR
+    writer.release()
+    source = VideoCaptureSource(str(path))
+    before = time.monotonic()
+    frames = [source.read(), source.read()]
+    assert source.read() is None  # a failed grab is no frame, not an exception
+    source.close()
+    assert all(before <= t <= time.monotonic() for t, _ in frames)
+    assert all(gray.dtype == np.uint8 and gray.shape == (240, 320) for _, gray in frames)
+    assert [s.marker_id for _, gray in frames for s in detector.detect(gray)] == [5, 9]
+
+
+def test_to_gray_takes_gray_bgr_and_bgra():
+    gray = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    assert _to_gray(cv2, gray) is gray
+    assert np.array_equal(_to_gray(cv2, bgr), gray)
+    assert np.array_equal(_to_gray(cv2, cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA)), gray)
+
+
+def test_a_camera_that_is_not_there_is_a_clear_error(tmp_path):
+    """open_source names the source it could not open instead of handing out a dead camera."""
+    missing = tmp_path / "video7"
+    with pytest.raises(OSError, match="cannot open video source"):
+        open_source(str(missing))
+    with pytest.raises(FileNotFoundError):
+        ReplaySource(missing)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no images in"):
+        open_source(str(tmp_path / "empty"))
+    (tmp_path / "broken.avi").write_bytes(b"not a video")
+    with pytest.raises(OSError, match="cannot open video"):
+        open_source(str(tmp_path / "broken.avi"))
 
 
 def test_a_replay_that_runs_out_says_so_once(tmp_path, caplog):
