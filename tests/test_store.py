@@ -124,6 +124,33 @@ def test_both_corrupt_is_unloadable_and_stays_so(tmp_path: Path) -> None:
     assert again.status is LoadStatus.UNLOADABLE and again.moved_aside == ()
 
 
+def test_every_corrupt_copy_is_kept_even_within_one_second(tmp_path: Path) -> None:
+    """Moved-aside files are evidence: a second corruption in the same second gets its own name."""
+    s = StateStore(tmp_path)
+    bad = [b"{" + bytes([65 + i]) for i in range(3)]
+    for data in bad:
+        s.save(payload(1))
+        s.current.write_bytes(data)
+        assert len(s.load().moved_aside) == 1
+    aside = sorted(tmp_path.glob("state.json.corrupt-*"))
+    assert sorted(p.read_bytes() for p in aside) == bad
+
+
+def test_an_unreadable_state_file_is_reported_and_the_previous_loaded(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    s = StateStore(tmp_path)
+    s.save(payload(1))
+    s.save(payload(2))
+    s.current.unlink()
+    s.current.mkdir()  # reading it fails with an OSError that is not "missing"
+    with caplog.at_level(logging.ERROR, logger="kobot_agent.store"):
+        r = s.load()
+    assert r.status is LoadStatus.LOADED and r.from_previous and r.payload == payload(1)
+    assert s.current.is_dir() and r.moved_aside == ()  # not ours to move: left for the operator
+    assert any("cannot read learning state file" in m for m in caplog.messages)
+
+
 def test_report_only_load_moves_nothing(tmp_path: Path) -> None:
     s = StateStore(tmp_path)
     s.save(payload(1))
