@@ -136,7 +136,10 @@ class Runtime:
     # -- the loop -------------------------------------------------------------------
 
     def run(self, duration: float | None = None) -> int:
-        """Tick until stopped (0), out of ``duration`` backend seconds (0), or failed (1)."""
+        """Tick until stopped (0), out of ``duration`` backend seconds (0), or failed (1).
+
+        A stop whose last save fails exits 1 too: learning was lost, so it was no clean stop.
+        """
         backend = self.backend
         agent = self.agent
         rng = self.rng
@@ -187,11 +190,12 @@ class Runtime:
             with contextlib.suppress(Exception):
                 backend.stop()
             notify.stopping()
-            if not self.save():
+            if not self.save():  # a stop that lost learning is not a clean stop: exit 1
                 log.error(
                     "shutdown: the learning state could not be saved; the last %.1f s of learning are lost",
                     self.unsaved_s(),
                 )
+                code = code or 1
             os.close(self._wake_r)
             os.close(self._wake_w)
         return code

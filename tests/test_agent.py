@@ -429,6 +429,23 @@ def test_a_full_disk_fails_saves_quietly_shows_in_status_and_saves_once_it_clear
     assert sum(" again, after " in line for line in log.splitlines()) == 1
 
 
+def test_a_stop_that_cannot_save_says_what_was_lost_and_exits_1(robot):
+    """SIGTERM on a full disk: motors stopped, one error line, and no exit 0 that claims a clean stop."""
+    configure(robot, agent={"autostart": True})
+    with FullDisk(robot["state"]) as disk:
+        proc = start_agent(robot)
+        disk.watch(proc.pid)
+        try:
+            assert wait_until(lambda: (robot["state"] / "state.json").exists(), 10, every=0.2), proc.head
+            disk.fill()
+            assert wait_until(lambda: (s := status(robot))["last_save_ok"] is False and s["unsaved_s"], 20)
+        finally:
+            code, _, log = stop(proc)
+    lost = [line for line in log.splitlines() if "shutdown: the learning state could not be saved" in line]
+    assert code == 1 and len(lost) == 1 and "ERROR" in lost[0] and "of learning are lost" in lost[0], log
+    assert "Traceback" not in log
+
+
 def test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay(robot):
     configure(robot, agent={"autostart": True})
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
