@@ -387,12 +387,15 @@ def test_an_mcu_reset_is_ridden_out_with_the_motors_stopped(open_rig, mcu_kind: 
     ticks = read_for(backend, 0.6)  # never raises
     emu.silent = False
     ticks += read_for(backend, 1.0)
-    first = next(i for i, (_, _, st) in enumerate(ticks) if st["mcu_state"] == "fault")
-    last_good = ticks[first - 1][1] if first else before
-    held = [f for _, f, st in ticks if st["mcu_state"] == "fault"]
-    assert all(f == last_good._replace(landmarks=()) for f in held)  # the world held still
-    stopped = [st["wheels_mm_s"] for _, _, st in ticks if st["mcu_state"] == "fault"]
-    assert all(w == [0, 0] for w in stopped)  # drive() kept the motors stopped meanwhile
+    assert any(st["mcu_state"] == "fault" for _, _, st in ticks)
+    # A held tick repeats the previous frame (a fresh one has a later t).  Which ticks those are
+    # is read from the frames: the status taken after a read can already show a fault that the
+    # link thread saw after that read had returned a fresh frame.
+    frames = [before, *(f for _, f, _ in ticks)]
+    held = [i for i in range(1, len(frames)) if frames[i].t == frames[i - 1].t]
+    assert len(held) >= 3, [st["mcu_state"] for _, _, st in ticks]  # silent for 0.6 s
+    assert all(frames[i] == frames[i - 1]._replace(landmarks=()) for i in held)  # the world held still
+    assert all(ticks[i - 1][2]["wheels_mm_s"] == [0, 0] for i in held)  # drive() kept the motors stopped
     status = backend.status()
     assert status["mcu_state"] == "ok" and status["mcu_faults"] == 1 and status["fault_s"] == 0.0
     assert status["last_fault"] and status["serial"]["reconnects"] == 1
