@@ -405,15 +405,8 @@ class NatNetStreamer:
         if self._noise > 0:
             scale = (self._noise, self._noise, self._noise / HEADING_BASELINE_M)
             jitter = (self._rng.standard_normal((n, 3)) * scale).tolist()
-        pack, sin, cos, held, noise, height = (
-            _BODY.pack,
-            math.sin,
-            math.cos,
-            self._held,
-            self._noise,
-            MARKER_HEIGHT_M,
-        )
-        y_up = self._up == "y"
+        pack, sin, cos, held = _BODY.pack, math.sin, math.cos, self._held
+        noise, height, y_up = self._noise, MARKER_HEIGHT_M, self._up == "y"
         records = []
         untracked = dropped = 0
         for i, (body_id, x, y, theta, tracked) in enumerate(bodies):
