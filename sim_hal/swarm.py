@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from hal.commands import STOP, MotionCommand
+from hal.nas import change_figures, steady_figures
 from kobot_agent.controller import make_controller
 from sim_hal.kernel import open_kernel
 from sim_hal.recorder import Recorder, mean_reward
@@ -204,18 +205,13 @@ class Swarm:
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: NAS steady state and mean, sizes, and (dynamic) around the move."""
-        nas = [v for _, v in self.samples]
         k = self.scenario.nas.steady_samples
         out: dict[str, Any] = {
             "scenario": self.scenario.name,
             "method": self.scenario.controller.method,
             "seed": self.seed,
             "robots": self.scenario.robots,
-            "nas_steady": _mean(nas[-k:]),
-            # docs/model.md §7.1: a lower-variance companion, the mean over the run's second half
-            "nas_tail_mean": self._tail_mean(0.0, self.t),
-            "nas_mean": _mean(nas),
-            "nas_samples": len(nas),
+            **steady_figures(self.samples, k, self.t),
             "sim_seconds": self.t,
             "robot_ticks": self.ticks * self.scenario.robots,
             "blocked_s": round(self.world.blocked.blocked_s, 3),
@@ -223,24 +219,11 @@ class Swarm:
         out["actions"] = sum(r.chosen for r in self.recorders)
         out["mean_reward"] = mean_reward(self.recorders)
         if self.change_time is not None:
-            before = [v for t, v in self.samples if t < self.change_time]
-            out["nas_steady_before_change"] = _mean(before[-k:])
-            out["nas_steady_after_change"] = _mean(nas[-k:])
-            out["nas_tail_mean_before_change"] = self._tail_mean(0.0, self.change_time)
-            out["nas_tail_mean_after_change"] = self._tail_mean(self.change_time, self.t)
+            out.update(change_figures(self.samples, k, self.t, self.change_time))
             out["change_time"] = self.change_time
         return out
-
-    def _tail_mean(self, start: float, end: float) -> float:
-        """Mean NAS over the second half of [start, end): samples at (start + end) / 2 <= t < end."""
-        mid = (start + end) / 2
-        return _mean([v for t, v in self.samples if mid <= t < end])
 
 
 def _sleeping(cmd: MotionCommand, t: float) -> bool:
     """Whether ``cmd`` is a wait that lasts beyond ``t`` (its robot sleeps through it)."""
     return not cmd.while_silent and cmd.hold_until > t and not cmd.v and not cmd.omega
-
-
-def _mean(values: list[float]) -> float:
-    return float(sum(values) / len(values)) if values else 0.0

@@ -17,6 +17,7 @@ import numpy as np
 
 from hal.commands import MotionCommand
 from hal.frames import Pose
+from hal.nas import nas
 from sim_hal.noise import OdometryNoise
 from sim_hal.scenario import Scenario
 
@@ -68,6 +69,7 @@ class Cue:
         return self.peak * math.exp(self._k * d2)
 
     def contains(self, px: float, py: float) -> bool:
+        """Whether point (px, py) is on the cue (edge included), as :func:`hal.nas.nas` counts it."""
         return (px - self.x) ** 2 + (py - self.y) ** 2 <= self.radius2
 
 
@@ -249,7 +251,7 @@ class World:
     def nas(self) -> float:
         """Normalized aggregation size: robots whose centre is on the cue, over N."""
         cue = self.cue
-        return sum(cue.contains(x, y) for x, y in zip(self.xs, self.ys, strict=True)) / self.n
+        return nas(self.xs, self.ys, cue.x, cue.y, cue.radius2)
 
     def pose(self, i: int) -> Pose:
         """Robot i's true pose (simulation ground truth, never given to a controller)."""
