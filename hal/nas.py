@@ -37,7 +37,9 @@ def tail_mean(samples: Sequence[tuple[float, float]], start: float, end: float) 
     return mean([v for t, v in samples if mid <= t < end])
 
 
-def steady_figures(samples: Sequence[tuple[float, float]], steady_samples: int, end: float) -> dict[str, float]:
+def steady_figures(
+    samples: Sequence[tuple[float, float]], steady_samples: int, end: float
+) -> dict[str, float]:
     """The NAS figures of a run's summary from its (t, nas) samples, a run of ``end`` seconds.
 
     ``nas_steady``: the paper's steady NAS, the mean of the last ``steady_samples`` samples;
