@@ -302,6 +302,7 @@ robots:
         link_port=DEFAULT_PORT,
         config={"agent.tick_s": 0.1, "controller.method": "rla", "robot.id": "kobot-01"},
         service_manager="systemd",
+        mocap_id=1,
     )
     assert (two.host, two.ssh_port, two.link_port, two.ssh_user) == ("fe80::2", 2222, 47900, "kobot")
     assert two.config == {"agent.tick_s": 0.1, "controller.method": "beeclust", "robot.id": "kobot-02"}

@@ -1,8 +1,9 @@
 """The fleet inventory (``FLEET.yaml``, ``docs/inventory.md``), shared by kobot-fleet and the deploy tool.
 
 A top-level ``robots:`` list of entries (``id``, ``host``, ``ssh_port``, ``ssh_user``,
-``link_port``, ``config``, ``service_manager``, and for the deploy tool ``ssh_options`` and
-``install_env``) and an optional ``defaults:`` mapping applied under every entry.  Every
+``link_port``, ``config``, ``service_manager``, for the deploy tool ``ssh_options`` and
+``install_env``, and for the experiment station ``mocap_id``) and an optional ``defaults:``
+mapping applied under every entry.  Every
 problem raises :class:`InventoryError` naming the entry and the key, so a typo never
 silently falls back to a default.
 """
@@ -36,7 +37,10 @@ DEFAULTS: dict[str, Any] = {
 MERGED = ("config", "install_env")
 ENV_RE = re.compile(r"[A-Z_][A-Z0-9_]*")
 SSH_OPTION_RE = re.compile(r"[A-Za-z][A-Za-z0-9]*[= ]\S.*")
-ENTRY_KEYS = ("id", "host", *DEFAULTS)
+#: keys of an entry alone (never in ``defaults:``): its id, its host and its tracker body id
+ENTRY_KEYS = ("id", "host", *DEFAULTS, "mocap_id")
+#: the largest rigid-body / marker id (NatNet's ids are 32-bit signed)
+MAX_MOCAP_ID = 2**31 - 1
 
 
 class InventoryError(ValueError):
@@ -59,6 +63,10 @@ class Robot:
     ssh_options: tuple[str, ...] = ()
     #: environment for deploy/install.sh on the robot (KOBOT_PREFIX, KOBOT_ETC, ...)
     install_env: Mapping[str, str] = field(default_factory=dict)
+    #: the experiment station's id for this robot: its rigid body in the motion-capture stream, or
+    #: the id of the marker on its top for the overhead camera; :func:`parse_inventory` always sets
+    #: it (the entry's value, by default the robot's 1-based position in the inventory)
+    mocap_id: int | None = None
 
 
 def load_inventory(path: str | os.PathLike[str]) -> list[Robot]:
@@ -89,11 +97,21 @@ def parse_inventory(data: Any, source: str = "inventory") -> list[Robot]:
         raise InventoryError(f"{source}: robots: expected a non-empty list of entries")
     robots: list[Robot] = []
     seen: set[str] = set()
+    bodies: dict[int, str] = {}
     for i, entry in enumerate(entries):
-        robot = _entry(f"{source}: robots[{i}]", entry, base)
+        robot = _entry(f"{source}: robots[{i}]", entry, base, default_mocap_id=i + 1)
+        where = f"{source}: robots[{i}] ({robot.id})"
         if robot.id in seen:
-            raise InventoryError(f"{source}: robots[{i}] ({robot.id}): id: duplicate of an earlier entry")
+            raise InventoryError(f"{where}: id: duplicate of an earlier entry")
+        assert robot.mocap_id is not None
+        if robot.mocap_id in bodies:
+            given = "" if "mocap_id" in entry else " (its default: the 1-based position)"
+            raise InventoryError(
+                f"{where}: mocap_id: {robot.mocap_id}{given} is also {bodies[robot.mocap_id]}'s; "
+                "every robot needs its own rigid-body id"
+            )
         seen.add(robot.id)
+        bodies[robot.mocap_id] = f"robots[{i}] ({robot.id})"
         robots.append(robot)
     return robots
 
@@ -126,7 +144,7 @@ def select(robots: Iterable[Robot], ids: Iterable[str]) -> list[Robot]:
     return [r for r in robots if r.id in wanted]
 
 
-def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
+def _entry(where: str, entry: Any, base: Mapping[str, Any], default_mocap_id: int = 1) -> Robot:
     if not isinstance(entry, Mapping):
         raise InventoryError(f"{where}: expected a mapping with id and host")
     rid = entry.get("id")
@@ -151,7 +169,12 @@ def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
         raise InventoryError(
             f"{where}: config.robot.id: got {show(robot_id)}, expected the entry's id {show(rid)}"
         )
-    return Robot(id=rid, host=host.strip("[]"), **{**values, "config": config})
+    mocap_id = entry.get("mocap_id", default_mocap_id)
+    if not isinstance(mocap_id, int) or isinstance(mocap_id, bool) or not 0 <= mocap_id <= MAX_MOCAP_ID:
+        raise InventoryError(
+            f"{where}: mocap_id: got {show(mocap_id)}, expected a rigid-body or marker id 0..{MAX_MOCAP_ID}"
+        )
+    return Robot(id=rid, host=host.strip("[]"), **{**values, "config": config}, mocap_id=mocap_id)
 
 
 def _check(where: str, key: str, value: Any) -> Any:
