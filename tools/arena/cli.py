@@ -68,6 +68,9 @@ def build_parser() -> Parser:
         "--hold-s", type=float, metavar="S", help="hold a lost pose this long (default: the run's)"
     )
     rep.add_argument(
+        "--until", type=float, metavar="SECONDS", help="end at the first frame at or after this run time"
+    )
+    rep.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -210,27 +213,6 @@ def _until(text: str | None) -> tuple[float | None, bool]:
     return seconds, False
 
 
-def _station(
-    robots: list[Any], scenario: Any, settings: Any, duration: float | None, info: dict[str, Any]
-) -> Any:
-    from tools.arena.station import Station
-
-    c = scenario.cue
-    move = None
-    if c.move_to is not None:
-        total = duration if duration is not None else scenario.duration
-        move = (float(c.move_to[0]), float(c.move_to[1]), total * c.change_at)
-    return Station(
-        robots,
-        (c.x, c.y, c.radius),
-        settings,
-        interval_s=scenario.nas.interval_s,
-        steady_samples=scenario.nas.steady_samples,
-        move=move,
-        info=info,
-    )
-
-
 def _open(url: str, settings: Any, bodies: Sequence[int]) -> Any:
     from tools.arena.sources import SourceError, open_source
 
@@ -254,7 +236,7 @@ def _experiment(args: argparse.Namespace) -> int:
     from sim_hal.scenario import load_scenario
     from tools.arena.record import out_dir_problem
     from tools.arena.run import Experiment, run_experiment
-    from tools.arena.station import ArenaRobot
+    from tools.arena.station import ArenaRobot, Station
 
     control = args.command == "run"
     scen_over, station_over = _split_overrides(args.overrides)
@@ -283,7 +265,7 @@ def _experiment(args: argparse.Namespace) -> int:
         "mode": args.command,
         "until": args.until,
     }
-    station = _station(robots, scenario, settings, until, info)
+    station = Station.for_scenario(robots, scenario, settings, until, info)
     station.until = until
     source = _open(url, settings, [r.body for r in robots])
     say_source(source)
@@ -367,7 +349,6 @@ def _calibrate(args: argparse.Namespace) -> int:
     from tools.arena.sources import IDENTITY
 
     source = _open(url, replace(settings, transform=IDENTITY), list(points))
-    say_source(source)
     try:
         seen = average_poses(source, list(points), args.seconds)
     finally:
@@ -449,10 +430,10 @@ def _points(args: argparse.Namespace) -> dict[int, tuple[float, float]]:
 def _replay(args: argparse.Namespace) -> int:
     from sim_hal.scenario import load_scenario
     from tools.arena.record import RunFolder, out_dir_problem
-    from tools.arena.run import replay_folder
+    from tools.arena.run import print_summary, replay_folder
     from tools.arena.sources import SourceError
     from tools.arena.sources.replay import ReplaySource
-    from tools.arena.station import ArenaRobot
+    from tools.arena.station import ArenaRobot, Station
 
     path: Path = args.run
     poses = path / "poses.csv" if path.is_dir() else path
@@ -490,7 +471,10 @@ def _replay(args: argparse.Namespace) -> int:
     move = rec_settings.get("move")
     duration = recorded.get("duration_s")
     info = {"scenario": scenario.name, "replay_of": str(path), "method": recorded.get("method")}
-    station = _station(robots, scenario, settings, None, info)
+    if args.until is not None and not (math.isfinite(args.until) and args.until > 0):
+        raise ValueError(f"--until {args.until:g}: expected seconds > 0")
+    station = Station.for_scenario(robots, scenario, settings, args.until, info)
+    station.until = args.until
     if move is not None and args.scenario is None:
         station.move = (float(move["x"]), float(move["y"]), float(move["t"]))
         station.change_time = station.move[2]
@@ -500,28 +484,14 @@ def _replay(args: argparse.Namespace) -> int:
             fail(problem, PROG)
         folder = RunFolder(args.out, poses=False)
         station.observers.append(folder)
-    replay_folder(station, source, duration if args.scenario is None else None)
+    replay_folder(station, source, duration if args.scenario is None and args.until is None else None)
     summary = station.summary()
     summary["source_stats"] = source.stats()
     source.close()
     if folder is not None:
         folder.write_summary(summary)
         folder.close()
-    if args.json:
-        print(strict_json(summary))
-    else:
-        for key in (
-            "scenario",
-            "robots",
-            "duration_s",
-            "nas_steady",
-            "nas_tail_mean",
-            "nas_mean",
-            "nas_samples",
-            "t_steady",
-            "nas_at_steady",
-        ):
-            print(f"{key:>14}: {summary.get(key)}")
+    print_summary(summary, args.json)
     return 0
 
 

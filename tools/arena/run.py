@@ -16,8 +16,10 @@ The order of a run (docs/arena.md "A run"):
 6. STOP to every robot (again to any that does not confirm), a last STATUS, summary.json, and
    ``--collect`` (deploy/fleet collect).
 
-Exit status: 0 for a run that ended as asked, 1 when the fleet was not ready, a robot did not
-confirm STOP, or the run ended on the source's silence; 2 for bad usage (cli.py).
+Exit status: 0 for a run that ended as asked; 1 when the fleet was not ready, a robot did not
+confirm STOP, or the run ended on the source's silence or with no robot running; 128 + N when a
+signal N ended it (every robot stopped and the folder written all the same); 2 for bad usage
+(cli.py).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import strict_json
+from hal.cliutil import rounded, strict_json
 from kobot_agent import __version__
 from tools.arena.console import ConsoleView
 from tools.arena.fleetlink import READY_STATES, FleetLink, StatusPoller, describe, ok, stopped
@@ -204,8 +206,10 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
         station.log("end", f"the run ends: {why}", why=why)
         if exp.control and started:
             code = max(code, _stop(exp, started))
-        if why in ("silence", "error"):
+        if why in ("silence", "error", "robots"):
             code = max(code, 1)
+        if signals.caught is not None:  # stopped cleanly, but not as asked: 128 + the signal, as a shell says
+            code = max(code, 128 + signals.caught)
     if exp.link is not None:  # a last look at every robot, for the summary (no lease)
         station.on_statuses(exp.link.status([r.id for r in exp.robots]), time.time())
     summary = station.summary()
@@ -216,7 +220,7 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
     exp.source.close()
     if exp.collect is not None:
         code = max(code, collect(exp))
-    _print_summary(summary, json_out)
+    print_summary(summary, json_out)
     return code
 
 
@@ -379,10 +383,12 @@ def _close(exp: Experiment, folder: RunFolder | None) -> None:
         folder.close()
 
 
-def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
+def print_summary(summary: dict[str, Any], as_json: bool) -> None:
+    """The summary's main figures one per line (rounded as the project rounds), or all of it as JSON."""
     if as_json:
         print(strict_json(summary))
         return
+    shown = rounded(summary)
     for key in (
         "scenario",
         "method",
@@ -397,10 +403,8 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
         "nas_self_mean",
         "ended",
     ):
-        value = summary.get(key)
-        print(
-            f"{key:>16}: {'-' if value is None else (round(value, 4) if isinstance(value, float) else value)}"
-        )
+        value = shown.get(key)
+        print(f"{key:>16}: {'-' if value is None else value}")
 
 
 def replay_folder(station: Station, source: PoseSource, end_t: float | None) -> None:

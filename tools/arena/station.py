@@ -205,6 +205,34 @@ class Station:
         self._next_poses = 0.0
         self._last_frame_wall: float | None = None
 
+    @classmethod
+    def for_scenario(
+        cls,
+        robots: Sequence[ArenaRobot],
+        scenario: Any,
+        settings: StationConfig,
+        duration: float | None = None,
+        info: Mapping[str, Any] | None = None,
+    ) -> Station:
+        """A station for a kobot-sim scenario (its cue, its move, its NAS sampling).
+
+        A moving cue moves at ``change_at`` x the run's ``duration`` (the scenario's own without one).
+        """
+        c = scenario.cue
+        move = None
+        if c.move_to is not None:
+            total = duration if duration is not None else scenario.duration
+            move = (float(c.move_to[0]), float(c.move_to[1]), total * c.change_at)
+        return cls(
+            robots,
+            (c.x, c.y, c.radius),
+            settings,
+            interval_s=scenario.nas.interval_s,
+            steady_samples=scenario.nas.steady_samples,
+            move=move,
+            info={"scenario": scenario.name, **(info or {})},
+        )
+
     # -- the run's frame -------------------------------------------------------------------
 
     @property
