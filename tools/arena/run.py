@@ -229,7 +229,7 @@ def _start(exp: Experiment, ids: list[str], lease_s: float) -> tuple[list[str], 
     assert exp.link is not None
     station = exp.station
     results = exp.link.start(ids, lease_s)
-    station.on_statuses(results, time.time())
+    station.on_statuses(results, time.time(), expected=True)
     started = [rid for rid, res in results if ok(res) and res.get("state") == "RUNNING"]
     failed = [(rid, res) for rid, res in results if rid not in started]
     for rid, res in results:
@@ -312,7 +312,7 @@ def _stop(exp: Experiment, ids: list[str]) -> int:
     """Step 6: STOP every robot (retried); 1 when one did not confirm, named in an event."""
     assert exp.link is not None
     results = exp.link.stop(ids)
-    exp.station.on_statuses(list(results.items()), time.time())
+    exp.station.on_statuses(list(results.items()), time.time(), expected=True)
     code = 0
     for rid in ids:
         res = results[rid]

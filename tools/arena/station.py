@@ -414,8 +414,16 @@ class Station:
 
     # -- STATUS ----------------------------------------------------------------------------
 
-    def on_statuses(self, results: Sequence[tuple[str, Mapping[str, Any] | Exception]], wall: float) -> None:
-        """Take one STATUS round: (robot id, reply body or the link's error) per robot."""
+    def on_statuses(
+        self,
+        results: Sequence[tuple[str, Mapping[str, Any] | Exception]],
+        wall: float,
+        expected: bool = False,
+    ) -> None:
+        """Take one STATUS round: (robot id, reply body or the link's error) per robot.
+
+        ``expected``: the replies to the station's own START or STOP, whose state changes are no news.
+        """
         for rid, result in results:
             rs = self.status.get(rid)
             if rs is None:
@@ -435,7 +443,8 @@ class Station:
             before = dict(rs.fields)
             rs.ok, rs.error, rs.last_seen = True, None, wall
             rs.fields = {k: result[k] for k in STATUS_FIELDS if k in result}
-            self._status_events(rid, before, rs.fields)
+            if not expected:
+                self._status_events(rid, before, rs.fields)
         reporting = [
             rs.fields["intensity"]
             for rs in self.status.values()
