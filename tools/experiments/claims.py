@@ -35,6 +35,9 @@ FLAT = 0.10
 PAPER_BEECLUST = 0.37
 #: the paper's no-noise steady NAS of LBA and RLA (Fig. 7a, 9): what the fov sweep is compared with
 PAPER_LEARNED = 0.70
+#: Fig. 14: the paper's real-robot medians (N = 4; §5.2 gives no numbers for N = 6); the one place
+#: they live (the report's claims, the figures and ``kobot-experiments real RUN_DIR...`` read them)
+PAPER_REAL = {"real-4": {"beeclust": 0.45, "lba": 0.58, "rla-cyclical": 0.62}}
 #: the paper's learning methods, the ones its 0.70 is about (the field-of-view calibration reads them)
 PAPER_LEARNERS = ("lba", "rla-cyclical", "rla-vdbe")
 

@@ -16,6 +16,7 @@ from tools.experiments.claims import (
     NEAR,
     PAPER_LEARNED,
     PAPER_LEARNERS,
+    PAPER_REAL,
     Claim,
     Reading,
     Test,
@@ -183,11 +184,8 @@ def policy(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value],
 
 
 def real(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
-    paper = {
-        ("real-4", "beeclust"): "0.45 (real)",
-        ("real-4", "lba"): "0.58 (real)",
-        ("real-4", "rla-cyclical"): "0.62 (real)",
-    }
+    paper = {(s, m): f"{v:.2f} (real)" for s, values in PAPER_REAL.items() for m, v in values.items()}
+    four = PAPER_REAL["real-4"]
     values, out = [], []
     for s in grids.REAL_SCENARIOS:
         g = {}
@@ -201,7 +199,8 @@ def real(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], l
         out.append(
             Claim(
                 f"{s}: BEECLUST < LBA < RLA (medians)",
-                "BEECLUST 0.45 < LBA 0.58 < RLA 0.62 (N = 4, real robots)"
+                f"BEECLUST {four['beeclust']:.2f} < LBA {four['lba']:.2f} < RLA {four['rla-cyclical']:.2f} "
+                "(N = 4, real robots)"
                 if s == "real-4"
                 else "the same ordering as N = 4",
                 f"BEECLUST {b:.3f}, LBA {lba:.3f}, RLA {rla:.3f}",

@@ -6,11 +6,13 @@
                       [--no-cache] [--cache DIR] [--code-version HASH]
     kobot-experiments sweep --methods A,B [--set KEY=V1,V2,... ...] [--trials N]
                       [--duration S] [--scenario NAME|FILE.yaml] [--out DIR] [same runner options]
+    kobot-experiments real RUN_DIR... [--out DIR] [--trials N] [--seed-base K] [same runner options]
 
 Runs the grid, caches every run under DIR/cache, writes DIR/results.csv,
 DIR/series.csv, one PNG per figure and DIR/REPORT.md (a sweep: results.csv and
-sweep.png).  Missing matplotlib, an unwritable --out and bad sweep input are
-refused in one line (exit 2) before anything runs.
+sweep.png; real runs: REAL.md, fig14_real_runs.png and real.json).  Missing
+matplotlib, an unwritable --out and bad sweep input are refused in one line (exit 2)
+before anything runs.
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "experiment",
         choices=(*NAMES, "all", "fov", "sweep"),
         help="a figure of the paper, all of them, the field-of-view sweep (not in all) or a custom sweep",
+    )
+    p.add_argument(
+        "runs",
+        nargs="*",
+        type=Path,
+        metavar="RUN_DIR",
+        help="real only: kobot-arena run folders, beside simulated runs of their preset and duration",
     )
     p.add_argument(
         "--out",
@@ -126,6 +135,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error("--seed-base must be at least 0")
     if args.scheduler and args.executor != "dask":
         p.error("--scheduler needs --executor dask")
+    if args.runs and args.experiment != "real":
+        p.error(f"RUN_DIR ({args.runs[0]}): only 'real' takes run folders")
     if args.experiment == "sweep":
         if args.methods is None:
             p.error("sweep needs --methods A,B,...")
@@ -188,6 +199,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         except (ConfigError, ValueError, OSError) as exc:
             fail(str(exc), PROG)
+    real_runs = None
+    if args.runs:
+        from tools.experiments import realruns
+
+        try:
+            real_runs = [realruns.load_run(path) for path in args.runs]
+        except (realruns.RunFolderError, ConfigError) as exc:
+            fail(str(exc), PROG)
     preflight(args)
     # import the simulator before hashing it and before the pool forks its workers
     import sim_hal.swarm  # noqa: F401
@@ -196,7 +215,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     git = "n/a (code version pinned)" if args.code_version else _git_head()
     out: Path = args.out
     cache = None if args.no_cache else Cache(args.cache or out / "cache", version)
-    if sweep is not None:
+    if real_runs is not None:
+        sims = realruns.simulated_runs(real_runs, args.trials or grids.FULL_TRIALS, args.seed_base)
+        runs = sorted({r for rs in sims.values() for r in rs}, key=lambda r: -r.duration)
+        chosen = []
+    elif sweep is not None:
         runs = sweep.runs()
         chosen = []
     else:
@@ -230,6 +253,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "quick": args.quick,
         "load_start": [round(x, 2) for x in load_start],
     }
+    if real_runs is not None:
+        written = realruns.write(out, real_runs, sims, results, meta)
+        print(
+            f"done in {time.monotonic() - started:.0f} s: {', '.join(p.name for p in written)} in {out}",
+            file=sys.stderr,
+        )
+        return 0
     if sweep is not None:
         return _finish_sweep(out, sweep, results, meta, started)
     write_csv(out, chosen, results)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from tools.experiments import grids
+from tools.experiments.claims import PAPER_REAL
 from tools.experiments.grids import Experiment
 from tools.experiments.stats import Results, band, scalar, summary_field, trials
 
@@ -22,8 +23,6 @@ COLORS = {"beeclust": "0.3", "lba": "tab:blue", "rla-cyclical": "tab:red", "rla-
 LABELS = {"beeclust": "BEECLUST", "lba": "LBA", "rla-cyclical": "RLA cyclical", "rla-vdbe": "RLA VDBE"}
 #: colours for methods beyond the paper's four (a plugin added to the grids), in turn
 OTHER_COLORS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
-#: Fig. 14: the paper's real-robot medians (N = 4; §5.2 gives no numbers for N = 6)
-REAL_ROBOTS = {"real-4": {"beeclust": 0.45, "lba": 0.58, "rla-cyclical": 0.62}}
 #: Fig. 7: the paper's steady NAS before the move, per noise level (deg)
 PAPER_BEFORE = {
     0.0: {"beeclust": 0.37, "lba": 0.70, "rla-cyclical": 0.70, "rla-vdbe": 0.70},
@@ -361,7 +360,7 @@ def real(exp: Experiment, results: Results, path: Path) -> None:
             boxprops={"facecolor": "pink"},
             medianprops={"color": "k"},
         )
-        paper = REAL_ROBOTS.get(scen)
+        paper = PAPER_REAL.get(scen)
         if paper:
             ax.plot(pos, [paper[m] for m in methods], "D", color="tab:blue", label="paper, real robots")
             ax.legend(fontsize=8)
