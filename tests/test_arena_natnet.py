@@ -385,3 +385,29 @@ def test_a_taken_port_is_one_line(server: FakeServer) -> None:
             )
     finally:
         taken.close()
+
+
+finite = st.floats(-10, 10, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(finite, finite, finite, finite, finite, finite, finite, st.booleans()), max_size=8),
+    st.sampled_from(["y", "z"]),
+    st.floats(-180, 180),
+)
+def test_the_sources_hot_loop_is_floor_pose_then_the_transform(bodies, up, theta) -> None:
+    """NatNetSource inlines floor_pose and Transform2D.apply for speed: it must equal them."""
+    src = NatNetSource.__new__(NatNetSource)  # the pose conversion only, no sockets
+    t = Transform2D(theta, 0.3, -0.2)
+    src._c, src._s, src._tx, src._ty, src._a = t.parts
+    src._known, src.up, src._counts, src._unknown_ids = None, up, {"nonfinite": 0}, set()
+    rigid = [RigidBody(k, *b) for k, b in enumerate(bodies)]
+    for body, pose in zip(rigid, src._poses(rigid), strict=True):
+        ref = floor_pose(body, up)
+        if ref is None:
+            assert not pose.tracked
+            continue
+        x, y, h = t.apply(*ref)
+        assert (pose.x, pose.y) == pytest.approx((x, y), abs=1e-12)
+        assert abs(math.remainder(pose.theta - h, math.tau)) < 1e-9 and pose.tracked == body.valid

@@ -279,8 +279,8 @@ class Station:
                 self.unknown_bodies.add(p.body)
                 continue
             tr._frame = k
-            if p.tracked or p.seen is not None:
-                tr.x, tr.y, tr.theta = round(p.x, 4), round(p.y, 4), round(p.theta, 4)
+            if p.tracked or p.seen is not None:  # kept to 0.1 mm: what poses.csv records
+                tr.x, tr.y, tr.theta = round(p.x, 4), round(p.y, 4), p.theta
                 tr.seen = frame.t if p.seen is None else p.seen
             if p.tracked:
                 tr.frames += 1
@@ -314,8 +314,7 @@ class Station:
         """Which robots are counted now; an event when one is left out or comes back."""
         hold = self.hold_s
         for tr in self.tracks.values():
-            seen = None if tr.seen is None else self.rel(tr.seen)
-            counted = tr.tracked or (seen is not None and t - seen <= hold)
+            counted = tr.tracked or (tr.seen is not None and t - self.rel(tr.seen) <= hold)
             if counted == tr.counted and tr.flagged != counted:
                 continue
             if counted and tr.flagged:

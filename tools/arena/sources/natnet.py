@@ -208,7 +208,10 @@ def decode_frame(payload: memoryview | bytes, version: tuple[int, int]) -> Mocap
     if size != n * _RB.size:
         raise PacketError("garbage", f"{n} rigid bodies in {size} bytes")
     r.need(size)
-    bodies = [_body(_RB.unpack_from(r.data, r.pos + k * _RB.size)) for k in range(n)]
+    bodies = [
+        RigidBody(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], bool(v[9] & 1))
+        for v in _RB.iter_unpack(r.data[r.pos : r.pos + size])
+    ]
     r.pos += size
     # skeletons: id, rigid-body count, rigid bodies
     n = r.count("skeletons", 8)
@@ -255,10 +258,6 @@ def _size(r: _Reader) -> int:
         raise PacketError("garbage", f"block size {size}")
     r.need(size)
     return size
-
-
-def _body(v: tuple[Any, ...]) -> RigidBody:
-    return RigidBody(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], bool(v[9] & 1))
 
 
 def decode_server_info(payload: memoryview | bytes) -> ServerInfo:
@@ -630,8 +629,10 @@ class NatNetSource:
         return None
 
     def _poses(self, bodies: list[RigidBody]) -> tuple[TrackedPose, ...]:
+        """Rigid bodies -> arena poses: floor_pose and the transform, inlined (the hot loop)."""
         c, s, tx, ty, a = self._c, self._s, self._tx, self._ty, self._a
-        known, up, counts = self._known, self.up, self._counts
+        known, yup, counts = self._known, self.up == "y", self._counts
+        atan2, isfinite, tau, pi = math.atan2, math.isfinite, 2.0 * math.pi, math.pi
         out = []
         for b in bodies:
             if known is not None and b.id not in known:
@@ -640,14 +641,17 @@ class NatNetSource:
                     self._unknown_ids.add(b.id)
                     counts["unknown_bodies"] = len(self._unknown_ids)
                 continue
-            pose = floor_pose(b, up)
-            if pose is None:
+            qx, qy, qz, qw = b.qx, b.qy, b.qz, b.qw
+            n2 = qx * qx + qy * qy + qz * qz + qw * qw
+            x, y = (b.x, -b.z) if yup else (b.x, b.y)
+            if not (n2 > 1e-12 and isfinite(n2) and isfinite(x) and isfinite(y)):
                 if b.valid:
                     counts["nonfinite"] += 1
                 out.append(TrackedPose(b.id, 0.0, 0.0, 0.0, False))
                 continue
-            x, y, h = pose
-            h = (h + a + math.pi) % (2.0 * math.pi) - math.pi
+            vx = 1.0 - 2.0 * (qy * qy + qz * qz) / n2
+            vy = 2.0 * ((qw * qy - qx * qz) if yup else (qx * qy + qw * qz)) / n2
+            h = (atan2(vy, vx) + a + pi) % tau - pi
             out.append(TrackedPose(b.id, c * x - s * y + tx, s * x + c * y + ty, h, b.valid))
         return tuple(out)
 
