@@ -161,20 +161,18 @@ def test_a_robot_that_stops_during_the_run_is_a_fault_event() -> None:
 
 
 @settings(max_examples=50, deadline=None)
-@given(st.lists(st.sampled_from([0.0, 0.25, 0.5, 0.75, 1.0]), min_size=0, max_size=400), st.integers(1, 40))
-def test_the_online_detector_marks_the_first_sample_the_batch_rule_holds_at(values, span) -> None:
-    window, tol = 50, 0.1
+@given(st.lists(st.sampled_from([0.0, 0.25, 0.5, 0.75, 1.0]), min_size=0, max_size=400), st.integers(1, 80))
+def test_the_online_detector_marks_the_first_sample_the_batch_rule_holds_at(values, lag) -> None:
+    window, tol = 50, 0.1025  # means move in steps of 0.005: the tolerance is never a tie
     samples = [(10.0 * k, v) for k, v in enumerate(values)]
     c = np.concatenate([[0.0], np.cumsum(values)])
     means = (c[window:] - c[:-window]) / window if len(values) >= window else np.array([])
     expected = None
-    for i in range(span, len(means)):
-        seg = means[i - span : i + 1]
-        if seg.max() - seg.min() <= tol + 1e-12:
+    for i in range(lag, len(means)):
+        if abs(means[i] - means[i - lag]) <= tol:
             expected = samples[i + window - 1][0]
             break
-    got = online_t_steady(samples, window, span, tol)
-    assert got == expected or (got is not None and expected is not None and abs(got - expected) <= 10.0 * 0)
+    assert online_t_steady(samples, window, lag, tol) == expected
 
 
 def test_mser_cuts_a_transient_and_keeps_a_stationary_series() -> None:
@@ -209,10 +207,10 @@ def test_the_detector_is_fed_live_by_the_station_and_marks_t_steady() -> None:
         s.on_frame(frame(10.0 * k, {1: ON if on else OFF, 2: ON, 3: OFF, 4: OFF}))
     values = [x.nas for x in s.samples]
     assert s.t_steady == online_t_steady(
-        list(zip([x.t for x in s.samples], values, strict=True)), 100, 30, 0.05
+        list(zip([x.t for x in s.samples], values, strict=True)), 100, None, 0.05
     )
     assert s.t_steady is not None and any(e.kind == "steady" for e in s.events)
-    det = SteadyDetector(100, 30, 0.05)
+    det = SteadyDetector(100, None, 0.05)
     for x in s.samples:
         det.add(x.t, x.nas)
     assert det.t_steady == s.t_steady and det.level == s.summary()["nas_at_steady"]
@@ -221,9 +219,10 @@ def test_the_detector_is_fed_live_by_the_station_and_marks_t_steady() -> None:
 # -- the run folder and its replay --------------------------------------------------------------
 
 
-def synthetic_run(out: Path) -> dict:
+def synthetic_run(out: Path, align: bool = False) -> dict:
     """A station fed a jittery stream with tracking losses, written to a run folder."""
-    s = station(hold_s=1.5)
+    cfg = StationConfig(hold_s=1.5, poses_every_s=0.5, align_samples=align)
+    s = Station.for_scenario(ROBOTS, load_scenario("real-4"), cfg)
     s.until = 400.0
     folder = RunFolder(out)
     s.observers.append(folder)
@@ -237,7 +236,10 @@ def synthetic_run(out: Path) -> dict:
         for b, p in pos.items():
             p += rng.normal(0, 0.003, 2)
             p[:] = np.clip(p, 0.1, [2.7, 1.3])
-            lost = rng.random() < (0.3 if b == 2 else 0.01)
+            phase = (t - 5000.0) % 20.0
+            # 2: lost for 3 s every 20 s (left out after hold_s) and often for a frame; 3: 1 s (held)
+            lost = (b == 2 and (phase < 3.0 or rng.random() < 0.3)) or (b == 3 and 10.0 <= phase < 11.0)
+            lost = lost or rng.random() < 0.01
             poses[b] = None if lost else (float(p[0]), float(p[1]))
         if rng.random() < 0.001:  # a gap in the stream
             t += 2.5
@@ -253,8 +255,9 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def test_a_run_folder_replays_to_the_same_series_and_summary(tmp_path: Path) -> None:
-    summary = synthetic_run(tmp_path / "run")
+@pytest.mark.parametrize("align", [False, True], ids=["from-the-start", "aligned-to-the-source-clock"])
+def test_a_run_folder_replays_to_the_same_series_and_summary(tmp_path: Path, align: bool) -> None:
+    summary = synthetic_run(tmp_path / "run", align)
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
         "events.jsonl", "poses.csv", "series.csv", "summary.json"
     ]  # fmt: skip
@@ -263,6 +266,9 @@ def test_a_run_folder_replays_to_the_same_series_and_summary(tmp_path: Path) -> 
         1 for r in series if r["nas"] == ""
     )
     assert any(r["counted"] != r["robots"] for r in series)  # some samples had robots left out
+    if align:  # samples on the source's own 10 s grid: the first frame at or after each multiple
+        late = sorted(float(r["source_t"]) % 10 for r in series)  # a gap in the stream delays one
+        assert late[-1] < 2.6 and late[len(late) // 2] < 0.05 and float(series[0]["t"]) > 0
     p = arena("replay", str(tmp_path / "run"), "--out", str(tmp_path / "again"), "--json")
     assert p.returncode == 0, p.stderr
     again = json.loads(p.stdout.strip().splitlines()[-1])

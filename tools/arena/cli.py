@@ -87,8 +87,8 @@ def build_parser() -> Parser:
     val.add_argument("--seeds", default="100..119", metavar="A..B", help="simulation seeds")
     val.add_argument("--scenarios", default="real-4,paper-static", metavar="A,B", help="scenarios")
     val.add_argument("--methods", default="beeclust,lba,rla", metavar="A,B", help="methods")
-    val.add_argument("--span", type=int, metavar="N", help="rule span (samples; default: the rule's)")
-    val.add_argument("--tol", type=float, metavar="X", help="rule band width (default: the rule's)")
+    val.add_argument("--lag", type=int, metavar="N", help="rule lag (samples; default: one window)")
+    val.add_argument("--tol", type=float, metavar="X", help="rule tolerance (default: the rule's, 0.05)")
     val.add_argument("--workers", type=int, default=2, metavar="N", help="parallel simulations")
     val.add_argument("--json", action="store_true", help="the table as JSON on the last line of stdout")
     return p
@@ -446,9 +446,10 @@ def _replay(args: argparse.Namespace) -> int:
     scen_over, station_over = _split_overrides(args.overrides)
     rec_settings = recorded.get("settings") or {}
     steady = rec_settings.get("steady") or {}
-    base = [(f"steady.{k}", steady[k]) for k in ("window", "span", "tol") if k in steady]
-    if "hold_s" in rec_settings:
-        base.append(("hold_s", rec_settings["hold_s"]))
+    base = [(f"steady.{k}", steady[k]) for k in ("window", "lag", "tol") if k in steady]
+    for key in ("hold_s", "align_samples"):
+        if key in rec_settings:
+            base.append((key, rec_settings[key]))
     settings = _settings(args, [*base, *station_over])
     name = args.scenario or recorded.get("scenario")
     if not name:
@@ -475,6 +476,8 @@ def _replay(args: argparse.Namespace) -> int:
         raise ValueError(f"--until {args.until:g}: expected seconds > 0")
     station = Station.for_scenario(robots, scenario, settings, args.until, info)
     station.until = args.until
+    if settings.align_samples and rec_settings.get("t0_source") is not None:
+        station.grid_t0 = float(rec_settings["t0_source"])
     if move is not None and args.scenario is None:
         station.move = (float(move["x"]), float(move["y"]), float(move["t"]))
         station.change_time = station.move[2]
@@ -519,7 +522,7 @@ def _validate(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    report = validate(scenarios, methods, seeds, span=args.span, tol=args.tol, workers=args.workers)
+    report = validate(scenarios, methods, seeds, lag=args.lag, tol=args.tol, workers=args.workers)
     print(format_table(report), file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(strict_json(report))

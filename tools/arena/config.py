@@ -41,6 +41,9 @@ class StationConfig:
     wait_s: float = 3.0
     #: the run stops (the robots too) after this long without a pose frame (s)
     max_silence_s: float = 30.0
+    #: NAS samples at multiples of nas.interval_s on the source's own clock (a rehearsal: the world
+    #: server's ground truth samples at those times) instead of counting from the run's start
+    align_samples: bool = False
     #: poses.csv: a row per robot every this many source seconds (and at every NAS sample)
     poses_every_s: float = 0.2
     #: NatNet: how long to wait for the server's answer to NAT_CONNECT (s)

@@ -186,7 +186,7 @@ class Station:
         self.status: dict[str, RobotStatus] = {r.id: RobotStatus(r.id) for r in self.robots}
         self.observers: list[StationObserver] = []
         window = settings.steady.window or steady_samples
-        self.steady = SteadyDetector(window, settings.steady.span, settings.steady.tol)
+        self.steady = SteadyDetector(window, settings.steady.lag, settings.steady.tol)
         self.steady_after: SteadyDetector | None = None
         self.samples: list[NasSample] = []
         self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
@@ -201,6 +201,9 @@ class Station:
         #: the run ends at the first frame at or after this run time (None: when told)
         self.until: float | None = None
         self._begin = False
+        #: with ``align_samples``: the source time the sample grid counts from (a replay sets the
+        #: recorded run's; live: the first frame's)
+        self.grid_t0: float | None = None
         self._next_sample = 0.0
         self._next_poses = 0.0
         self._last_frame_wall: float | None = None
@@ -270,6 +273,10 @@ class Station:
         if self._begin:
             self._begin = False
             self.t0 = frame.t
+            if self.grid_t0 is None:
+                self.grid_t0 = frame.t
+            if self.settings.align_samples:  # the first multiple of the interval on the source's clock
+                self._next_sample = math.ceil(self.grid_t0 / self.interval_s) * self.interval_s
             self._event("start", "run begins", t=0.0, data={"t_source": frame.t})
         started = self.t0 is not None and self.ended is None
         tracks = self.tracks
@@ -299,10 +306,11 @@ class Station:
         if self.move is not None and not self.cue_moved and t >= self.move[2]:
             self._move_cue(t)
         sampled = False
-        if t >= self._next_sample:
+        clock = self.grid_t0 + t if self.settings.align_samples else t  # type: ignore[operator]
+        if clock >= self._next_sample:
             self._sample(t, frame)
             sampled = True
-            while self._next_sample <= t:
+            while self._next_sample <= clock:
                 self._next_sample += self.interval_s
         if sampled or t >= self._next_poses:
             for obs in self.observers:
@@ -348,7 +356,7 @@ class Station:
         x, y, _ = self.move
         self.cue = (x, y, self.cue[2])
         self.cue_moved = True
-        self.steady_after = SteadyDetector(self.steady.window, self.steady.span, self.steady.tol)
+        self.steady_after = SteadyDetector(self.steady.window, self.steady.lag, self.steady.tol)
         self._event(
             "cue_moved", f"the cue moves to ({x:g}, {y:g}): move the light now", t=t, data={"x": x, "y": y}
         )
@@ -565,8 +573,10 @@ class Station:
         out["settings"] = {
             "hold_s": self.hold_s,
             "interval_s": self.interval_s,
-            "steady": {"window": k, "span": self.steady.span, "tol": self.steady.tol},
+            "steady": {"window": k, "lag": self.steady.lag, "tol": self.steady.tol},
             "poses_every_s": self.settings.poses_every_s,
+            "align_samples": self.settings.align_samples,
+            "t0_source": self.grid_t0 if self.settings.align_samples else self.t0,
             "cue": {"x": self.cue_start[0], "y": self.cue_start[1], "radius": self.cue_start[2]},
             "move": None if self.move is None else {"x": self.move[0], "y": self.move[1], "t": self.move[2]},
         }

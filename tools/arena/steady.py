@@ -2,11 +2,12 @@
 
 **Online rule** (:class:`SteadyDetector`, docs/arena.md "Steady state"): let M(t) be the mean of
 the last ``window`` NAS samples (the paper's steady-state window: 100 samples at 10 s, 1000 s).
-The swarm is steady at the first sample time t at which M has stayed within a band of width
-``tol`` over the last ``span`` samples (max - min of M over those span + 1 values <= tol); the
-earliest possible t_steady is therefore at sample ``window + span`` (1300 s with the defaults).
-Samples without a NAS (no robot tracked) are skipped.  In a dynamic scenario the rule starts again
-at the cue's move and marks ``t_steady_after_change``.
+The swarm is steady at the first sample time t at which M(t) differs from M one ``lag`` earlier
+(by default one window earlier: two consecutive, non-overlapping windows) by at most ``tol``:
+|M(t) - M(t - lag)| <= tol.  The earliest possible t_steady is therefore at sample
+``window + lag`` (2000 s with the defaults).  Samples without a NAS (no robot tracked) are
+skipped.  In a dynamic scenario the rule starts again at the cue's move and marks
+``t_steady_after_change``.
 
 **Offline reading** (:func:`offline_t_steady`), with the whole series in hand: MSER-5 (White,
 1997), the standard truncation rule for a simulation's warm-up: cut the series into batches of 5
@@ -14,9 +15,10 @@ samples and drop the first d samples that minimise the standard error of the rem
 (d at most half the series); the transient ends at sample d, and the first window lying entirely
 after it ends at sample d + window - 1: that sample's time is the offline t_steady.
 
-The defaults (``span`` 30 samples, ``tol`` 0.05) were chosen on simulated runs of seeds 0..19 and
-validated on seeds 100..119 (docs/arena.md has the numbers and the command,
-``kobot-arena validate-steady``); :data:`TOLERANCE_WINDOWS` is the documented agreement.
+The rule and its defaults (``lag`` = ``window``, ``tol`` 0.05) were chosen on simulated runs of
+seeds 0..19 (both halves, 0..9 and 10..19, give the same choice) for never stopping early rather
+than for stopping soon, and validated on seeds 100..119 (docs/arena.md has the numbers and the
+command, ``kobot-arena validate-steady``); :data:`TOLERANCE_WINDOWS` is the documented agreement.
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ from dataclasses import dataclass
 
 from hal.config import require
 
-#: the documented agreement: |online t_steady - offline t_steady| <= this many windows (1000 s)
-TOLERANCE_WINDOWS = 1.0
+#: the documented agreement: online t_steady - offline t_steady within these many windows (from half
+#: a window early to two windows late: -500 s .. +2000 s at the paper's 1000 s window)
+TOLERANCE_WINDOWS = (-0.5, 2.0)
 #: ... in at least this share of runs (every method and scenario; docs/arena.md)
 AGREEMENT = 0.8
 MSER_BATCH = 5
@@ -41,24 +44,24 @@ class SteadyRule:
 
     #: samples in the moving mean; null: the scenario's nas.steady_samples (the paper's 100)
     window: int | None = None
-    #: samples over which the moving mean must stay within the band
-    span: int = 30
-    #: width of the band (NAS)
+    #: compare the moving mean with itself this many samples earlier; null: one window
+    lag: int | None = None
+    #: the largest change of the moving mean over the lag that counts as steady (NAS)
     tol: float = 0.05
 
     def __post_init__(self) -> None:
         require(self.window is None or self.window >= 1, "window", self.window, ">= 1")
-        require(self.span >= 1, "span", self.span, ">= 1")
+        require(self.lag is None or self.lag >= 1, "lag", self.lag, ">= 1")
         require(0 < self.tol <= 1, "tol", self.tol, "0 < tol <= 1")
 
 
 class SteadyDetector:
     """The online rule, fed one sample at a time (module docstring)."""
 
-    def __init__(self, window: int, span: int, tol: float) -> None:
-        self.window, self.span, self.tol = window, span, tol
+    def __init__(self, window: int, lag: int | None, tol: float) -> None:
+        self.window, self.lag, self.tol = window, lag if lag is not None else window, tol
         self._values: deque[float] = deque(maxlen=window)
-        self._means: deque[float] = deque(maxlen=span + 1)
+        self._means: deque[float] = deque(maxlen=self.lag + 1)
         #: the sample time the rule first held at, and M then
         self.t_steady: float | None = None
         self.level: float | None = None
@@ -74,19 +77,19 @@ class SteadyDetector:
         if len(self._values) < self.window:
             return False
         self._means.append(math.fsum(self._values) / self.window)
-        if self.t_steady is not None or len(self._means) <= self.span:
+        if self.t_steady is not None or len(self._means) <= self.lag:
             return False
-        if max(self._means) - min(self._means) <= self.tol:
+        if abs(self._means[-1] - self._means[0]) <= self.tol:
             self.t_steady, self.level = t, self._means[-1]
             return True
         return False
 
 
 def online_t_steady(
-    samples: Sequence[tuple[float, float]], window: int, span: int, tol: float
+    samples: Sequence[tuple[float, float]], window: int, lag: int | None, tol: float
 ) -> float | None:
     """The online rule run over a whole series: the t_steady it marks (None: never)."""
-    detector = SteadyDetector(window, span, tol)
+    detector = SteadyDetector(window, lag, tol)
     for t, v in samples:
         if detector.add(t, v):
             return t

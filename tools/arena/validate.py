@@ -64,7 +64,7 @@ def compare(run: dict[str, Any], rule: SteadyRule) -> dict[str, Any]:
     """Online against offline for one simulated series."""
     samples = run["samples"]
     window = rule.window or run["window"]
-    online = online_t_steady(samples, window, rule.span, rule.tol)
+    online = online_t_steady(samples, window, rule.lag, rule.tol)
     offline = offline_t_steady(samples, window)
     level = steady_level(samples)
     at = None
@@ -80,7 +80,7 @@ def compare(run: dict[str, Any], rule: SteadyRule) -> dict[str, Any]:
         "diff_s": None if online is None or offline is None else online - offline,
         "level": level,
         "level_error": None if at is None else abs(at - level),
-        "tolerance_s": TOLERANCE_WINDOWS * window * run["interval_s"],
+        "tolerance_s": [k * window * run["interval_s"] for k in TOLERANCE_WINDOWS],
     }
 
 
@@ -89,15 +89,13 @@ def validate(
     methods: Sequence[str],
     seeds: Sequence[int],
     *,
-    span: int | None = None,
+    lag: int | None = None,
     tol: float | None = None,
     workers: int = 1,
 ) -> dict[str, Any]:
     """Run the grid and compare (module docstring); ``agrees``: every group meets :data:`AGREEMENT`."""
     base = SteadyRule()
-    rule = SteadyRule(
-        base.window, span if span is not None else base.span, tol if tol is not None else base.tol
-    )
+    rule = SteadyRule(base.window, lag if lag is not None else base.lag, tol if tol is not None else base.tol)
     jobs = [(s, m, seed) for s in scenarios for m in methods for seed in seeds]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -112,7 +110,7 @@ def validate(
         groups.append(_group(f"{s} (all methods)", [r for r in rows if r["scenario"] == s]))
     everything = _group("all", rows)
     return {
-        "rule": {"window": rule.window, "span": rule.span, "tol": rule.tol},
+        "rule": {"window": rule.window, "lag": rule.lag, "tol": rule.tol},
         "seeds": [min(seeds), max(seeds)]
         if seeds == list(range(min(seeds), max(seeds) + 1))
         else list(seeds),
@@ -127,7 +125,7 @@ def validate(
 def _group(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     diffs = np.array([r["diff_s"] for r in rows if r["diff_s"] is not None], dtype=float)
     errs = np.array([r["level_error"] for r in rows if r["level_error"] is not None], dtype=float)
-    tol = rows[0]["tolerance_s"] if rows else math.nan
+    lo, hi = rows[0]["tolerance_s"] if rows else (math.nan, math.nan)
     return {
         "name": name,
         "runs": len(rows),
@@ -135,7 +133,8 @@ def _group(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "diff_median_s": float(np.median(diffs)) if len(diffs) else None,
         "diff_q10_s": float(np.percentile(diffs, 10)) if len(diffs) else None,
         "diff_q90_s": float(np.percentile(diffs, 90)) if len(diffs) else None,
-        "within": float(np.mean(np.abs(diffs) <= tol)) * len(diffs) / len(rows) if len(diffs) else None,
+        "within": float(np.sum((diffs >= lo) & (diffs <= hi))) / len(rows) if len(diffs) else None,
+        "early": float(np.sum(diffs < lo)) / len(rows) if len(diffs) else None,
         "level_error_median": float(np.median(errs)) if len(errs) else None,
         "level_error_q90": float(np.percentile(errs, 90)) if len(errs) else None,
     }
@@ -145,13 +144,14 @@ def format_table(report: dict[str, Any]) -> str:
     """The report as a Markdown table."""
     r = report["rule"]
     lines = [
-        f"rule: window {r['window'] or 'nas.steady_samples'} samples, span {r['span']} samples, "
-        f"tol {r['tol']}; "
-        f"seeds {report['seeds']}; agreement required {report['agreement_required']:.0%} within one window",
+        f"rule: window {r['window'] or 'nas.steady_samples'} samples, lag {r['lag'] or 'one window'}, "
+        f"tol {r['tol']}; seeds {report['seeds']}; agreement required: {report['agreement_required']:.0%} "
+        f"of the runs from {TOLERANCE_WINDOWS[0]:g} to {TOLERANCE_WINDOWS[1]:g} windows of the offline "
+        "reading",
         "",
-        "| runs | online - offline t_steady: median [10 %, 90 %] (s) | within one window | "
+        "| runs | online - offline t_steady: median [10 %, 90 %] (s) | within the tolerance | early | "
         "moving mean at online t_steady - stationary level: median, 90 % |",
-        "| --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- |",
     ]
     for g in [*report["groups"], report["all"]]:
 
@@ -162,6 +162,7 @@ def format_table(report: dict[str, Any]) -> str:
             f"| {g['name']} ({g['runs']}) | {f(g['diff_median_s'])} "
             f"[{f(g['diff_q10_s'])}, {f(g['diff_q90_s'])}] | "
             f"{f(g['within'] * 100 if g['within'] is not None else None)} % | "
+            f"{f(g['early'] * 100 if g['early'] is not None else None)} % | "
             f"{f(g['level_error_median'], 3)}, {f(g['level_error_q90'], 3)} |"
         )
     return "\n".join(lines)
