@@ -46,10 +46,11 @@ TOOLS = {
     "kobot-experiments": "tools.experiments.cli",
     "kobot-markers": "tools.markers",
     "kobot-calibrate": "tools.calibrate",
+    "kobot-arena": "tools.arena.cli",
     "deploy/fleet": None,
 }
 #: the modules ``python -m`` runs for a tool
-MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
+MAIN_MODULES = {"kobot-hil": "sim_hal.hil", "kobot-arena": "tools.arena"}
 
 
 def command(tool: str) -> list[str]:
