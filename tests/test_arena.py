@@ -492,3 +492,12 @@ def test_watch_without_a_key_tracks_and_records_until_the_end_of_a_replay(tmp_pa
     assert summary["nas_samples"] == 5 and summary["nas_mean"] == 0.5 and summary["ended"] == "source-ended"
     assert summary["mode"] == "watch" and [r["id"] for r in summary["inventory"]] == ["kobot-01", "kobot-02"]
     assert read_csv(tmp_path / "w" / "series.csv")[0]["nas"] == "0.5000"
+
+
+@pytest.mark.skipif(
+    __import__("importlib").util.find_spec("tools.arena.sources.overhead") is not None,
+    reason="the overhead-camera source is installed: its own tests cover it",
+)
+def test_an_overhead_source_without_its_module_is_one_line_exit_2(tmp_path: Path) -> None:
+    p = arena("watch", "--inventory", str(inventory(tmp_path)), "--source", "overhead:/dev/video0")
+    one_line_exit_2(p, "overhead:/dev/video0", "not available")

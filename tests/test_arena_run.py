@@ -340,3 +340,38 @@ def test_the_self_reported_nas_comes_from_status(lab, recorders) -> None:
     assert summary["nas_self_mean"] == 0.0 and summary["nas_mean"] == 1.0
     assert summary["nas_self_mean_abs_diff"] == 1.0
     assert os.path.getsize(out / "poses.csv") > 0
+
+
+def test_until_steady_ends_the_run_at_the_steady_state(lab, recorders) -> None:
+    """Two windows of NAS that agree: with 0.1 s samples a window is 10 s, steady at 20 s of run time."""
+    inv = inventory(lab, [(rec.id, srv.address[1]) for rec, srv in recorders])
+    lab["source"] = lab["source"].replace("speed=1", "speed=4")
+    p = arena(lab, inv, "--until", "steady", "--set", "nas.interval_s=0.1", "--json")
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["ended"] == "steady" and 19.8 <= summary["t_steady"] <= 20.2
+    assert summary["duration_s"] == summary["t_steady"] and summary["nas_at_steady"] == 1.0
+    assert all(rec.state == "STOPPED" for rec, _ in recorders)
+
+
+def test_collect_runs_deploy_fleet_collect_for_the_runs_robots(lab, recorders, monkeypatch) -> None:
+    from tools.arena import run as arena_run
+
+    fake = lab["tmp"] / "fleet"
+    fake.write_text("import json, sys\nopen(sys.argv[0] + '.args', 'w').write(json.dumps(sys.argv[1:]))\n")
+    monkeypatch.setattr(arena_run, "fleet_tool", lambda: fake)
+    exp = arena_run.Experiment(
+        robots=[arena_run.ArenaRobot("kobot-01", 1), arena_run.ArenaRobot("kobot-02", 2)],
+        station=None,  # type: ignore[arg-type]
+        source=None,  # type: ignore[arg-type]
+        link=None,
+        until_steady=False,
+        collect=lab["tmp"] / "collected",
+        inventory=lab["tmp"] / "FLEET.yaml",
+    )
+    assert arena_run.collect(exp) == 0
+    args = json.loads((lab["tmp"] / "fleet.args").read_text())
+    assert args == [
+        "--inventory", str(lab["tmp"] / "FLEET.yaml"), "--limit", "kobot-01,kobot-02",
+        "collect", "--dest", str(lab["tmp"] / "collected"),
+    ]  # fmt: skip
