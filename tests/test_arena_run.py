@@ -176,7 +176,10 @@ def test_a_missing_robot_refuses_the_run_and_nothing_is_started(lab, agents) -> 
         p = arena(lab, inv, "--until", "2", "--allow-missing", "--json")
         assert p.returncode == 0, p.stderr
         summary = json.loads(p.stdout.strip().splitlines()[-1])
-        assert summary["robots_status"]["kobot-03"]["ok"] is False
+        assert summary["robots_status"]["kobot-03"] | {"error": None} == {
+            "in_run": False, "ok": False, "error": None, "method": None, "version": None, "state": None
+        }  # fmt: skip
+        assert summary["robots"] == 2 and [r["id"] for r in summary["inventory"]] == ["kobot-01", "kobot-02"]
         assert [a.state() for a in agents] == ["STOPPED", "STOPPED"]
     finally:
         silent.close()

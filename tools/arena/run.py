@@ -126,8 +126,7 @@ def check_fleet(exp: Experiment) -> list[str]:
             "--allow-missing runs without them"
         )
     for rid in missing:
-        exp.station.status[rid].in_run = False
-        exp.station.log("robot_missing", "left out of the run: no STATUS reply", robot=rid)
+        exp.station.leave_out(rid, "no STATUS reply")
     return [rid for rid in ids if rid not in missing]
 
 
@@ -249,7 +248,7 @@ def _start(exp: Experiment, ids: list[str], lease_s: float) -> tuple[list[str], 
         _stop(exp, started)
         return [], 1
     for rid, _ in failed:
-        station.status[rid].in_run = False
+        station.leave_out(rid, "START failed")
     return started, 0
 
 

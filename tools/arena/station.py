@@ -259,6 +259,13 @@ class Station:
         for obs in self.observers:
             obs.on_end(self)
 
+    def leave_out(self, robot_id: str, why: str) -> None:
+        """Take a robot out of the run (not started): no longer tracked nor in NAS; its STATUS is kept."""
+        self.robots = [r for r in self.robots if r.id != robot_id]
+        self.tracks = {b: tr for b, tr in self.tracks.items() if tr.robot.id != robot_id}
+        self.status[robot_id].in_run = False
+        self._event("robot_missing", f"left out of the run: {why}", robot=robot_id)
+
     def rel(self, source_t: float) -> float:
         """A source time as run time (ms)."""
         return round(source_t - (self.t0 or 0.0), 3)
@@ -542,8 +549,10 @@ class Station:
         actions = [rs.fields.get("actions") for rs in self.status.values()]
         rewards = [rs.fields.get("rewards") for rs in self.status.values()]
         if actions and all(_number(a) for a in actions):
+            # the robots count finished actions (kobot-sim chosen ones: at most one per robot more)
             out["actions"] = int(sum(actions))
-            out["mean_reward"] = (
+            # not kobot-sim's mean_reward (per rewarded action): STATUS does not say which were rewarded
+            out["mean_reward_per_action"] = (
                 sum(rewards) / sum(actions) if all(_number(r) for r in rewards) and sum(actions) else None
             )
         if self.change_time is not None:
@@ -563,6 +572,7 @@ class Station:
         out["tracking"] = self.tracking_stats()
         out["robots_status"] = {
             rid: {
+                "in_run": rs.in_run,
                 "ok": rs.ok,
                 "error": rs.error,
                 **{k: rs.fields.get(k) for k in ("method", "version", "state")},
