@@ -501,3 +501,55 @@ def test_watch_without_a_key_tracks_and_records_until_the_end_of_a_replay(tmp_pa
 def test_an_overhead_source_without_its_module_is_one_line_exit_2(tmp_path: Path) -> None:
     p = arena("watch", "--inventory", str(inventory(tmp_path)), "--source", "overhead:/dev/video0")
     one_line_exit_2(p, "overhead:/dev/video0", "not available")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    hold=st.floats(0.0, 5.0),
+    poses_every=st.floats(0.05, 3.0),
+    lag=st.one_of(st.none(), st.integers(1, 30)),
+    window=st.one_of(st.none(), st.integers(1, 30)),
+    tol=st.floats(0.001, 1.0),
+    align=st.booleans(),
+    seed=st.integers(0, 1000),
+)
+def test_any_accepted_config_runs_and_replays_to_the_same_series(
+    tmp_path_factory, hold, poses_every, lag, window, tol, align, seed
+) -> None:
+    """Accepted means runnable: whatever load_station_config accepts, a run honours and replays exactly."""
+    overrides = [("hold_s", hold), ("poses_every_s", poses_every), ("steady.lag", lag), ("steady.window", window),
+                 ("steady.tol", tol), ("align_samples", align)]  # fmt: skip
+    cfg = load_station_config(None, overrides)
+    scenario = load_scenario("real-4", [("nas.interval_s", 1.0)])
+    out = tmp_path_factory.mktemp("run")
+    live = Station.for_scenario(ROBOTS, scenario, cfg)
+    folder = RunFolder(out)
+    live.observers.append(folder)
+    rng = np.random.default_rng(seed)
+    live.begin()
+    t = float(rng.uniform(0, 100))
+    for _ in range(600):
+        t += float(rng.uniform(0.01, 0.2))
+        live.on_frame(
+            frame(
+                t,
+                {
+                    b: None if rng.random() < 0.2 else (float(rng.uniform(0.1, 2.7)), 0.7)
+                    for b in (1, 2, 3, 4)
+                },
+            )
+        )
+    live.end("test")
+    folder.write_summary(live.summary())
+    folder.close()
+    replay = Station.for_scenario(ROBOTS, scenario, cfg)
+    replay.grid_t0 = live.grid_t0
+    source = ReplaySource(str(out / "poses.csv"))
+    replay.begin()
+    while (f := source.read()) is not None:
+        replay.on_frame(f)
+    source.close()
+    assert [(s.t, s.nas, s.counted) for s in replay.samples] == [
+        (s.t, s.nas, s.counted) for s in live.samples
+    ]
+    assert replay.t_steady == live.t_steady
