@@ -517,8 +517,10 @@ def test_any_accepted_config_runs_and_replays_to_the_same_series(
     tmp_path_factory, hold, poses_every, lag, window, tol, align, seed
 ) -> None:
     """Accepted means runnable: whatever load_station_config accepts, a run honours and replays exactly."""
-    overrides = [("hold_s", hold), ("poses_every_s", poses_every), ("steady.lag", lag), ("steady.window", window),
-                 ("steady.tol", tol), ("align_samples", align)]  # fmt: skip
+    overrides = [
+        ("hold_s", hold), ("poses_every_s", poses_every), ("steady.lag", lag), ("steady.window", window),
+        ("steady.tol", tol), ("align_samples", align),
+    ]  # fmt: skip
     cfg = load_station_config(None, overrides)
     scenario = load_scenario("real-4", [("nas.interval_s", 1.0)])
     out = tmp_path_factory.mktemp("run")
