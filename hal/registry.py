@@ -19,7 +19,8 @@ from hal.backend import Backend
 from hal.config import build
 from hal.finite import guard
 
-#: name -> "module:factory"; each factory takes (settings object, **kwargs) and returns a Backend
+#: name -> "module:factory"; each factory takes (settings object, **kwargs) and returns a Backend;
+#: the agent passes ``controller`` (ControllerParams), ``tick_s`` and ``robot`` (its robot section)
 BACKENDS: dict[str, str] = {
     "sim": "sim_hal.backend:open_backend",
     "kobot": "hal.kobot.backend:open_backend",

@@ -153,6 +153,14 @@ def check_state_dir(cfg: AgentConfig, why: str = "state.dir") -> None:
         raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable{origin}")
 
 
+def controller_seed(cfg: AgentConfig, backend: Any) -> Any:
+    """The controller's seed: ``agent.seed`` when set, else the backend's (a world server gives each
+    slot kobot-sim's seed for that robot: docs/world-protocol.md), else None (fresh entropy)."""
+    if cfg.agent.seed is not None:
+        return cfg.agent.seed
+    return getattr(backend, "controller_seed", None)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.print_default_config:
@@ -174,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
             check_state_dir(cfg, state_why)
         learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
-        backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
+        backend = open_backend(
+            cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s, robot=cfg.robot
+        )
     except (StartupError, BackendFault) as exc:
         fail(str(exc), "kobot-agent", code=1)
     except (ConfigError, UnknownBackend, ValueError) as exc:
@@ -183,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     runtime = Runtime(
         backend,
         agent,
-        np.random.default_rng(cfg.agent.seed),
+        np.random.default_rng(controller_seed(cfg, backend)),
         cfg.agent.tick_s,
         speed,
         cfg.agent.status_every_s,

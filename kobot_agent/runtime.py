@@ -94,10 +94,18 @@ class Runtime:
     # -- control from outside -------------------------------------------------------
 
     def request_stop(self, *_: Any) -> None:
-        """Ask the loop to stop at once (signal-safe; ends the current wait)."""
+        """Ask the loop to stop at once (signal-safe; ends the current wait).
+
+        A backend whose ``read`` may wait long (a world server's robot waits for its frame) has
+        ``interrupt()``: it is called too, and the frame that read then returns is not acted on.
+        """
         self._stop = True
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"\0")
+        interrupt = getattr(self.backend, "interrupt", None)
+        if interrupt is not None:
+            with contextlib.suppress(Exception):
+                interrupt()
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM stop the loop cleanly (main thread only)."""
@@ -156,6 +164,8 @@ class Runtime:
             while not self._stop:
                 begin = clock()
                 frame = backend.read()
+                if self._stop:  # stopped while reading: act on nothing more
+                    break
                 if start is None:
                     start = frame.t
                 elapsed = frame.t - start

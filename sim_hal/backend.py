@@ -51,11 +51,20 @@ def open_backend(
     settings: SimSettings | Mapping[str, Any] | None,
     controller: ControllerParams | None = None,
     tick_s: float | None = None,
-) -> SimBackend:
-    """Build the sim backend from its settings (a SimSettings or the plain ``hal.sim`` mapping)."""
+    robot: Any = None,
+) -> Any:
+    """Build the sim backend from its settings (a SimSettings or the plain ``hal.sim`` mapping).
+
+    With ``world`` set it joins that world server as ``robot`` (the agent's ``robot`` section:
+    its id and body; sim_hal/serve/backend.py), else it builds a private world.
+    """
     if not isinstance(settings, SimSettings):
         settings = build(SimSettings, settings, PREFIX)
     settings.check()
+    if settings.world is not None:
+        from sim_hal.serve.backend import join_world
+
+        return join_world(settings.world, controller, tick_s, robot)
     overrides = settings.overrides()
     if tick_s is not None:
         overrides.append(("dt", tick_s))

@@ -1,4 +1,4 @@
-"""``kobot-sim``: one swarm simulation per call.
+"""``kobot-sim``: one swarm simulation per call (``kobot-sim serve``: the world server, sim_hal/serve).
 
 kobot-sim --scenario paper-static --method beeclust --robots 10 --duration 50000 --seed 1
           [--set KEY=VALUE ...] [--out DIR] [--snapshot FILE.png] [--json]
@@ -53,7 +53,10 @@ SHORTHANDS = {
 
 def build_parser() -> Parser:
     p = Parser(
-        prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.", version=__version__
+        prog="kobot-sim",
+        description="Run one simulated swarm-aggregation experiment. "
+        "kobot-sim serve --help: the world server that robot processes join.",
+        version=__version__,
     )
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
     p.add_argument(
@@ -101,6 +104,11 @@ def overrides_from(args: Any) -> list[tuple[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["serve"]:  # the world server (sim_hal/serve): kobot-sim serve --help
+        from sim_hal.serve.cli import main as serve
+
+        return serve(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, overrides_from(args))
@@ -167,9 +175,7 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
     learning state, and for any method that took actions the trace of every finished action
     (epsilon and reward, from the controllers' events)."""
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "nas.csv", "w", encoding="utf-8") as fh:
-        fh.write(",".join(NAS_COLUMNS) + "\n")
-        fh.writelines(csv_line(NAS_COLUMNS, sample) for sample in swarm.samples)
+    write_csv(out / "nas.csv", NAS_COLUMNS, swarm.samples)
     (out / "summary.json").write_text(strict_json(summary, indent=2) + "\n")
     world = swarm.world_description()
     # where the run left every robot (ground truth): the trajectory CSV has the whole run
@@ -177,19 +183,34 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
         {**swarm.world.pose(i)._asdict(), "state": c.state.name} for i, c in enumerate(swarm.controllers)
     ]
     (out / "world.json").write_text(strict_json(world, indent=2) + "\n")
-    states = [c.method.learning_state() for c in swarm.controllers]
-    if any(s is not None for s in states):
+    write_learning(out, swarm, range(len(swarm.controllers)))
+
+
+def write_csv(path: Path, columns: tuple[str, ...], rows: Any) -> None:
+    """A CSV file: the header, then one line per row (numbers rounded by their column's name)."""
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(",".join(columns) + "\n")
+        fh.writelines(csv_line(columns, row) for row in rows)
+
+
+def write_learning(out: Path, swarm: Swarm, robots: Any) -> None:
+    """``learning/robot-NNN.json`` and ``trace.csv`` for ``robots`` (indexes of the swarm's
+    controllers): each one's final learning state (learning methods), and every finished action
+    of any method that took actions."""
+    robots = list(robots)
+    states = {i: swarm.controllers[i].method.learning_state() for i in robots}
+    if any(s is not None for s in states.values()):
         learning = out / "learning"
         learning.mkdir(exist_ok=True)
-        for i, state in enumerate(states):
+        for i, state in states.items():
             if state is not None:
                 (learning / f"robot-{i:03d}.json").write_text(json.dumps(state.to_dict()) + "\n")
-    traces = [r.rows or [] for r in swarm.recorders]
-    if not any(traces) and all(s is None for s in states):
+    traces = {i: swarm.recorders[i].rows or [] for i in robots}
+    if not any(traces.values()) and all(s is None for s in states.values()):
         return
     with open(out / "trace.csv", "w", encoding="utf-8") as fh:
         fh.write(",".join(TRACE_COLUMNS) + "\n")
-        for i, rows in enumerate(traces):
+        for i, rows in traces.items():
             for r in rows:
                 values = (i, r.t, r.epoch, r.landmark, r.action, r.epsilon, r.outcome.name.lower(), r.reward)
                 fh.write(csv_line(TRACE_COLUMNS, values))

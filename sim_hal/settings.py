@@ -1,4 +1,5 @@
-"""The ``hal.sim`` settings: one simulated robot among simulated peers (backend ``sim``).
+"""The ``hal.sim`` settings: one simulated robot among simulated peers (backend ``sim``), or with
+``world`` one robot of a world server's arena.
 
 A light module (it imports no simulator): ``hal.registry`` imports it to build the agent's
 config tree.  :meth:`SimSettings.check` loads the scenario with the overrides, so a bad
@@ -31,6 +32,9 @@ class SimSettings:
     seed: int = 1
     #: scenario overrides by dotted key, e.g. {arena.width: 4.0}; not robots, dt or controller
     set: dict[str, Any] = field(default_factory=dict)
+    #: tcp://HOST:PORT of a world server (kobot-sim serve) to join as robot robot.id instead of a
+    #: private world; then the keys above are unused: the server owns the scenario
+    world: str | None = None
 
     def __post_init__(self) -> None:
         require(bool(self.scenario.strip()), "scenario", self.scenario, "a preset name or a YAML file")
@@ -42,6 +46,13 @@ class SimSettings:
             own = OWN_KEYS.get(key.split(".", 1)[0])
             if own is not None:
                 raise ConfigError(f"set.{key}: not settable here (the agent sets it from {own})")
+        if self.world is not None:
+            from sim_hal.serve.wire import parse_world_url
+
+            try:
+                parse_world_url(self.world)
+            except ValueError as exc:
+                raise ConfigError(f"world: {exc}") from None
 
     def overrides(self) -> list[tuple[str, Any]]:
         """The scenario overrides these settings make (before the agent's tick and controller)."""

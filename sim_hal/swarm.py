@@ -104,6 +104,32 @@ class Swarm:
             k += 1
         return k
 
+    def begin_tick(self) -> None:
+        """Move the cue now if this tick is the change time (``step`` would do it first thing).
+
+        For whoever senses external robots before stepping (the world server): their frames for
+        this tick then see the cue their peers see.  Calling it or not changes nothing else.
+        """
+        if self.change_time is not None and not self.cue_moved and self.t >= self.change_time:
+            self.world.move_cue(*self.scenario.cue.move_to)
+            self.cue_moved = True
+
+    def take_over(self, i: int) -> None:
+        """From the next step on, robot i's commands come from outside (it stops until one does).
+
+        Its own controller is left where it was.  The world server's agent taking over a peer.
+        """
+        if i in self.external:
+            return
+        self.external = self.external | {i}
+        self.commands[i] = STOP
+        if i not in self._awake:  # asleep: wake it, an external robot is stepped every tick
+            bisect.insort(self._awake, i)
+            self._calendar = [(k, j) for k, j in self._calendar if j != i]
+            heapq.heapify(self._calendar)
+        if self.kernel is not None:  # the kernel copies the external robots once: a fresh one
+            self.kernel = open_kernel(self)
+
     def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
         """Advance one tick; ``external`` gives this tick's commands of external robots."""
         if self.kernel is not None:

@@ -170,6 +170,9 @@ class World:
         self._odo_cos = [1.0] * self.n
         self._odo_sin = [0.0] * self.n
         self._turning = [False] * self.n
+        #: robots taken out of the world (the world server's idle slots): no body, not sensed,
+        #: not counted in NAS; empty in every kobot-sim run
+        self.absent: set[int] = set()
         #: the tick being integrated (set by the swarm runner) and the freeze check
         self.tick = 0
         self.blocked = BlockedMeter(self.n, self.dt)
@@ -190,17 +193,11 @@ class World:
         free_area = (self.width - 2 * r) * (self.height - 2 * r)
         if self.n * math.pi * r * r > 0.5 * free_area:
             raise ValueError(f"{self.n} robots do not fit in a {self.width} x {self.height} m arena")
-        sep2 = (2 * r) ** 2
         for _ in range(self.n):
             for _attempt in range(100000):
                 x = float(self.rng.uniform(r, self.width - r))
                 y = float(self.rng.uniform(r, self.height - r))
-                c = self.cell_index(x, y)
-                if all(
-                    (self.xs[j] - x) ** 2 + (self.ys[j] - y) ** 2 > sep2
-                    for d in self.block
-                    for j in self.cells[c + d]
-                ):
+                if self._free(x, y):
                     break
             else:  # pragma: no cover - guarded by the density check above
                 raise ValueError("could not place the robots without overlap")
@@ -208,7 +205,7 @@ class World:
             self.ys.append(y)
             self.ths.append(float(self.rng.uniform(-math.pi, math.pi)))
             self.cell_of.append(-1)
-            self._enter(len(self.xs) - 1, c)
+            self._enter(len(self.xs) - 1, self.cell_index(x, y))
 
     def put(self, i: int, x: float, y: float, theta: float) -> None:
         """Place robot i at a true pose (set-up and tests; odometry is not told)."""
@@ -244,11 +241,60 @@ class World:
     def move_cue(self, x: float, y: float) -> None:
         self.cue.x, self.cue.y = x, y
 
+    # -- bodies that leave and come back (the world server's idle slots) --------------------
+
+    def remove(self, i: int) -> None:
+        """Take robot i's body out of the world: not in the grid (so neither sensed nor touched)
+        and not counted in NAS.  It must not move while out (its command is a stop).  The
+        compiled kernel knows no absent bodies: a swarm with one steps in Python."""
+        if i in self.absent:
+            return
+        c = self.cell_of[i]
+        self.cells[c].remove(i)
+        for d in self.block:
+            self.crowd[c + d] -= 1
+        self.cell_of[i] = -1
+        self.absent.add(i)
+
+    def restore(self, i: int, rng: np.random.Generator, attempts: int = 10000) -> bool:
+        """Put robot i's body back: where it was when free, else at a uniform random free pose
+        drawn from ``rng`` (never the world's own generator).  False when no free place was found."""
+        if i not in self.absent:
+            return True
+        r = self.radius
+        x, y = self.xs[i], self.ys[i]
+        for _ in range(attempts + 1):
+            if self._free(x, y):
+                self.absent.discard(i)
+                self.xs[i], self.ys[i] = x, y
+                self._enter(i, self.cell_index(x, y))
+                return True
+            x = float(rng.uniform(r, self.width - r))
+            y = float(rng.uniform(r, self.height - r))
+        return False
+
+    def _free(self, x: float, y: float) -> bool:
+        """Whether a body at (x, y) would overlap no body in the world."""
+        sep2 = (2 * self.radius) ** 2
+        c = self.cell_index(x, y)
+        return all(
+            (self.xs[j] - x) ** 2 + (self.ys[j] - y) ** 2 > sep2
+            for d in self.block
+            for j in self.cells[c + d]
+        )
+
     # -- ground truth -------------------------------------------------------------
 
     def nas(self) -> float:
-        """Normalized aggregation size: robots whose centre is on the cue, over N."""
+        """Normalized aggregation size: robots whose centre is on the cue, over N.
+
+        With bodies out of the world (:meth:`remove`), over the robots in it (0 when none is).
+        """
         cue = self.cue
+        if self.absent:
+            inside = [i for i in range(self.n) if i not in self.absent]
+            on = sum(cue.contains(self.xs[i], self.ys[i]) for i in inside)
+            return on / len(inside) if inside else 0.0
         return sum(cue.contains(x, y) for x, y in zip(self.xs, self.ys, strict=True)) / self.n
 
     def pose(self, i: int) -> Pose:

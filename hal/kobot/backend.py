@@ -256,6 +256,7 @@ def open_backend(
     settings: KobotSettings | Mapping[str, Any] | None,
     controller: Any = None,
     tick_s: float | None = None,
+    robot: Any = None,
     *,
     source: FrameSource | None = None,
     clock: Callable[[], float] | None = None,
@@ -263,11 +264,12 @@ def open_backend(
     """Open the robot from the ``hal.kobot`` settings (a KobotSettings or the plain mapping).
 
     ``controller`` (ControllerParams) supplies the landmark ids when the settings give none;
-    ``tick_s`` is accepted for the registry's interface.  ``source`` replaces the configured
-    camera (tests, hardware-in-the-loop), ``clock`` the frames' clock.  Bad settings raise
+    ``tick_s`` and ``robot`` (the agent's ``robot`` section) are accepted for the registry's
+    interface.  ``source`` replaces the configured camera (tests, hardware-in-the-loop),
+    ``clock`` the frames' clock.  Bad settings raise
     ConfigError; an unreachable microcontroller or camera raises BackendFault.
     """
-    del tick_s
+    del tick_s, robot
     cfg = parse_settings(settings)
     # the optional modules first, before anything is logged or opened (the link imports pyserial
     # on its own thread, where failing would be silent)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
 from kobot_agent import __version__
+from kobot_agent.config import ROBOT_ID
 from kobot_agent.methods.registry import names as method_names
 from sim_hal.cli import print_summary
 from sim_hal.hil.run import MCUS, HilRun
@@ -20,12 +22,20 @@ def build_parser() -> Parser:
         description="Run a swarm whose robot 0 goes through the real kobot backend.",
         version=__version__,
     )
-    p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
+    p.add_argument("--scenario", help=f"preset ({', '.join(PRESETS)}) or a YAML file (default: paper-static)")
     p.add_argument(
         "--robots", type=int, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
     )
-    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds")
-    p.add_argument("--seed", type=int, default=1, help="random seed")
+    p.add_argument(
+        "--duration", type=float, help="simulated seconds (default: 300; with --world: until the run ends)"
+    )
+    p.add_argument("--seed", type=int, help="random seed (default: 1)")
+    p.add_argument(
+        "--world",
+        metavar="tcp://HOST:PORT",
+        help="be one robot of this world server (kobot-sim serve) instead of robot 0 of a private swarm",
+    )
+    p.add_argument("--id", dest="robot_id", help="with --world: this robot's id (its slot is the server's)")
     p.add_argument(
         "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
     )
@@ -61,34 +71,93 @@ def _one_line(exc: Exception) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    flags = {"robots": args.robots, "duration": args.duration, "controller.method": args.method}
-    flags["noise.sigma_deg"] = args.noise_deg
+    if args.world is not None:
+        return _main_world(args)
+    if args.robot_id is not None:
+        fail("--id needs --world (robot 0 of a private swarm has no id)", "kobot-hil")
+    flags = {"robots": args.robots, "duration": 300.0 if args.duration is None else args.duration}
+    flags.update({"controller.method": args.method, "noise.sigma_deg": args.noise_deg})
     overrides = [(k, v) for k, v in flags.items() if v is not None]
     try:
         overrides += [parse_override(text) for text in args.overrides]
-        scenario = load_scenario(args.scenario, overrides)
-        w, _, h = args.camera_size.partition("x")
-        size = (int(w), int(h))
+        scenario = load_scenario(args.scenario or "paper-static", overrides)
+        size = _size(args)
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-hil")
-    if args.firmware is not None and args.mcu != "firmware":
-        fail("--firmware needs --mcu firmware", "kobot-hil")
+    _check_firmware(args)
     start = time.perf_counter()
     try:
-        run = HilRun(scenario, args.seed, size, mcu=args.mcu, firmware=args.firmware)
+        run = HilRun(
+            scenario, 1 if args.seed is None else args.seed, size, mcu=args.mcu, firmware=args.firmware
+        )
     except Exception as exc:
         fail(f"cannot start the kobot path: {_one_line(exc)}", "kobot-hil", code=1)
 
     def progress(t: float) -> None:
         if not args.quiet:
             print(
-                f"kobot-hil: t {t:7.0f} / {scenario.duration:.0f} s  NAS {run.swarm.world.nas():.2f}",
+                f"kobot-hil: t {t:7.0f} / {scenario.duration:.0f} s  NAS {run.world.nas():.2f}",
                 file=sys.stderr,
             )
 
+    return _run(run, scenario.duration, progress, args, start)
+
+
+def _size(args: Any) -> tuple[int, int]:
+    w, _, h = args.camera_size.partition("x")
+    return int(w), int(h)
+
+
+def _check_firmware(args: Any) -> None:
+    if args.firmware is not None and args.mcu != "firmware":
+        fail("--firmware needs --mcu firmware", "kobot-hil")
+
+
+def _main_world(args: Any) -> int:
+    """``--world URL --id ID``: one robot of a world server, on the kobot path."""
+    from sim_hal.hil.world import RemoteWorld
+    from sim_hal.serve.client import JoinRefused, WorldGone
+    from sim_hal.serve.wire import REFUSALS, parse_world_url
+
+    owned = {"--scenario": args.scenario, "--robots": args.robots, "--seed": args.seed}
+    owned.update({"--method": args.method, "--noise-deg": args.noise_deg, "--set": args.overrides or None})
+    given = [flag for flag, value in owned.items() if value is not None]
+    if given:
+        fail(f"{', '.join(given)}: with --world the world server owns the scenario", "kobot-hil")
+    if args.robot_id is None or not ROBOT_ID.fullmatch(args.robot_id):
+        fail("--world needs --id ID (1-64 characters of A-Za-z0-9._-)", "kobot-hil")
+    try:
+        parse_world_url(args.world)
+        size = _size(args)
+    except ValueError as exc:
+        fail(f"--world: {exc}" if "--" not in str(exc) else str(exc), "kobot-hil")
+    _check_firmware(args)
+    start = time.perf_counter()
+    try:
+        world = RemoteWorld(args.world, args.robot_id)
+    except JoinRefused as exc:
+        fail(
+            f"{args.world} refused {args.robot_id}: {exc}", "kobot-hil", code=2 if exc.code in REFUSALS else 1
+        )
+    except (WorldGone, ValueError) as exc:
+        fail(str(exc), "kobot-hil", code=1)
+    try:
+        run = HilRun(None, None, size, mcu=args.mcu, firmware=args.firmware, world=world)
+    except Exception as exc:
+        world.close()
+        fail(f"cannot start the kobot path: {_one_line(exc)}", "kobot-hil", code=1)
+
+    def progress(t: float) -> None:
+        if not args.quiet:
+            print(f"kobot-hil: t {t:7.0f} s in {args.world} (slot {world.slot})", file=sys.stderr)
+
+    return _run(run, args.duration, progress, args, start)
+
+
+def _run(run: HilRun, duration: float | None, progress: Any, args: Any, start: float) -> int:
     try:
         with run:
-            run.run(scenario.duration, progress)
+            run.run(duration, progress)
             summary = run.summary()
     except KeyboardInterrupt:
         fail("interrupted", "kobot-hil", code=130)

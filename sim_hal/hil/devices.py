@@ -24,7 +24,6 @@ from hal.kobot.odometry import Odometry, wrap_int32
 from hal.kobot.protocol import NO_RAB, RabReading
 from sim_hal.camera_render import CameraPose, Marker, PinholeRenderer
 from sim_hal.scenario import Scenario
-from sim_hal.swarm import Swarm
 
 ROBOT = 0
 TICKS_PER_REV = 1440
@@ -36,15 +35,19 @@ MARKER_EDGE_M = 0.05
 
 
 class SimRobot:
-    """Robot 0's hardware as the emulators see it: a sensor snapshot and the motors."""
+    """Robot 0's hardware as the emulators see it: a sensor snapshot and the motors.
 
-    def __init__(self, swarm: Swarm, floor: FloorCalibration, odometry: Odometry, axle_m: float) -> None:
-        self.swarm, self.floor, self.odometry, self.axle_m = swarm, floor, odometry, axle_m
+    ``world`` is a :mod:`sim_hal.hil.world` world: its ``frame`` (the sim's sensing of this robot)
+    and ``step(command)``.
+    """
+
+    def __init__(self, world: Any, floor: FloorCalibration, odometry: Odometry, axle_m: float) -> None:
+        self.world, self.floor, self.odometry, self.axle_m = world, floor, odometry, axle_m
         self.wheels = (0, 0)  # the emulator's applied speeds (mm/s), replaced whole
         self.sim_sightings = 0  # landmarks the sim's own sensing reports, for comparison
-        self.frame: SensorFrame = swarm.senses.frame(ROBOT, swarm.t)
+        self.frame: SensorFrame = world.frame
         self._ticks = [float(ENCODER_START), float(ENCODER_START)]
-        self._odo = swarm.world.odometry[ROBOT]
+        self._odo = self.frame.odometry
         self.values = self._values()
 
     def sensors(self) -> SensorValues:
@@ -55,18 +58,22 @@ class SimRobot:
         """The emulator's motor callback."""
         self.wheels = (left, right)
 
-    def advance(self, wheels: tuple[int, int], drive: DiffDrive) -> None:
-        """Step the swarm with robot 0 moving as its wheels do; publish the new snapshot."""
-        self.swarm.step({ROBOT: drive.motion(*wheels)})
-        o0, o1 = self._odo, self.swarm.world.odometry[ROBOT]
+    def advance(self, wheels: tuple[int, int], drive: DiffDrive) -> bool:
+        """Step the world with robot 0 moving as its wheels do; publish the new snapshot.
+
+        False (nothing changed) when the world has ended the run."""
+        if not self.world.step(drive.motion(*wheels)):
+            return False
+        o0, o1 = self._odo, self.world.frame.odometry
         self._odo = o1
         ds = (o1.x - o0.x) * math.cos(o0.theta) + (o1.y - o0.y) * math.sin(o0.theta)
         half = 0.5 * (o1.theta - o0.theta) * self.axle_m
         self._ticks[0] += self.odometry.ticks(ds - half)
         self._ticks[1] += self.odometry.ticks(ds + half)
-        self.frame = self.swarm.senses.frame(ROBOT, self.swarm.t)
+        self.frame = self.world.frame
         self.sim_sightings += len(self.frame.landmarks)
         self.values = self._values()
+        return True
 
     def _values(self) -> SensorValues:
         f = self.frame

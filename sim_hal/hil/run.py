@@ -1,4 +1,5 @@
-"""The HIL driver: a swarm whose robot 0 runs on the full kobot path, in lock-step.
+"""The HIL driver: a robot on the full kobot path, in lock-step with its world (robot 0 of a
+private swarm, or with ``kobot-hil --world`` a slot of a world server: sim_hal/hil/world.py).
 
 See the package docstring and ``docs/hil.md``.
 """
@@ -22,12 +23,12 @@ from sim_hal.hil.devices import (
     FLOOR_RAW,
     MARKER_EDGE_M,
     MOUNT,
-    ROBOT,
     TICKS_PER_REV,
     SimCamera,
     SimRobot,
     kobot_settings,
 )
+from sim_hal.hil.world import LocalWorld
 from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
 
@@ -41,26 +42,34 @@ class HilRun:
 
     def __init__(
         self,
-        scenario: Scenario,
-        seed: int,
+        scenario: Scenario | None,
+        seed: int | None,
         camera_size: tuple[int, int] = (320, 240),
         report_period: float = 0.01,
         mcu: str = "emulator",
         firmware: str | Path | None = None,
+        world: Any = None,
     ) -> None:
         """``mcu``: ``emulator`` (the Python one) or ``firmware`` (the compiled core; ``firmware``
-        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package)."""
+        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package).
+        ``world``: a :class:`~sim_hal.hil.world.RemoteWorld` (a world server's slot; ``scenario``
+        and ``seed`` are then the server's), by default robot 0 of a private swarm."""
         if mcu not in MCUS:
             raise ValueError(f"unknown mcu {mcu!r} (known: {', '.join(MCUS)})")
-        self.swarm = Swarm(scenario, seed, external=(ROBOT,))
+        if world is None:
+            assert scenario is not None and seed is not None
+            world = LocalWorld(scenario, seed)
+        self.world = world
+        self.swarm: Swarm | None = getattr(world, "swarm", None)
+        scenario = world.scenario
         self.dt = scenario.dt
         k = nominal_matrix(camera_size)
         floor = FloorCalibration(FLOOR_RAW, BRIGHT_RAW)
         self.drive_model = DiffDrive(max_wheel_mm_s=scenario.robot.max_speed * 1000.0)
-        self.robot = SimRobot(self.swarm, floor, Odometry(TICKS_PER_REV), self.drive_model.axle_m)
+        self.robot = SimRobot(world, floor, Odometry(TICKS_PER_REV), self.drive_model.axle_m)
         markers = [
             Marker(lm.marker_id, lm.x, lm.y, MOUNT.z, math.atan2(lm.ny, lm.nx), MARKER_EDGE_M)
-            for lm in self.swarm.world.landmarks
+            for lm in world.landmarks
         ]
         self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT)
         self.mcu = mcu
@@ -84,17 +93,17 @@ class HilRun:
             settings = kobot_settings(scenario, self.emulator.path, camera_size, k)
             self.backend: KobotBackend = open_backend(
                 settings,
-                self.swarm.controller_params,
+                world.controller_params,
                 self.dt,
                 source=self.camera,
-                clock=lambda: self.swarm.t,
+                clock=lambda: self.world.t,
             )
         except BaseException:
             self.emulator.close()
             raise
-        self.controller = self.swarm.controllers[ROBOT]
-        self.rng = self.swarm.rngs[ROBOT]
-        self.camera.show(self.swarm.world.pose(ROBOT))
+        self.controller = world.controller
+        self.rng = world.rng
+        self.camera.show(world.pose)
         self.ticks = 0
         self.sync_timeouts = 0
         self.busy_s = 0.0
@@ -102,8 +111,9 @@ class HilRun:
         self._matched = 0  # detections the sim also reports, and their summed errors
         self._range_err = self._bearing_err = 0.0
 
-    def tick(self) -> SensorFrame:
-        """One controller tick on the kobot path, and one world tick; the frame it acted on."""
+    def tick(self) -> SensorFrame | None:
+        """One controller tick on the kobot path, and one world tick; the frame it acted on
+        (None: the world had ended the run and did not take this tick's command)."""
         begin = time.perf_counter()
         self._wait(self._sensors_current)
         self._wait(self._camera_current)
@@ -112,26 +122,33 @@ class HilRun:
         self.backend.drive(self.controller.step(frame, frame.t, self.rng))
         expected = self.backend.wheels
         self._wait(lambda: self.robot.wheels == expected)
-        self.robot.advance(self.robot.wheels, self.drive_model)  # what the motors do, not what was asked
-        self.camera.show(self.swarm.world.pose(ROBOT))
+        if not self.robot.advance(
+            self.robot.wheels, self.drive_model
+        ):  # what the motors do, not what was asked
+            return None
+        self.camera.show(self.world.pose)
         self.ticks += 1
         self.last_frame = frame
         self.busy_s += time.perf_counter() - begin
         return frame
 
-    def run(self, duration: float, progress: Any = None) -> None:
-        """Tick until ``duration`` simulated seconds; ``progress(t)`` about once a wall second."""
-        end = math.ceil(duration / self.dt - 1e-9)
+    def run(self, duration: float | None, progress: Any = None) -> None:
+        """Tick for ``duration`` simulated seconds (None: until the world ends the run);
+        ``progress(t)`` about once a wall second."""
+        world = self.world
+        end = world.first_tick + math.ceil(duration / self.dt - 1e-9) if duration is not None else None
         last = time.monotonic()
-        while self.swarm.ticks < end:
-            self.tick()
-            if progress is not None and (time.monotonic() - last >= 1.0 or self.swarm.ticks >= end):
+        while end is None or world.tick < end:
+            if self.tick() is None:
+                break
+            if progress is not None and (time.monotonic() - last >= 1.0 or world.tick == end):
                 last = time.monotonic()
-                progress(self.swarm.t)
+                progress(world.t)
 
     def summary(self) -> dict[str, Any]:
-        """kobot-sim's summary plus the kobot path's counters."""
-        out = self.swarm.summary()
+        """The world's summary (kobot-sim's; with a world server, this robot's own) plus the
+        kobot path's counters."""
+        out = self.world.summary()
         cam, link = self.backend.camera, self.backend.link.stats()
         out.update(
             mcu=self.mcu,
@@ -164,11 +181,14 @@ class HilRun:
                 self._bearing_err += abs(math.remainder(s.bearing_rad - t.bearing_rad, math.tau))
 
     def close(self) -> None:
-        """Stop the backend (motors, camera, link), then the emulator."""
+        """Stop the backend (motors, camera, link), then the emulator; leave the world."""
         try:
             self.backend.close()
         finally:
-            self.emulator.close()
+            try:
+                self.emulator.close()
+            finally:
+                self.world.close()
 
     def __enter__(self) -> HilRun:
         return self
