@@ -7,7 +7,8 @@ sleep.  Between ticks it waits in ``select`` on the command link and a signal
 wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
 
 Every tick: count overruns, save the learning state when it changed (at most
-every ``save_every_s``), feed the systemd watchdog.  Any exception from the HAL
+every ``save_every_s``), feed the systemd watchdog (also while a backend waits inside ``read``
+for its world: ``set_wait_hook``).  Any exception from the HAL
 or the controller stops the motors first, is logged, and ``run`` returns 1.
 
 A failed save is never taken for a saved state: the state stays unsaved, the save
@@ -90,6 +91,11 @@ class Runtime:
         watchdog = notify.watchdog_interval()
         self._watchdog_every = watchdog / 3 if watchdog else None
         self._last_watchdog = -math.inf
+        # a backend whose read() may wait long (a world server's robot waits for its world) calls
+        # this meanwhile, so the link is answered and the watchdog fed as between ticks
+        set_hook = getattr(backend, "set_wait_hook", None)
+        if set_hook is not None:
+            set_hook(self._while_waiting)
 
     # -- control from outside -------------------------------------------------------
 
@@ -285,6 +291,12 @@ class Runtime:
             if link is not None and (link.fileno() in ready):
                 link.poll(LINK_BATCH)
         return deadline
+
+    def _while_waiting(self) -> None:
+        """What the loop does between ticks, for a backend waiting inside read()."""
+        if self.link is not None:
+            self.link.poll(LINK_BATCH)
+        self._feed_watchdog(self.clock())
 
     def _feed_watchdog(self, now: float) -> None:
         if self._watchdog_every is not None and now - self._last_watchdog >= self._watchdog_every:

@@ -22,6 +22,7 @@ runtime, link, state store and systemd notifications.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,7 @@ class WorldBackend:
         self.slot = int(welcome["slot"])
         #: the tick of the last frame read (-1: none yet)
         self.tick = -1
+        self._hook: Callable[[], None] | None = None
         self._last = SensorFrame(
             float(welcome.get("t", 0.0)), DARK_FLOOR, 0.0, CLEAR, NO_LANDMARKS, Pose(0, 0, 0)
         )
@@ -55,9 +57,13 @@ class WorldBackend:
         if isinstance(seed.get("entropy"), int) and isinstance(seed.get("spawn_key"), list):
             self.controller_seed = np.random.SeedSequence(seed["entropy"], spawn_key=tuple(seed["spawn_key"]))
 
+    def set_wait_hook(self, hook: Callable[[], None]) -> None:
+        """Run ``hook`` every 50 ms while :meth:`read` waits for the world (the runtime's link)."""
+        self._hook = hook
+
     def read(self) -> SensorFrame:
         try:
-            got = self.client.next_frame(self.tick)
+            got = self.client.next_frame(self.tick, self._hook)
         except WorldGone as exc:
             raise BackendFault(str(exc)) from None
         if got is None:  # a stop was requested while waiting: the runtime ends without acting on it

@@ -14,6 +14,7 @@ import os
 import select
 import socket
 import time
+from collections.abc import Callable
 from typing import Any
 
 from hal.commands import MotionCommand
@@ -25,11 +26,17 @@ HEARTBEAT_S = 1.0
 #: ... so this long without a byte means it is gone (s)
 SILENCE_S = 10.0
 CONNECT_TIMEOUT_S = 5.0
+#: while a robot waits for its next frame, its wait hook runs this often (s)
+WAIT_HOOK_S = 0.05
 WELCOME_TIMEOUT_S = 10.0
 
 
 class WorldGone(Exception):
     """The world went away: closed, ended the run, silent, or sent what cannot be read."""
+
+
+class VersionMismatch(WorldGone):
+    """The server's messages carry another protocol version."""
 
 
 class RunEnded(WorldGone):
@@ -72,7 +79,10 @@ class WorldClient:
             self._send(
                 wire.json_message(wire.JOIN, {"kind": kind, "id": robot_id, "tick_s": tick_s, "body": body})
             )
-            self.welcome: dict[str, Any] = self._await_welcome()
+            try:
+                self.welcome: dict[str, Any] = self._await_welcome()
+            except VersionMismatch as exc:  # a configuration problem: this install against the server's
+                raise JoinRefused("version", str(exc)) from None
         except BaseException:
             self.close()
             raise
@@ -99,8 +109,10 @@ class WorldClient:
 
     # -- frames and commands ------------------------------------------------------------------
 
-    def next_frame(self, after: int) -> wire.Frame | None:
+    def next_frame(self, after: int, hook: Callable[[], None] | None = None) -> wire.Frame | None:
         """The newest frame of a tick later than ``after``, waiting for one; None if interrupted.
+
+        While it waits, ``hook()`` runs every WAIT_HOOK_S (the agent answers its link meanwhile).
 
         Raises WorldGone when the server ends the run (BYE), closes, falls silent for
         SILENCE_S, or sends what cannot be read.
@@ -108,6 +120,7 @@ class WorldClient:
         if self._end is not None:
             raise self._end
         newest: wire.Frame | None = None
+        hook_due = time.monotonic() + WAIT_HOOK_S
         while True:
             for kind, payload in self._messages():
                 if kind == wire.FRAME:
@@ -134,10 +147,17 @@ class WorldClient:
             if self._interrupted:
                 self._interrupted = False
                 return None
-            silent = time.monotonic() - self._heard
+            now = time.monotonic()
+            silent = now - self._heard
             if silent >= SILENCE_S:
                 raise WorldGone(f"the world server at {self.url} went silent for {SILENCE_S:g} s")
-            self._receive(SILENCE_S - silent)
+            if hook is None:
+                self._receive(SILENCE_S - silent)
+                continue
+            if now >= hook_due:
+                hook()
+                hook_due = time.monotonic() + WAIT_HOOK_S
+            self._receive(min(SILENCE_S - silent, max(0.0, hook_due - time.monotonic())))
 
     def _ending(self, kind: int, payload: bytes) -> WorldGone:
         """What a BYE, an ERROR or an unexpected message after the join means."""
@@ -177,6 +197,8 @@ class WorldClient:
         try:
             yield from self._reader.messages()
         except wire.WireError as exc:
+            if exc.code == "version":
+                raise VersionMismatch(f"the world server at {self.url} speaks {exc}") from None
             raise WorldGone(f"the world server at {self.url} sent garbage: {exc}") from None
 
     def _receive(self, timeout: float) -> None:
