@@ -137,7 +137,9 @@ def _main_world(args: Any) -> int:
         world = RemoteWorld(args.world, args.robot_id)
     except JoinRefused as exc:
         fail(
-            f"{args.world} refused {args.robot_id}: {exc}", "kobot-hil", code=2 if exc.code in REFUSALS else 1
+            f"{args.world} refused {args.robot_id}: {exc} ({exc.code})",
+            "kobot-hil",
+            code=2 if exc.code in REFUSALS else 1,
         )
     except (WorldGone, ValueError) as exc:
         fail(str(exc), "kobot-hil", code=1)

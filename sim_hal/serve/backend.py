@@ -105,7 +105,7 @@ def join_world(
     try:
         client = WorldClient(url, kind="agent", robot_id=robot_id, tick_s=tick_s, body=to_dict(body))
     except JoinRefused as exc:
-        text = f"{KEY}: {url} refused robot {robot_id}: {exc}"
+        text = f"{KEY}: {url} refused robot {robot_id}: {exc} ({exc.code})"
         if exc.code in wire.REFUSALS:
             raise ConfigError(text) from None
         raise BackendFault(text) from None

@@ -122,21 +122,25 @@ class WorldClient:
         newest: wire.Frame | None = None
         hook_due = time.monotonic() + WAIT_HOOK_S
         while True:
-            for kind, payload in self._messages():
-                if kind == wire.FRAME:
-                    try:
-                        frame = wire.decode_frame(payload)
-                    except wire.WireError as exc:
-                        raise WorldGone(f"the world server at {self.url} sent a bad frame: {exc}") from None
-                    if frame.tick > after:
-                        if newest is not None:
-                            self.skipped += 1
-                        newest = frame
-                elif kind == wire.HEARTBEAT:
-                    continue
-                else:  # the end: the frames before it are still this robot's to act on
-                    self._end = self._ending(kind, payload)
-                    break
+            try:
+                for kind, payload in self._messages():
+                    if kind == wire.FRAME:
+                        try:
+                            frame = wire.decode_frame(payload)
+                        except wire.WireError as exc:
+                            raise WorldGone(
+                                f"the world server at {self.url} sent a bad frame: {exc}"
+                            ) from None
+                        if frame.tick > after:
+                            if newest is not None:
+                                self.skipped += 1
+                            newest = frame
+                    elif kind != wire.HEARTBEAT:  # the end (BYE, ERROR, ...)
+                        self._end = self._ending(kind, payload)
+                        break
+            except WorldGone as exc:  # garbage or another version in the stream
+                self._end = exc
+            # the frames that came before the end are still this robot's to act on
             if newest is not None:
                 self.frames += 1
                 return newest
