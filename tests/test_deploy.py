@@ -1052,3 +1052,40 @@ def test_a_robot_deployed_without_hal_backend_runs_the_kobot_backend(
         assert (answer["version"], answer["backend"], answer["state"]) == (V2, "kobot", "IDLE")
         code, rows, out = rig.fleet(inventory, "status", "--key-file", rig.key_file)
         assert code == 0 and " kobot " in rows[0]["agent"], out
+
+
+@needs_ssh
+@needs_root
+def test_the_rehearsal_pages_deploy_puts_the_robots_in_one_world(rig: Rig, tmp_path: Path) -> None:
+    """docs/rehearsal.md's last section, its commands as written: deploy/fleet deploys this checkout
+    to the sshd robots with hal.sim.world in their config; they join one world server (whose first
+    tick waits for both, while each answers the health check's STATUS) and kobot-fleet runs them."""
+    from world_rig import ServerProcess
+
+    text = (ROOT / "docs" / "rehearsal.md").read_text().split("## Deploying to the same robots")[1]
+    (block,) = re.findall(r"```sh\n(.*?)```", text, re.S)
+    server = ServerProcess("--robots", "2", "--method", "rla", "--speed", "10")
+    try:
+        config = {rid: {"hal.sim.world": server.url} for rid in ("robot-a", "robot-b")}
+        inventory = rig.inventory(["robot-a", "robot-b"], config)
+        lines = [line for line in block.strip().splitlines() if line.strip()]
+        assert [line.split()[0] for line in lines] == ["deploy/fleet", "kobot-fleet", "kobot-fleet"]
+        env = {**os.environ, "XDG_STATE_HOME": str(rig.tmp / "xdg")}
+        env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
+        outputs = []
+        for line in lines:
+            line = line.replace("FLEET-ssh.yaml", str(inventory)).replace("fleet.key", str(rig.key_file))
+            if line.startswith("deploy/fleet"):
+                line = line.replace("deploy/fleet", f"{sys.executable} deploy/fleet", 1)
+            p = subprocess.run(
+                ["bash", "-c", line], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240
+            )
+            assert p.returncode == 0, (line, p.stdout[-3000:], p.stderr[-3000:])
+            outputs.append(p.stdout)
+        joined = {server.wait_event("joined")["id"] for _ in range(2)}
+        assert joined == {"robot-a", "robot-b"}
+        server.wait_event("started")
+        status = outputs[-1]
+        assert status.count("RUNNING") == 2, status
+    finally:
+        server.stop()

@@ -1,7 +1,7 @@
 """The fault matrix: every fault the project promises to survive, what happens, and the test that checks it.
 
 Read :data:`FAULTS` top to bottom: one row per fault, grouped by class (link, state files,
-config, serial, deploy, unit, hal).  Each row names the fault, the expected outcome and
+config, serial, deploy, unit, hal, world).  Each row names the fault, the expected outcome and
 the test (pytest node id; a parametrized test is named without its parameters).
 ``test_every_row_names_a_test_that_exists`` collects the suite, so a renamed or deleted
 test fails here instead of leaving the matrix behind.  ``python tests/test_faults.py``
@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
-CLASSES = ("link", "state files", "config", "serial", "deploy", "unit", "hal")
+CLASSES = ("link", "state files", "config", "serial", "deploy", "unit", "hal", "world")
 
 
 class Fault(NamedTuple):
@@ -195,6 +195,81 @@ FAULTS: list[Fault] = [
         "a replay camera source reaches its end",
         "one warning, cam_ended in the backend's status (or it loops when camera.loop)",
         "tests/test_robot_path.py::test_a_replay_camera_that_runs_out_shows_in_the_status",
+    ),
+    # -- world (a robot of a world server: kobot-sim serve, docs/world-protocol.md) ------------
+    Fault(
+        "world",
+        "a second live agent claiming a taken robot id; an agent whose tick is not the world's dt",
+        "refused by the server in one line naming the slot and the holder (or both ticks), exit 2; "
+        "the first robot runs on",
+        "tests/test_world_agents.py::test_a_taken_id_and_a_tick_that_is_not_the_worlds_are_one_line_exit_2",
+    ),
+    Fault(
+        "world",
+        "an agent whose robot body is not the world's",
+        "refused in one line naming robot.body, exit 2",
+        "tests/test_world_agents.py::test_the_world_refuses_a_robot_body_that_is_not_its_own",
+    ),
+    Fault(
+        "world",
+        "a world server speaking another protocol version",
+        "one line naming both versions, exit 2, before anything runs",
+        "tests/test_world_agents.py::test_a_welcome_of_another_protocol_version_is_one_line_exit_2",
+    ),
+    Fault(
+        "world",
+        "mid-run: a frame of another version, garbage from the server, the server closing",
+        "one ERROR line, motors stopped (a stop is the agent's last command), learning saved, exit 1",
+        "tests/test_world_agents.py::test_a_world_that_breaks_mid_run_stops_the_motors_in_one_line_exit_1",
+    ),
+    Fault(
+        "world",
+        "the world server SIGKILLed or SIGTERMed under running agents",
+        "every agent: one ERROR line, motors stopped, exit 1; SIGTERM: the server writes its outputs "
+        "and says so in one line",
+        "tests/test_world_agents.py::test_a_killed_server_and_a_sigtermed_one_end_every_agent_in_one_line",
+    ),
+    Fault(
+        "world",
+        "garbage, another version, an oversized or an unexpected message to the server",
+        "an ERROR naming it, the connection closed, counted; the world goes on",
+        "tests/test_world_server.py::test_garbage_unknown_versions_and_silence_are_refused_and_the_world_goes_on",
+    ),
+    Fault(
+        "world",
+        "a joined robot that sends garbage; one that sends NaN or infinite commands",
+        "dropped, it stops in place; a non-finite command is a stop, counted, logged once",
+        "tests/test_world_server.py::test_a_joined_robot_that_sends_garbage_is_dropped_and_stops",
+    ),
+    Fault(
+        "world",
+        "non-finite motion commands on the wire",
+        "a stop instead; counted in nonfinite_commands; the robot never moves",
+        "tests/test_world_server.py::test_nonfinite_commands_are_stops_and_counted",
+    ),
+    Fault(
+        "world",
+        "a robot that leaves (its process killed) in lock-step",
+        "it stops in place; the world does not wait for it",
+        "tests/test_world_server.py::test_a_robot_that_leaves_stops_in_place_and_lockstep_does_not_wait_for_it",
+    ),
+    Fault(
+        "world",
+        "an agent SIGKILLed in real time and restarted",
+        "it rejoins its slot and loads its saved learning; no world tick waits more than one tick for it",
+        "tests/test_world_agents.py::test_a_sigkilled_agent_rejoins_its_slot_with_its_learning_and_the_world_never_waits",
+    ),
+    Fault(
+        "world",
+        "a robot that does not answer in time in real time",
+        "it keeps its last command; each miss counted as a late command (per robot and in total)",
+        "tests/test_world_server.py::test_realtime_counts_exactly_the_frames_a_robot_did_not_answer_in_time",
+    ),
+    Fault(
+        "world",
+        "an agent waiting for its world (the first tick waits for every robot)",
+        "it answers STATUS meanwhile and SIGTERM ends it at once, exit 0",
+        "tests/test_world_agents.py::test_an_agent_waiting_for_the_world_answers_status_and_sigterm",
     ),
     # -- serial -----------------------------------------------------------------------------
     Fault(
