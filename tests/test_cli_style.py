@@ -41,6 +41,7 @@ BIN = Path(sys.executable).parent
 TOOLS = {
     "kobot-agent": "kobot_agent.cli",
     "kobot-sim": "sim_hal.cli",
+    "kobot-sim serve": "sim_hal.serve.cli",
     "kobot-hil": "sim_hal.hil.cli",
     "kobot-fleet": "tools.fleet",
     "kobot-experiments": "tools.experiments.cli",
@@ -55,6 +56,8 @@ MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
 def command(tool: str) -> list[str]:
     if tool == "deploy/fleet":
         return [sys.executable, str(ROOT / "deploy" / "fleet")]
+    if tool == "kobot-sim serve":  # a subcommand
+        return [*command("kobot-sim"), "serve"]
     script = BIN / tool
     return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
 
