@@ -15,6 +15,10 @@
    time: late commands per robot-tick, overruns, the largest step lag and the speed achieved.
    The sustainable speed is the highest with no overrun and under 1 % late commands.
 
+``--reproduce S`` instead runs the acceptance check of issue 22: 10 RLA agents in lock-step over S
+simulated seconds, twice, and kobot-sim for the same ``--seed``, and says whether the NAS series
+and every robot's learning state (Q-table, epoch: its action count) are the same.
+
 The machine (CPU, cores) and its load average before and after are printed: the figures are
 only as quiet as the machine was.
 """
@@ -202,6 +206,50 @@ def realtime(speeds: list[float], wall_s: float, tmp: Path) -> None:
         )
 
 
+def reproduce(duration: float, seed: int, n: int, tmp: Path) -> None:
+    """Lock-step, n RLA agents, twice, and kobot-sim, same seed: NAS series and learning states."""
+    args = ["--robots", str(n), "--method", "rla", "--seed", str(seed)]
+    config = tmp / "agent-repro.yaml"
+    config.write_text(subprocess.run([*tool("kobot-sim"), "serve", *args, "--print-agent-config"],
+                                     capture_output=True, text=True, check=True).stdout)  # fmt: skip
+    runs = []
+    for run in (1, 2):
+        out = tmp / f"repro{run}"
+        robots = [
+            [*tool("kobot-agent"), "--config", str(config), "--speed", "max", "--log-level", "WARNING",
+             "--set", "hal.sim.world={url}", "--set", f"robot.id=r{k}", "--set", f"state.dir={out}/r{k}"]
+            for k in range(n)
+        ]  # fmt: skip
+        start_load = load()
+        s = run_world([*args, "--duration", str(duration), "--out", str(out / "truth")], robots, 7200)
+        states = {
+            s["id_map"][f"r{k}"]: json.loads((out / f"r{k}" / "state.json").read_text())["payload"]
+            for k in range(n)
+        }
+        runs.append(((out / "truth" / "nas.csv").read_text(), states))
+        print(
+            f"reproduce run {run}: {n} agents, {duration:.0f} s, seed {seed}: {s['ticks']} ticks, "
+            f"{s['achieved_speed']:.1f} x real time, {s['wall_seconds']:.0f} s wall, "
+            f"nas_steady {s['nas_steady']}, nas_tail_mean {s['nas_tail_mean']}, late {s['late_commands']} "
+            f"(load {start_load} -> {load()})"
+        )
+    ref = tmp / "repro-ref"
+    subprocess.run([*tool("kobot-sim"), *args, "--duration", str(duration), "--out", str(ref), "--quiet"],
+                   check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    ref_states = {k + 1: json.loads((ref / "learning" / f"robot-{k:03d}.json").read_text()) for k in range(n)}
+    ref_nas = (ref / "nas.csv").read_text()
+    (nas1, states1), (nas2, states2) = runs
+    actions = [states1[slot]["epoch"] for slot in sorted(states1)]
+    samples = len(ref_nas.splitlines()) - 1
+    print(
+        f"  NAS series ({samples} samples): run 1 == run 2: {nas1 == nas2}; == kobot-sim: {nas1 == ref_nas}"
+    )
+    same = f"run 1 == run 2: {states1 == states2}; == kobot-sim: {states1 == ref_states}"
+    print(f"  learning states (Q-tables, epochs): {same}")
+    ref_actions = [ref_states[k]["epoch"] for k in sorted(ref_states)]
+    print(f"  action counts by slot: {actions}; kobot-sim: {ref_actions}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[10, 50], help="lock-step agent counts")
@@ -209,6 +257,10 @@ def main() -> None:
     ap.add_argument("--overhead-s", type=float, default=1000.0, help="simulated s of each responder run")
     ap.add_argument("--speeds", type=float, nargs="+", default=[5, 10, 20, 40, 80], help="real-time factors")
     ap.add_argument("--realtime-wall-s", type=float, default=8.0, help="wall seconds of each real-time run")
+    ap.add_argument(
+        "--reproduce", type=float, metavar="S", help="only: lock-step twice and kobot-sim over S s"
+    )
+    ap.add_argument("--seed", type=int, default=424242, help="the --reproduce runs' seed")
     ap.add_argument("--skip-codec", action="store_true")
     ap.add_argument("--skip-overhead", action="store_true")
     ap.add_argument("--skip-lockstep", action="store_true")
@@ -217,6 +269,10 @@ def main() -> None:
     machine = f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     print(f"machine: {machine}; load before: {load()}")
     with tempfile.TemporaryDirectory() as tmp:
+        if opts.reproduce is not None:
+            reproduce(opts.reproduce, opts.seed, 10, Path(tmp))
+            print(f"load after: {load()}")
+            return
         if not opts.skip_codec:
             codec()
         if not opts.skip_overhead:
