@@ -43,7 +43,11 @@ def build_parser() -> Parser:
         version=__version__,
     )
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
-    p.add_argument("--method", choices=method_names(), help="the peers' method (sets controller.method)")
+    p.add_argument(
+        "--method",
+        choices=method_names(),
+        help="the scenario's method, the peers' and --print-agent-config's (sets controller.method)",
+    )
     p.add_argument("--robots", type=int, help="robot slots N (sets robots; default: the scenario's)")
     p.add_argument(
         "--duration", type=float, help="simulated seconds (sets duration; default: the scenario's)"
