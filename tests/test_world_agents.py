@@ -9,6 +9,7 @@ another protocol version, garbage on the socket, a server that goes away.  Every
 from __future__ import annotations
 
 import contextlib
+import io
 import itertools
 import json
 import signal
@@ -30,16 +31,14 @@ from sim_hal.swarm import Swarm
 
 
 def agent_config(tmp: Path, *args: str) -> Path:
-    """kobot-sim serve --print-agent-config for this world, as a file."""
-    p = subprocess.run(
-        [*tool("kobot-sim"), "serve", *args, "--print-agent-config"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert p.returncode == 0, p.stderr
+    """kobot-sim serve --print-agent-config for this world, as a file (the CLI, in this process)."""
+    from sim_hal.serve.cli import main
+
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert main([*args, "--print-agent-config"]) == 0
     path = tmp / "agent.yaml"
-    path.write_text(p.stdout)
+    path.write_text(text.getvalue())
     return path
 
 
@@ -69,9 +68,10 @@ def test_lockstep_runs_repeat_and_are_kobot_sims_run(tmp_path: Path) -> None:
     cfg = load_config(config)  # what it prints is a config the agent loads
     assert cfg.agent.tick_s == 0.512 and cfg.controller.method == "rla" and cfg.hal.sim.world
     runs = [lockstep_run(tmp_path / f"run{k}", config, world, 2) for k in (1, 2)]
-    ref = subprocess.run([*tool("kobot-sim"), *world, "--out", str(tmp_path / "ref"), "--quiet", "--json"],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert ref.returncode == 0, ref.stderr
+    from sim_hal.cli import main as kobot_sim
+
+    with contextlib.redirect_stdout(io.StringIO()):  # kobot-sim itself, in this process
+        assert kobot_sim([*world, "--out", str(tmp_path / "ref"), "--quiet"]) == 0
     ref_nas = (tmp_path / "ref" / "nas.csv").read_text()
     ref_states = {
         k + 1: json.loads((tmp_path / "ref" / "learning" / f"robot-{k:03d}.json").read_text())
@@ -120,6 +120,7 @@ def test_a_sigkilled_agent_rejoins_its_slot_with_its_learning_and_the_world_neve
             assert f"(epoch {epoch})" in log and "learning state loaded" in log
         finally:
             st.server.request_stop("test over")
+            st.thread.join(20)  # the run is over before the agents go: their going is no leaving
             stop_all(procs)
         summary = st.join()
     # the world kept its clock through the kill and the rejoin: no gap of more than one tick

@@ -28,13 +28,12 @@ import select
 import socket
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from hal.commands import STOP, MotionCommand
 from hal.config import to_dict
-from hal.frames import Pose
 from kobot_agent import __version__
 from kobot_agent.config import ROBOT_ID
 from sim_hal.recorder import mean_reward
@@ -42,58 +41,18 @@ from sim_hal.scenario import Scenario
 from sim_hal.serve import wire
 from sim_hal.serve.client import HEARTBEAT_S
 from sim_hal.serve.connection import Connection
+from sim_hal.serve.slots import Slot, TickView, check_join
 from sim_hal.swarm import Swarm
 
 log = logging.getLogger("kobot_sim.serve")
 
 STEPPINGS = ("lockstep", "realtime")
-#: join kinds: an agent gets sensor frames only; a HIL rig (part of the simulator) also its
-#: robot's true pose and the scenario it needs to emulate sensors
-KINDS = ("agent", "hil")
 #: a connection that has not joined within this long is closed (s)
 JOIN_TIMEOUT_S = 5.0
 #: at most this many connections beyond the slots (joins in progress, refusals)
 SPARE_CONNECTIONS = 16
 #: in lock-step, a wait for robots longer than this is logged (once per tick)
 SLOW_WAIT_S = 10.0
-
-
-class Slot:
-    """One robot place in the arena: number (1-based, the rigid-body id), who holds it, its command."""
-
-    def __init__(self, index: int, kind: str) -> None:
-        self.index = index
-        self.number = index + 1
-        self.robot_id: str | None = None
-        #: idle (nobody), peer (simulated in the swarm), agent or hil (a joined robot)
-        self.kind = kind
-        self.conn: Connection | None = None
-        self.command: MotionCommand = STOP
-        #: the tick of the last frame this robot answered (-1: none)
-        self.answered = -1
-        self.late = 0
-        self.joins = 0
-        self.leaves = 0
-
-    @property
-    def connected(self) -> bool:
-        return self.conn is not None
-
-
-class TickView(NamedTuple):
-    """What an observer sees once per tick, before the robots sense it (ground truth)."""
-
-    tick: int
-    t: float
-    #: time.monotonic() when the tick began
-    wall: float
-    #: per slot (index = slot number - 1): its true pose, None while it has no body in the world
-    poses: tuple[Pose | None, ...]
-    #: per slot: a peer's behaviour state (WALK, WAIT, ...); None for joined robots and idle slots
-    states: tuple[str | None, ...]
-    #: per slot: the robot id holding it (None: idle or peer)
-    ids: tuple[str | None, ...]
-    nas: float
 
 
 class WorldServer:
@@ -442,7 +401,8 @@ class WorldServer:
         if kind != wire.JOIN:
             raise wire.WireError("unexpected", f"expected a JOIN first, got {wire.NAMES[kind]}")
         body = wire.decode_json(kind, payload)
-        problem = self._check_join(body)
+        ended = self._stop_reason is not None or self.end_reason is not None
+        problem = check_join(body, self.scenario, ended)
         if problem is not None:
             self._refuse(conn, *problem)
             return
@@ -486,25 +446,6 @@ class WorldServer:
         )
         if self.started:
             self._send_frame(slot, self.swarm.ticks)
-
-    def _check_join(self, body: dict[str, Any]) -> tuple[str, str] | None:
-        """(code, message) when a JOIN cannot be accepted, else None."""
-        kind, rid, tick_s, spec = body.get("kind"), body.get("id"), body.get("tick_s"), body.get("body")
-        if kind not in KINDS:
-            return "bad_join", f"join kind {kind!r}: expected one of {', '.join(KINDS)}"
-        if not isinstance(rid, str) or not ROBOT_ID.fullmatch(rid):
-            return "bad_join", f"robot id {str(rid)[:70]!r} is not a robot id"
-        dt = self.scenario.dt
-        adopts = kind == "hil"  # a HIL rig may leave both out: it takes the world's
-        number = isinstance(tick_s, int | float) and not isinstance(tick_s, bool)
-        if not (adopts and tick_s is None) and not (number and tick_s == dt):
-            return "tick", f"the robot's tick {tick_s!r} s is not the world's dt {dt!r} s (set agent.tick_s)"
-        world_body = to_dict(self.scenario.robot)
-        if not (adopts and spec is None) and spec != world_body:
-            return "body", f"robot.body {spec!r} is not the world's {world_body!r} (set robot.body to it)"
-        if self._stop_reason is not None or self.end_reason is not None:
-            return "ended", "the run is over"
-        return None
 
     def _free_slot(self, rid: str, conn: Connection) -> Slot | None:
         """A slot for a robot id that has none yet (its --ids place, else the lowest free one)."""
