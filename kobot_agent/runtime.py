@@ -7,7 +7,8 @@ sleep.  Between ticks it waits in ``select`` on the command link and a signal
 wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
 
 Every tick: count overruns, save the learning state when it changed (at most
-every ``save_every_s``), feed the systemd watchdog.  Any exception from the HAL
+every ``save_every_s``), feed the systemd watchdog (also while a backend waits inside ``read``
+for its world: ``set_wait_hook``).  Any exception from the HAL
 or the controller stops the motors first, is logged, and ``run`` returns 1.
 
 A failed save is never taken for a saved state: the state stays unsaved, the save
@@ -90,14 +91,27 @@ class Runtime:
         watchdog = notify.watchdog_interval()
         self._watchdog_every = watchdog / 3 if watchdog else None
         self._last_watchdog = -math.inf
+        # a backend whose read() may wait long (a world server's robot waits for its world) calls
+        # this meanwhile, so the link is answered and the watchdog fed as between ticks
+        set_hook = getattr(backend, "set_wait_hook", None)
+        if set_hook is not None:
+            set_hook(self._while_waiting)
 
     # -- control from outside -------------------------------------------------------
 
     def request_stop(self, *_: Any) -> None:
-        """Ask the loop to stop at once (signal-safe; ends the current wait)."""
+        """Ask the loop to stop at once (signal-safe; ends the current wait).
+
+        A backend whose ``read`` may wait long (a world server's robot waits for its frame) has
+        ``interrupt()``: it is called too, and the frame that read then returns is not acted on.
+        """
         self._stop = True
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"\0")
+        interrupt = getattr(self.backend, "interrupt", None)
+        if interrupt is not None:
+            with contextlib.suppress(Exception):
+                interrupt()
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM stop the loop cleanly (main thread only)."""
@@ -156,6 +170,8 @@ class Runtime:
             while not self._stop:
                 begin = clock()
                 frame = backend.read()
+                if self._stop:  # stopped while reading: act on nothing more
+                    break
                 if start is None:
                     start = frame.t
                 elapsed = frame.t - start
@@ -275,6 +291,12 @@ class Runtime:
             if link is not None and (link.fileno() in ready):
                 link.poll(LINK_BATCH)
         return deadline
+
+    def _while_waiting(self) -> None:
+        """What the loop does between ticks, for a backend waiting inside read()."""
+        if self.link is not None:
+            self.link.poll(LINK_BATCH)
+        self._feed_watchdog(self.clock())
 
     def _feed_watchdog(self, now: float) -> None:
         if self._watchdog_every is not None and now - self._last_watchdog >= self._watchdog_every:
