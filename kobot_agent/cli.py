@@ -39,6 +39,7 @@ from kobot_agent.logsetup import setup_logging
 from kobot_agent.methods.registry import learns
 from kobot_agent.runtime import Runtime, parse_speed
 from kobot_agent.store import LoadStatus
+from kobot_agent.trace import TraceFile
 
 log = logging.getLogger("kobot_agent")
 
@@ -179,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-agent", code=1)
     except (ConfigError, UnknownBackend, ValueError) as exc:
         fail(str(exc), "kobot-agent")
-    agent = Agent(cfg, learning)
+    trace = None
+    if cfg.state.trace_max_bytes:  # opened at the first finished action: BEECLUST writes none
+        trace = TraceFile(Path(cfg.state.dir) / "trace.csv", cfg.state.trace_max_bytes, cfg.robot.id)
+    agent = Agent(cfg, learning, trace)
     runtime = Runtime(
         backend,
         agent,
@@ -217,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if runtime.link is not None:
             runtime.link.close()
+        if trace is not None:
+            trace.close()
         backend.close()
     log.info("stopped after %d ticks (%d overruns), exit %d", runtime.ticks, runtime.overruns, code)
     return code

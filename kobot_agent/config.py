@@ -31,6 +31,8 @@ DEFAULT_CONFIG_PATH = Path("/etc/kobot-agent/config.yaml")
 SYSTEM_STATE_DIR = "/var/lib/kobot-agent"
 #: a robot id: a safe file name (the deploy tool makes a folder of it), 1-64 characters
 ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+#: trace.csv's default rotation size: 4 MiB, about 80 000 rows (at an action every 5 s, 110 hours)
+TRACE_MAX_BYTES = 4 << 20
 #: the backend a config without hal.backend runs (a laptop twin; robots get kobot from the installer)
 DEFAULT_BACKEND = "sim"
 
@@ -118,10 +120,15 @@ class StateSection:
     dir: str | None = None
     #: save after learning updates at most this often (s)
     save_every_s: float = 5.0
+    #: trace.csv (one row per finished landmark action) is rotated to trace.csv.1 at this size
+    #: (bytes; at most two files); 0: no trace
+    trace_max_bytes: int = TRACE_MAX_BYTES
 
     def __post_init__(self) -> None:
         require(self.dir is None or bool(self.dir.strip()), "dir", self.dir, "a directory path or null")
         require(self.save_every_s >= 0, "save_every_s", self.save_every_s, ">= 0")
+        ok = self.trace_max_bytes == 0 or 4096 <= self.trace_max_bytes <= 1 << 30
+        require(ok, "trace_max_bytes", self.trace_max_bytes, "0 (no trace) or 4096..2^30 bytes")
 
 
 @dataclass(frozen=True)

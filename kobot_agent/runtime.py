@@ -16,6 +16,11 @@ episode (one line) and its end once, and STATUS shows ``last_save_ok`` and
 ``unsaved_s`` (how long learning has been in memory only).  The periodic status
 line comes every ``status_every_s`` of robot time but at most once per second of
 wall time, so ``--speed max`` does not flood the log.
+
+The run lease (docs/link-protocol.md#the-run-lease): a request carrying ``lease_s`` L (START
+takes one; any later request renews it) keeps the robot RUNNING until L seconds of the
+monotonic clock, wall time whatever the speed, pass without a renewal; then the agent stops
+itself as STOP would (motors off, learning saved) and says so once.  STOP clears it.
 """
 
 from __future__ import annotations
@@ -34,8 +39,10 @@ from typing import Any
 import numpy as np
 
 from hal.backend import Backend, BackendFault, backend_status
+from hal.config import show
 from kobot_agent import notify
-from kobot_agent.agent import Agent
+from kobot_agent.agent import Agent, RunState
+from kobot_agent.controller import State
 from kobot_agent.files import RETRY_MAX_S, retry_delay
 from kobot_agent.store import SaveThrottle, StateStore
 
@@ -45,6 +52,19 @@ log = logging.getLogger("kobot_agent")
 LINK_BATCH = 16
 #: status lines are at least this far apart in wall time (s), whatever the speed
 STATUS_MIN_WALL_S = 1.0
+#: the longest run lease a request may ask for (s)
+MAX_LEASE_S = 3600.0
+
+
+def lease_from(args: dict[str, Any]) -> float | None:
+    """The ``lease_s`` a request's args carry (None: none); ValueError naming it when it is bad."""
+    if "lease_s" not in args:
+        return None
+    value = args["lease_s"]
+    # comparisons, not float(): a 400-digit integer is refused, not overflowed
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value <= MAX_LEASE_S:
+        raise ValueError(f"lease_s: got {show(value)}, expected seconds in (0, {MAX_LEASE_S:g}]")
+    return float(value)
 
 
 class Runtime:
@@ -82,6 +102,13 @@ class Runtime:
         self.next_save_retry = -math.inf
         self._unsaved_since: float | None = None
         self._failing_since = 0.0
+        #: the run lease: its length (s) and when it runs out (monotonic s); None: no lease
+        self.lease_s: float | None = None
+        self.lease_until: float | None = None
+        #: leases that ran out (the agent stopped itself)
+        self.lease_expiries = 0
+        #: the cue intensity of the last frame read (None before the first tick)
+        self.intensity: float | None = None
         self.started = clock()
         self._stop = False
         self._wake_r, self._wake_w = os.pipe()
@@ -107,23 +134,69 @@ class Runtime:
             signal.signal(sig, self.request_stop)
 
     def handle(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
-        """The link's handler: the agent's reply plus the runtime's own figures."""
+        """The link's handler: the agent's reply plus the runtime's own figures.
+
+        ``lease_s`` in ``args``: START runs under that lease and any other request renews
+        a lease that is held; STOP clears it.  A bad ``lease_s`` refuses the request, but
+        never a STOP: a STOP always stops.
+        """
+        if self.lease_until is not None:  # a renewal that comes too late renews nothing
+            self._check_lease(self.clock())
+        try:
+            lease = lease_from(args)
+        except ValueError as exc:
+            if command != "STOP":
+                return {**self.agent.status(), **self._figures(), "ok": False, "error": str(exc)}
+            lease = None
         before = self.agent.state
         body = self.agent.command(command)
         if command == "STOP" and before is not self.agent.state:
             self.backend.stop()
         if command in ("STOP", "RESET-LEARNING"):
             self.save()
-        body.update(
-            uptime_s=round(self.clock() - self.started, 3),
-            ticks=self.ticks,
-            overruns=self.overruns,
-            last_save_ok=self.last_save_ok,
-            save_failures=self.save_failures,
-            unsaved_s=round(self.unsaved_s(), 3),
-            hal=backend_status(self.backend),
-        )
+        running = self.agent.state is RunState.RUNNING
+        if command == "STOP":
+            self.lease_s = self.lease_until = None
+        elif lease is not None and running and (command == "START" or self.lease_until is not None):
+            self.lease_s, self.lease_until = lease, self.clock() + lease
+        body.update(self._figures())
         return body
+
+    def _figures(self) -> dict[str, Any]:
+        """The runtime's part of a STATUS reply."""
+        agent = self.agent
+        intensity, now = self.intensity, self.clock()
+        until = self.lease_until
+        return {
+            "intensity": None if intensity is None else round(intensity, 1),
+            "waiting": agent.state is RunState.RUNNING and agent.controller.state is State.WAIT,
+            "lease_remaining_s": None if until is None else round(max(0.0, until - now), 3),
+            "uptime_s": round(now - self.started, 3),
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "last_save_ok": self.last_save_ok,
+            "save_failures": self.save_failures,
+            "unsaved_s": round(self.unsaved_s(), 3),
+            "hal": backend_status(self.backend),
+        }
+
+    def _check_lease(self, now: float) -> None:
+        """Stop the robot, once, when its lease ran out without a renewal."""
+        until = self.lease_until
+        if until is None or now < until:
+            return
+        late = now - until
+        lease, self.lease_s, self.lease_until = self.lease_s, None, None
+        if not self.agent.stop():
+            return
+        self.backend.stop()
+        self.lease_expiries += 1
+        log.warning(
+            "lease expired: no request renewed the %g s lease (%.2f s past its end): STOPPED, motors off",
+            lease,
+            late,
+        )
+        self.save()
 
     def unsaved_s(self) -> float:
         """For how long (monotonic seconds) learning has been in memory only; 0 when all is saved."""
@@ -161,6 +234,9 @@ class Runtime:
                 elapsed = frame.t - start
                 if duration is not None and elapsed >= duration:
                     break
+                self.intensity = frame.intensity
+                if self.lease_until is not None:
+                    self._check_lease(clock())
                 backend.drive(agent.tick(frame, rng))
                 self.ticks += 1
                 if agent.unsaved:
@@ -293,6 +369,10 @@ class Runtime:
         }
         if agent.learning is not None:
             fields["epoch"] = agent.learning.epoch
+        if agent.meter.actions:
+            fields["actions"] = agent.meter.actions
+        if self.lease_until is not None:
+            fields["lease_s"] = round(max(0.0, self.lease_until - self.clock()), 1)
         if self.store is not None:
             fields["save_ok"] = self.last_save_ok
             fields["unsaved_s"] = round(self.unsaved_s(), 1)

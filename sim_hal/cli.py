@@ -26,14 +26,16 @@ from hal.cliutil import (
 from hal.config import ConfigError, parse_override
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
+from kobot_agent.trace import TRACE_COLUMNS as TRACE_COLUMNS  # re-exported: the trace schema
+from kobot_agent.trace import TRACE_HEADER, trace_line
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
 from sim_hal.watch import add_options as add_watch_options
 from sim_hal.watch import plan as plan_watch
 
-#: the CSV files' columns (numbers rounded by hal.cliutil's policy, by column name)
+#: the CSV files' columns (numbers rounded by hal.cliutil's policy, by column name); trace.csv's
+#: TRACE_COLUMNS are the robot's own (kobot_agent.trace), shared with the on-robot trace
 NAS_COLUMNS = ("t", "nas")
-TRACE_COLUMNS = ("robot", "t", "epoch", "landmark", "action", "epsilon", "outcome", "reward")
 
 #: shorthand flags and the dotted key each one sets
 SHORTHANDS = {
@@ -188,11 +190,9 @@ def write_outputs(out: Path, swarm: Swarm, summary: dict[str, Any]) -> None:
     if not any(traces) and all(s is None for s in states):
         return
     with open(out / "trace.csv", "w", encoding="utf-8") as fh:
-        fh.write(",".join(TRACE_COLUMNS) + "\n")
+        fh.write(TRACE_HEADER)
         for i, rows in enumerate(traces):
-            for r in rows:
-                values = (i, r.t, r.epoch, r.landmark, r.action, r.epsilon, r.outcome.name.lower(), r.reward)
-                fh.write(csv_line(TRACE_COLUMNS, values))
+            fh.writelines(trace_line(i, r) for r in rows)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,31 +3,19 @@
 The swarm attaches one :class:`Recorder` per robot as the controller's observer.  It counts
 what the summary reports (``actions``: actions chosen; ``mean_reward``: the mean of the
 rewards the method gave) and, when asked to ``keep`` them, one :class:`TraceRow` per
-finished action: the rows of ``trace.csv`` and of the experiments' epsilon and reward
-statistics.  Nothing here reads a method's attributes.
+finished action (the row type of the robot's own trace, kobot_agent.trace): the rows of
+``trace.csv`` and of the experiments' epsilon and reward statistics.  Nothing here reads a
+method's attributes.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 from kobot_agent.events import ActionChosen, ActionFinished, Event
-from kobot_agent.methods.base import Outcome
+from kobot_agent.trace import TraceRow
 
-
-class TraceRow(NamedTuple):
-    """One finished action: when, the robot's epoch (actions chosen so far), what and how it ended."""
-
-    t: float
-    epoch: int
-    landmark: int
-    action: int
-    #: the exploration rate it was chosen with (NaN: the method has none)
-    epsilon: float
-    outcome: Outcome
-    #: NaN: no reward (no update)
-    reward: float
+__all__ = ["Recorder", "TraceRow", "mean_reward"]
 
 
 class Recorder:
