@@ -42,6 +42,8 @@ import numpy
 import pytest
 import yaml
 
+from kobot_agent.methods.base import Outcome
+from kobot_agent.trace import TraceFile, TraceRow
 from tools.fleet import main as kobot_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -922,6 +924,12 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
     inventory = rig.inventory(["robot-a", "robot-b"])
     code, rows, out = rig.fleet(inventory, "restart", "--key-file", rig.key_file)
     assert code == 0 and [r["version"] for r in rows] == [V2, V1], out
+    # robot-a's runs left a rotated trace, written by the agent's own writer (the rig's agents
+    # idle at real-time speed, where an RLA robot takes a minute or more per action)
+    trace = TraceFile(rig.robots["robot-a"].state / "trace.csv", 4096, "robot-a")
+    for i in range(150):
+        assert trace.append(TraceRow(float(i), i + 1, 3, i % 44, 0.5, Outcome.WALL, -1.0))
+    trace.close()
     dest = tmp_path / "collected"
     code, rows, out = rig.fleet(inventory, "collect", "--dest", dest)
     assert code == 0, out
@@ -932,6 +940,13 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
         counters = json.loads((state / "link-counters.json").read_text())
         assert counters["format"] == "kobot-link-counters" and counters["senders"]
         assert f"robot={rid}" in (dest / rid / "agent.log").read_text()
+    collected, messages = dest / "robot-a" / "state", {r["robot"]: r["message"] for r in rows}
+    names = ("trace.csv", "trace.csv.1")
+    for name in names:
+        assert (collected / name).read_bytes() == (rig.robots["robot-a"].state / name).read_bytes()
+    lines = sum(len((collected / name).read_text().splitlines()) - 1 for name in names)
+    assert f"trace: {lines} rows in trace.csv, trace.csv.1" in messages["robot-a"], rows
+    assert ("trace:" in messages["robot-b"]) == (dest / "robot-b" / "state" / "trace.csv").exists()
 
 
 @needs_ssh
