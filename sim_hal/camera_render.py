@@ -106,11 +106,18 @@ class PinholeRenderer:
             uv = (cam @ self.camera_matrix.T)[:, :2] / cam[:, 2:3]
             jobs.append((float(np.mean(cam[:, 2])), m.marker_id, uv))
         for _, marker_id, uv in sorted(jobs, key=lambda j: j[0], reverse=True):  # far to near
-            self._paste(image, marker_id, uv)
+            self.paste(image, marker_id, uv)
         return image
 
-    def _paste(self, image: np.ndarray, marker_id: int, uv: np.ndarray) -> None:
+    def outer_half(self, edge_m: float) -> float:
+        """Half the side of a marker's card: its black square ``edge_m`` plus the quiet border."""
+        return 0.5 * edge_m * (1.0 + 2.0 * self.quiet_bits / self._bits)
+
+    def paste(self, image: np.ndarray, marker_id: int, uv: np.ndarray) -> None:
         """Draw one marker whose outer (quiet border) corners project to ``uv``, in place.
+
+        ``uv``: 4x2 image points of the card's corners in the printed pattern's order (top-left,
+        top-right, bottom-right, bottom-left), for markers on walls and on the floor alike.
 
         Edges must land where the geometry puts them, to a small fraction of a pixel: the
         detector's yaw rests on that.  So the marker's bounding box is drawn ``supersample``
@@ -144,7 +151,7 @@ class PinholeRenderer:
 
     def _outer_corners_world(self, m: Marker, nx: float, ny: float) -> np.ndarray:
         """Corners of the marker plus its quiet border (TL, TR, BR, BL as seen from the front)."""
-        half = 0.5 * m.edge_m * (1.0 + 2.0 * self.quiet_bits / self._bits)
+        half = self.outer_half(m.edge_m)
         right = np.array([-ny, nx, 0.0]) * half  # the viewer's right, facing the marker
         up = np.array([0.0, 0.0, half])
         c = np.array([m.x, m.y, m.z])

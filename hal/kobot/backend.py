@@ -54,13 +54,15 @@ def nominal_matrix(size: tuple[int, int], hfov_deg: float = PI_CAMERA_V2_HFOV_DE
     return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-def load_intrinsics(path: str | Path, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def load_intrinsics(
+    path: str | Path, size: tuple[int, int], key: str = f"{PREFIX}camera.calibration"
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera matrix and distortion from a kobot-calibrate YAML, scaled to ``size``.
 
     Scaling is right when the calibration images came from the same sensor mode (same field of
-    view) at another resolution; a different aspect ratio is refused.
+    view) at another resolution; a different aspect ratio is refused.  ``key`` names the setting
+    in errors (the overhead camera of the station has its own).
     """
-    key = f"{PREFIX}camera.calibration"
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         k = np.asarray(data["camera_matrix"], dtype=np.float64).reshape(3, 3)
@@ -72,16 +74,28 @@ def load_intrinsics(path: str | Path, size: tuple[int, int]) -> tuple[np.ndarray
         raise ConfigError(f"{key}: {str(path)!r} is not an intrinsics file ({exc!r})") from None
     if len(dist) not in _DIST_LENGTHS or cw <= 0 or ch <= 0:
         raise ConfigError(f"{key}: {str(path)!r}: bad dist_coeffs or image_size")
-    sx, sy = size[0] / cw, size[1] / ch
+    try:
+        return scale_matrix(k, (cw, ch), size), dist
+    except ValueError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
+
+
+def scale_matrix(k: np.ndarray, calibrated: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
+    """Camera matrix ``k`` of a ``calibrated`` (width, height) image, for the same view at ``size``.
+
+    ValueError when the aspect ratios differ (another sensor mode, not a rescale).
+    """
+    (cw, ch), (w, h) = calibrated, size
+    sx, sy = w / cw, h / ch
     if abs(sx / sy - 1.0) > 0.01:
-        raise ConfigError(f"{key}: calibrated at {cw}x{ch}, which does not scale to {size[0]}x{size[1]}")
-    k = k.copy()
+        raise ValueError(f"calibrated at {cw}x{ch}, which does not scale to {w}x{h}")
+    k = np.array(k, dtype=np.float64).reshape(3, 3)
     k[0, :] *= sx
     k[1, :] *= sy
     # pixel centres: (c + 0.5) * s - 0.5 keeps the optical centre on the same scene point
     k[0, 2] += 0.5 * (sx - 1.0)
     k[1, 2] += 0.5 * (sy - 1.0)
-    return k, dist
+    return k
 
 
 def intrinsics(cam: CameraSettings) -> tuple[np.ndarray, np.ndarray]:

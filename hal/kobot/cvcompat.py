@@ -6,7 +6,9 @@ Legacy -> new: ``DetectorParameters_create()`` -> ``DetectorParameters()``; ``de
 dict, parameters=p)`` -> ``ArucoDetector(dict, p).detectMarkers(img)``; ``drawMarker`` ->
 ``generateImageMarker``; ``CharucoBoard_create(c, r, ...)`` -> ``CharucoBoard((c, r), ...)``;
 ``interpolateCornersCharuco`` -> ``CharucoDetector.detectBoard``; ``board.draw`` ->
-``board.generateImage``.  Both draw ChArUco boards in the same layout.
+``board.generateImage``.  Both draw ChArUco boards in the same layout.  Outside aruco: 4.x
+iterates ``undistortPoints`` to convergence as ``undistortPointsIter(..., criteria)``, 5.x as
+``undistortPoints(..., criteria=...)`` (and has no ``undistortPointsIter``).
 
 The API is chosen by what the module has (``ArucoDetector``), never by the version string:
 distributions patch and backport.  Beware of 4.6's ``DetectorParameters``: the name exists
@@ -151,3 +153,28 @@ class CharucoFinder:
             return np.empty((0, 3)), np.empty((0, 2))
         index = np.asarray(ids).ravel().astype(int)
         return self._object[index], np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+
+
+def undistort_points(
+    points: np.ndarray,
+    camera_matrix: np.ndarray,
+    dist_coeffs: np.ndarray,
+    new_matrix: np.ndarray | None = None,
+) -> np.ndarray:
+    """Ideal (undistorted) pixel coordinates of distorted ``points`` (N x 2), N x 2 float64.
+
+    Iterated to convergence: the default 5 iterations leave pixels of error near the corners
+    of a wide lens.  ``new_matrix`` (default ``camera_matrix``) is the ideal image's camera.
+    """
+    import cv2
+
+    src = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 2)
+    k = np.asarray(camera_matrix, dtype=np.float64)
+    dist = np.asarray(dist_coeffs, dtype=np.float64).ravel()
+    p = k if new_matrix is None else np.asarray(new_matrix, dtype=np.float64)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    if hasattr(cv2, "undistortPointsIter"):
+        out = cv2.undistortPointsIter(src, k, dist, None, p, criteria)
+    else:
+        out = cv2.undistortPoints(src, k, dist, None, None, p, criteria)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
