@@ -2,10 +2,11 @@
 
 Measurement stays outside the methods: the controller emits one of these at each seam of
 its state machine, with what the method returned there, to an observer the runner attaches
-(``Controller.observer``, any callable taking one event).  With no observer (the default,
-and on the robot) nothing is built and nothing is kept.  The simulator's recorder
-(``sim_hal.recorder``) turns them into ``trace.csv``, the summary's ``actions`` and
-``mean_reward`` and the experiments' epsilon and reward statistics.
+(``Controller.observer``, any callable taking one event).  With no observer (the default)
+nothing is built and nothing is kept.  The simulator's recorder (``sim_hal.recorder``) turns
+them into ``trace.csv``, the summary's ``actions`` and ``mean_reward`` and the experiments'
+epsilon and reward statistics; the robot's agent attaches its run meter
+(``kobot_agent.trace``): STATUS's action and reward counters and the on-robot ``trace.csv``.
 """
 
 from __future__ import annotations

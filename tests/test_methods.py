@@ -178,12 +178,15 @@ def test_the_controller_reports_each_seam_to_its_observer():
     assert wait == Wait(1.0, BeeclustParams().wait_s(100.0), 100.0)
 
 
-def test_the_robots_agent_attaches_no_observer_and_methods_keep_no_measurements():
+def test_the_robots_agent_measures_through_its_observer_and_methods_keep_no_measurements():
     from kobot_agent.agent import Agent
     from kobot_agent.config import load_config
+    from kobot_agent.trace import RunMeter
 
     agent = Agent(load_config(None, [("controller.method", "rla")]))
-    assert agent.controller.observer is None
+    assert agent.controller.observer is agent.meter and isinstance(agent.meter, RunMeter)
+    agent.command("RESET-LEARNING")  # a new controller, the same observer
+    assert agent.controller.observer is agent.meter
     for cls in (Beeclust, Rla, Lba):
         m = cls(ControllerParams(method=cls.name))
         assert not any(hasattr(m, a) for a in ("rewards", "rewarded", "trace", "revision"))

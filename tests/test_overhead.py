@@ -415,3 +415,19 @@ def test_a_bad_arena_config_is_one_line_exit_2(tmp_path: Path, capsys: pytest.Ca
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "overhead.robot_ids" in err[0]
+
+
+def test_the_documented_keys_are_the_settings() -> None:
+    """docs/arena-overhead.md's key table lists every OverheadSettings key with its default."""
+    import dataclasses as dc
+
+    from hal.config import to_dict
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "arena-overhead.md").read_text()
+    rows = {}
+    for line in doc.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].startswith("`") and cells[1].startswith("`"):
+            rows[cells[0].strip("`")] = yaml.safe_load(cells[1].strip("`"))
+    defaults = {f.name: to_dict(getattr(SETTINGS, f.name)) for f in dc.fields(SETTINGS)}
+    assert rows == defaults

@@ -110,8 +110,10 @@ class OverheadSettings:
     #: with neither calibration nor matrix: a distortion-free pinhole of this horizontal field of
     #: view (deg), with a warning; a wide lens then misplaces robots by centimetres
     hfov_deg: float = 80.0
-    #: the landmarks' dictionary and ids, which the markers above must not repeat
+    #: the landmarks' dictionary (hal.kobot.landmarks.dictionary), whose markers the ones above
+    #: must not repeat
     landmark_dictionary: str = _LANDMARKS.dictionary
+    #: the landmarks' ids (controller.landmark_ids)
     landmark_ids: tuple[int, ...] = ControllerParams().landmark_ids
 
     def __post_init__(self) -> None:
