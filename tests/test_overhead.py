@@ -274,6 +274,9 @@ def test_corner_markers_in_the_wrong_order_give_no_poses_and_one_warning(
         ({"dictionary": "DICT_4X4_50", "robot_ids": [10, 20], "corner_ids": [0, 30, 31, 32]}, "corner_ids"),
         ({"robot_marker_m": 0}, "overhead.robot_marker_m"),
         ({"arena_m": [2.8]}, "overhead.arena_m"),
+        ({"corner_points_m": [[0, 0], [1, 0], [2, 0], [0, 1]]}, "overhead.corner_points_m"),
+        ({"corner_points_m": [[0, 0], [1, 1], [1, 0], [0, 1]]}, "overhead.corner_points_m"),
+        ({"matrix": [[0, 0, 640], [0, 800, 480], [0, 0, 1]]}, "overhead.matrix"),
     ],
 )
 def test_bad_settings_are_one_line_naming_the_key(data: dict, needle: str) -> None:
@@ -340,6 +343,49 @@ def test_accepted_settings_never_share_a_pattern_with_a_landmark(
     ours_images = [marker_pixels(ours, i)[0] for i in [*range(first, first + span + 1), *corners]]
     shared = any(a.shape == b.shape and np.array_equal(a, b) for a in ours_images for b in landmark_images)
     assert accepted == (not shared)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arena=st.tuples(st.floats(0.5, 10.0), st.floats(0.5, 10.0)),
+    offset=st.floats(0.0, 1.0),
+    height=st.floats(0.0, 0.5),
+    above=st.floats(0.5, 8.0),
+    where=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
+    heading=st.floats(-math.pi, math.pi),
+    tilt_deg=st.floats(0.0, 10.0),
+    focal=st.floats(300.0, 3000.0),
+)
+def test_any_accepted_geometry_is_measured_exactly(
+    arena, offset, height, above, where, heading, tilt_deg, focal
+) -> None:
+    """Whatever arena, corner points, marker height and camera pose: the corner markers' centres
+    give the camera's pose and the markers' plane exactly (no rendering: a pinhole's projection)."""
+    from sim_hal.camera_render import world_from_optical
+    from tools.arena.sources.overhead import plane_maps, to_plane
+
+    try:
+        s = build(
+            OverheadSettings, {"arena_m": list(arena), "corner_offset_m": offset, "marker_height_m": height}
+        )
+    except ConfigError:
+        return
+    k = np.array([[focal, 0.0, 640.0], [0.0, focal, 480.0], [0.0, 0.0, 1.0]])
+    centre = np.array([where[0] * arena[0], where[1] * arena[1], height + above])
+    rot = world_from_optical(heading, math.radians(90.0 - tilt_deg))
+
+    def project(points: np.ndarray) -> np.ndarray:
+        cam = (points - centre) @ rot
+        return (cam @ k.T)[:, :2] / cam[:, 2:3]
+
+    floor = np.column_stack([s.corner_points(), np.zeros(4)])
+    maps = plane_maps(project(floor), s.corner_points(), k, height)
+    assert maps is not None
+    scale = max(arena) + above
+    assert np.abs(maps.camera - centre).max() < 1e-5 * scale  # micrometres: exact, to rounding
+    rng = np.random.default_rng(0)
+    targets = np.column_stack([rng.uniform(0, arena[0], 5), rng.uniform(0, arena[1], 5), np.full(5, height)])
+    assert np.abs(to_plane(maps.markers, project(targets)) - targets[:, :2]).max() < 1e-5 * scale
 
 
 # -- opening, bad input ------------------------------------------------------------------------------

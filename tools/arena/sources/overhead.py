@@ -129,9 +129,16 @@ class OverheadSettings:
         w, h = self.arena_m
         require(0.1 <= w <= 100 and 0.1 <= h <= 100, "arena_m", self.arena_m, "0.1..100 m each")
         require(0 <= self.corner_offset_m <= 10, "corner_offset_m", self.corner_offset_m, "0..10 m")
+        ok = _convex(self.corner_points())
+        require(
+            ok, "corner_points_m", self.corner_points_m, "the corners of a convex quadrilateral, in order"
+        )
         require(min(self.size) > 0 and max(self.size) <= 8192, "size", self.size, "1..8192 pixels each")
         require(0 < self.fps <= 1000, "fps", self.fps, "in (0, 1000]")
         require(self.matrix is None or self.calibration is None, "calibration", self.calibration, "not both")
+        k = self.matrix
+        ok = k is None or (k[0][0] > 0 and k[1][1] > 0 and k[1][0] == 0 and tuple(k[2]) == (0, 0, 1))
+        require(ok, "matrix", k, "a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
         n = len(self.distortion)
         require(n in DIST_LENGTHS, "distortion", self.distortion, "4, 5, 8, 12 or 14 coefficients")
         require(0 < self.hfov_deg < 180, "hfov_deg", self.hfov_deg, "in (0, 180)")
@@ -145,6 +152,16 @@ class OverheadSettings:
         w, h = self.arena_m
         d = self.corner_offset_m
         return np.array([[-d, -d], [w + d, -d], [w + d, h + d], [-d, h + d]], dtype=np.float64)
+
+
+def _convex(points: np.ndarray) -> bool:
+    """True for four points that go round a convex quadrilateral of at least 1 dm^2, either way."""
+    edges = np.roll(points, -1, axis=0) - points
+    turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    area = 0.5 * abs(
+        float(np.sum(points[:, 0] * np.roll(points[:, 1], -1) - np.roll(points[:, 0], -1) * points[:, 1]))
+    )
+    return bool(area >= 0.01 and (np.all(turns > 0) or np.all(turns < 0)))
 
 
 def _have_cv2() -> bool:
@@ -239,7 +256,10 @@ def plane_maps(
     h_img, _ = cv2.findHomography(arena_points.astype(np.float64), image_points.astype(np.float64), 0)
     if h_img is None or not np.isfinite(h_img).all():
         return None
-    m = np.linalg.solve(camera_matrix, h_img)
+    try:
+        m = np.linalg.solve(camera_matrix, h_img)
+    except np.linalg.LinAlgError:
+        return None
     scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
     if m[2, 2] * scale < 0:  # the floor must lie in front of the camera (positive depth)
         scale = -scale
