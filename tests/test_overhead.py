@@ -388,6 +388,18 @@ def test_any_accepted_geometry_is_measured_exactly(
     assert np.abs(to_plane(maps.markers, project(targets)) - targets[:, :2]).max() < 1e-5 * scale
 
 
+def test_undistort_points_inverts_the_lens_to_the_corners_on_either_api() -> None:
+    """cvcompat.undistort_points: iterated to convergence (undistortPointsIter on 4.x, criteria on 5.x)."""
+    cam = CeilingCamera()
+    k, dist = cam.matrix(), np.array(cam.distortion)
+    rng = np.random.default_rng(3)
+    normalised = np.column_stack([rng.uniform(-0.85, 0.85, 200), rng.uniform(-0.62, 0.62, 200), np.ones(200)])
+    distorted, _ = cv2.projectPoints(normalised.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), k, dist)
+    ideal = cvcompat.undistort_points(distorted.reshape(-1, 2), k, dist)
+    expected = (normalised @ k.T)[:, :2]
+    assert np.abs(ideal - expected).max() < 1e-3  # pixels, out to the image's corners
+
+
 # -- opening, bad input ------------------------------------------------------------------------------
 
 
