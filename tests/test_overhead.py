@@ -379,13 +379,15 @@ def test_any_accepted_geometry_is_measured_exactly(
         return (cam @ k.T)[:, :2] / cam[:, 2:3]
 
     floor = np.column_stack([s.corner_points(), np.zeros(4)])
+    if ((floor - centre) @ rot)[:, 2].min() <= 0.01:
+        return  # a corner at or beyond the camera's horizon: no camera sees it
     maps = plane_maps(project(floor), s.corner_points(), k, height)
     assert maps is not None
     scale = max(arena) + above
-    assert np.abs(maps.camera - centre).max() < 1e-5 * scale  # micrometres: exact, to rounding
+    assert np.abs(maps.camera - centre).max() < 1e-9 * scale  # exact, to rounding
     rng = np.random.default_rng(0)
     targets = np.column_stack([rng.uniform(0, arena[0], 5), rng.uniform(0, arena[1], 5), np.full(5, height)])
-    assert np.abs(to_plane(maps.markers, project(targets)) - targets[:, :2]).max() < 1e-5 * scale
+    assert np.abs(to_plane(maps.markers, project(targets)) - targets[:, :2]).max() < 1e-9 * scale
 
 
 def test_undistort_points_inverts_the_lens_to_the_corners_on_either_api() -> None:

@@ -251,14 +251,12 @@ def plane_maps(
     ``K [r1 r2 (t + height r3)]``.  None when the points give no proper view from above
     (degenerate, mirrored, or the camera below the floor).
     """
-    import cv2
-
-    h_img, _ = cv2.findHomography(arena_points.astype(np.float64), image_points.astype(np.float64), 0)
-    if h_img is None or not np.isfinite(h_img).all():
-        return None
     try:
+        h_img = homography(arena_points, image_points)
         m = np.linalg.solve(camera_matrix, h_img)
     except np.linalg.LinAlgError:
+        return None
+    if not np.isfinite(m).all():
         return None
     scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
     if m[2, 2] * scale < 0:  # the floor must lie in front of the camera (positive depth)
@@ -276,6 +274,32 @@ def plane_maps(
         return PlaneMaps(np.linalg.inv(h_img), np.linalg.inv(markers), camera)
     except np.linalg.LinAlgError:
         return None
+
+
+def homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The homography taking ``src`` (N >= 4 points, N x 2) to ``dst``, least squares for N > 4.
+
+    The normalised direct linear transform, in float64 (OpenCV's getPerspectiveTransform takes
+    float32 points on 4.6): both point sets are centred and scaled to a mean distance of sqrt(2)
+    first, so a small image of a far arena is solved as well as a large one.
+    """
+
+    def normaliser(p: np.ndarray) -> np.ndarray:
+        c = p.mean(axis=0)
+        d = np.sqrt(((p - c) ** 2).sum(axis=1)).mean()
+        f = math.sqrt(2.0) / d if d > 0 else 1.0
+        return np.array([[f, 0.0, -f * c[0]], [0.0, f, -f * c[1]], [0.0, 0.0, 1.0]])
+
+    src, dst = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
+    ts, td = normaliser(src), normaliser(dst)
+    a, b = to_plane(ts, src), to_plane(td, dst)
+    rows = []
+    for (x, y), (u, v) in zip(a, b, strict=True):
+        rows.append([-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u])
+        rows.append([0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v])
+    h = np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)
+    h = np.linalg.inv(td) @ h @ ts
+    return h / h[2, 2]
 
 
 def to_plane(homography: np.ndarray, points: np.ndarray) -> np.ndarray:
