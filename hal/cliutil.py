@@ -83,6 +83,8 @@ OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
     "serial": ("pyserial", "pip install 'kobot-agent[kobot]'" + _ROBOT.format("python3-serial")),
     "matplotlib": ("matplotlib", "pip install 'kobot-agent[plot]'"),
     "distributed": ("Dask", "pip install 'kobot-agent[cluster]'"),
+    "aiohttp": ("aiohttp", "pip install 'kobot-agent[arena]'"),
+    "rich": ("rich", "pip install 'kobot-agent[arena]'"),
 }
 
 
