@@ -68,7 +68,17 @@ Seek = Callable[[float], dict]
 class _Viewer:
     """One connected page: its socket, its bounded queues and what it has lost."""
 
-    __slots__ = ("events", "scene", "seek_busy", "seek_t", "transport", "updates", "wake", "ws")
+    __slots__ = (
+        "events",
+        "scene",
+        "seek_busy",
+        "seek_t",
+        "sending_since",
+        "transport",
+        "updates",
+        "wake",
+        "ws",
+    )
 
     def __init__(self, ws: web.WebSocketResponse, transport: Any, frames: int) -> None:
         self.ws = ws
@@ -79,6 +89,8 @@ class _Viewer:
         self.wake = asyncio.Event()
         self.seek_t: float | None = None
         self.seek_busy = False
+        #: when the frame being sent now was handed to the socket (loop time), None when idle
+        self.sending_since: float | None = None
 
 
 class WebView:
@@ -102,7 +114,7 @@ class WebView:
         control: Control | None = None,
         token: str | None = None,
         queue_frames: int = 8,
-        max_rate: float = 30.0,
+        max_rate: float = 20.0,
         origins: Iterable[str] = (),
         send_timeout: float = SEND_TIMEOUT_S,
     ) -> None:
@@ -302,10 +314,12 @@ class WebView:
             self._loop = asyncio.get_running_loop()
             self._scheduled = True
         self._loop.call_soon(self._drain)  # whatever was published before start
+        watchdog = asyncio.ensure_future(self._watch_senders())
         ready.set()
         try:
             await self._stopped.wait()
         finally:
+            watchdog.cancel()
             for viewer in list(self._viewers):
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(viewer.ws.close(code=1001, message=b"server closing"), 1.0)
@@ -448,8 +462,9 @@ class WebView:
         )
 
     async def _send_loop(self, v: _Viewer) -> None:
-        """Send a viewer its scene, events and updates (oldest first); drop it if it stalls."""
+        """Send a viewer its scene, events and updates (oldest first); ``_watch_senders`` times it."""
         ws = v.ws
+        loop = asyncio.get_running_loop()
         try:
             while not ws.closed:
                 await v.wake.wait()
@@ -464,19 +479,37 @@ class WebView:
                         self._stats["updates_sent"] += 1
                     else:
                         break
-                    await asyncio.wait_for(ws.send_str(text), self._send_timeout)
-        except TimeoutError:
-            self._stats["send_timeouts"] += 1
-            if self._stats["send_timeouts"] == 1:
-                log.warning(
-                    "web view: a viewer took no frame for %.1f s: disconnected (further ones counted, "
-                    "stats send_timeouts)",
-                    self._send_timeout,
-                )
-            if v.transport is not None:
-                v.transport.abort()
+                    v.sending_since = loop.time()
+                    await ws.send_str(text)  # returns at once unless the socket's buffer is full
+                    v.sending_since = None
         except (ConnectionError, RuntimeError):
-            pass  # the viewer went away; its handler removes it
+            pass  # the viewer went away (or was cut off); its handler removes it
+
+    async def _watch_senders(self) -> None:
+        """Cut off a viewer whose frame has waited ``send_timeout`` s for its socket (one timer for all).
+
+        A timeout per send (asyncio.wait_for) would cost a task per frame and viewer; this costs
+        one pass over the viewers a few times a second.
+        """
+        loop = asyncio.get_running_loop()
+        every = min(1.0, self._send_timeout / 4)
+        while True:
+            await asyncio.sleep(every)
+            now = loop.time()
+            for v in list(self._viewers):
+                since = v.sending_since
+                if since is None or now - since < self._send_timeout:
+                    continue
+                v.sending_since = None
+                self._stats["send_timeouts"] += 1
+                if self._stats["send_timeouts"] == 1:
+                    log.warning(
+                        "web view: a viewer took no frame for %.1f s: disconnected (further ones "
+                        "counted, stats send_timeouts)",
+                        self._send_timeout,
+                    )
+                if v.transport is not None:
+                    v.transport.abort()
 
     def _viewer_message(self, v: _Viewer, data: str) -> None:
         """A page's message: only ``{"type": "seek", "t": T}`` (replay mode) means anything."""
