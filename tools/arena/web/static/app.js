@@ -162,6 +162,7 @@ function drawArena(scene) {
   el("g", { id: "trails" }, svg);
   el("g", { id: "bodies" }, svg);
   view.viewWidth = W + 2 * m;
+  view.viewHeight = H + 2 * m + 22;
   textScale();
   // a 50 cm scale bar under the arena
   const bar = el("g", { class: "scale", transform: `translate(0 ${H + 20})` }, svg);
@@ -171,8 +172,11 @@ function drawArena(scene) {
 
 // Text in the arena keeps its size on screen whatever the arena's: --u is one screen pixel in SVG units.
 function textScale() {
-  const svg = $("arena"), w = svg.getBoundingClientRect().width;
-  if (w > 0 && view.viewWidth) svg.style.setProperty("--u", (view.viewWidth / w).toFixed(4));
+  const svg = $("arena"), box = svg.getBoundingClientRect();
+  if (!(box.width > 0 && box.height > 0 && view.viewWidth)) return;
+  // the drawing fits the element (preserveAspectRatio "meet"): its scale is the tighter of the two
+  const u = Math.max(view.viewWidth / box.width, view.viewHeight / box.height);
+  svg.style.setProperty("--u", u.toFixed(4));
 }
 
 function robotEl(id) {
@@ -551,7 +555,8 @@ function footer() {
 document.getElementById("btn-start").addEventListener("click", () => control("start", null));
 document.getElementById("btn-stop").addEventListener("click", () => control("stop", null));
 document.getElementById("btn-stop-all").addEventListener("click", () => control("stop-all", null));
-window.addEventListener("resize", () => { textScale(); drawChart(); });
+window.addEventListener("resize", drawChart);
+new ResizeObserver(textScale).observe($("arena"));
 window.addEventListener("hashchange", () => { if (takeToken()) checkOperator(); });
 setupReplayControls();
 setInterval(footer, 1000);
