@@ -288,6 +288,7 @@ def screenshot(view: Any, path: str, width: int = 1440, height: int = 1000) -> N
     with Browser(width, height, scale=2.0) as b:
         b.driver.get(f"{view.viewer_url}#token={view.token}")
         time.sleep(3.0)
+        b.driver.execute_script("document.querySelector('.foot').hidden = true")  # its counters
         height = b.driver.execute_script("return document.documentElement.scrollHeight")
         b.driver.set_window_size(width, height + 120)  # window chrome: the page's height fits
         time.sleep(1.0)

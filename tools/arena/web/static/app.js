@@ -161,6 +161,7 @@ function drawArena(scene) {
   }
   el("g", { id: "trails" }, svg);
   el("g", { id: "bodies" }, svg);
+  el("g", { id: "labels" }, svg); // above every disc: a crowd on the cue keeps its ids readable
   view.viewWidth = W + 2 * m;
   view.viewHeight = H + 2 * m + 22;
   textScale();
@@ -190,10 +191,10 @@ function robotEl(id) {
   el("circle", { r: radius + 5, class: "halo" }, body);
   el("circle", { r: radius, class: "body" }, body);
   el("path", { d: `M${(radius * 0.25).toFixed(1)} 0 L${(radius * 0.95).toFixed(1)} 0`, class: "nose" }, body);
-  const text = el("text", { y: -radius - 4, "text-anchor": "middle", class: "rid" }, g);
+  const text = el("text", { y: -radius - 4, "text-anchor": "middle", class: "rid", "data-label": id }, $("labels"));
   text.textContent = label(id);
   el("title", {}, g).textContent = id;
-  r = { id, g, body, trail, points: [], radius, lastT: null };
+  r = { id, g, body, text, trail, points: [], radius, lastT: null };
   view.robots.set(id, r);
   return r;
 }
@@ -233,6 +234,7 @@ function drawUpdate(msg) {
     const r = robotEl(p.id), row = rows.get(p.id) || {};
     const x = p.x * S, y = H - p.y * S, deg = finite(p.theta) ? (-p.theta * 180) / Math.PI : 0;
     r.g.setAttribute("transform", `translate(${x.toFixed(1)} ${y.toFixed(1)})`);
+    r.text.setAttribute("transform", `translate(${x.toFixed(1)} ${y.toFixed(1)})`);
     r.body.setAttribute("transform", `rotate(${deg.toFixed(1)})`);
     r.g.dataset.x = p.x.toFixed(4);
     r.g.dataset.y = p.y.toFixed(4);
@@ -390,9 +392,9 @@ function drawChart() {
   ctx.beginPath();
   ctx.rect(L, T - 2, pw, ph + 4);
   ctx.clip();
-  line(ctx, s.t, s.nas_self, X, Y, COLOURS.self, 1.5, [2, 3]);
-  line(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4]);
-  line(ctx, s.t, s.nas, X, Y, COLOURS.tracked, 2, []);
+  series(ctx, s.t, s.nas_self, X, Y, COLOURS.self, 1.5, [2, 3], false);
+  series(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4], false);
+  series(ctx, s.t, s.nas, X, Y, COLOURS.tracked, 2, [], true);
   ctx.restore();
   if (finite(view.tSteady)) {
     const x = X(view.tSteady);
@@ -418,6 +420,43 @@ function drawChart() {
     ctx.lineTo(x, T + ph);
     ctx.stroke();
   }
+}
+// More points than pixels (a long run): one column per pixel, its mean as the line, min..max as a band.
+function columns(ts, vs, X, width) {
+  const cols = new Map();
+  for (let i = 0; i < ts.length; i++) {
+    const v = vs[i];
+    if (!finite(v)) continue;
+    const px = Math.round(X(ts[i]) / width) * width;
+    const c = cols.get(px);
+    if (c) { c.n++; c.sum += v; c.min = Math.min(c.min, v); c.max = Math.max(c.max, v); }
+    else cols.set(px, { x: px, n: 1, sum: v, min: v, max: v });
+  }
+  return [...cols.values()].sort((a, b) => a.x - b.x);
+}
+function series(ctx, ts, vs, X, Y, colour, width, dash, band) {
+  const n = ts.length, span = n > 1 ? X(ts[n - 1]) - X(ts[0]) : 0;
+  if (n < span / 1.5) return line(ctx, ts, vs, X, Y, colour, width, dash);
+  const cols = columns(ts, vs, X, 2);
+  if (band) {
+    ctx.fillStyle = colour;
+    ctx.globalAlpha = 0.16;
+    ctx.beginPath();
+    cols.forEach((c, i) => (i ? ctx.lineTo(c.x, Y(c.max)) : ctx.moveTo(c.x, Y(c.max))));
+    for (let i = cols.length - 1; i >= 0; i--) ctx.lineTo(cols[i].x, Y(cols[i].min));
+    ctx.closePath();
+    ctx.fill();
+    ctx.globalAlpha = 1;
+  }
+  const smooth = smoothed(cols.map((c) => c.sum / c.n), 3);
+  line(ctx, cols.map((c) => c.x), smooth, (x) => x, Y, colour, width, dash);
+}
+function smoothed(values, k) { // a centred moving mean over 2k+1 columns
+  return values.map((_, i) => {
+    let sum = 0, n = 0;
+    for (let j = Math.max(0, i - k); j <= Math.min(values.length - 1, i + k); j++) { sum += values[j]; n++; }
+    return sum / n;
+  });
 }
 function line(ctx, ts, vs, X, Y, colour, width, dash) {
   ctx.strokeStyle = colour;
