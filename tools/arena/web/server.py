@@ -1,8 +1,9 @@
 """``WebView``: the live page's server, in its own thread with its own asyncio loop (aiohttp).
 
 The station's thread calls :meth:`WebView.publish` (and ``publish_scene``, ``event``): each call
-takes a lock for a few appends and, at most once per batch, schedules the loop; it never waits
-for a viewer and costs the same with 0 or 100 of them.  On the loop, updates are encoded once,
+appends to a bounded deque (atomic: no lock is shared with the server's thread) and, at most
+once per batch, schedules the loop; it never waits for a viewer and costs the same with 0 or
+100 of them.  On the loop, updates are encoded once,
 at most ``max_rate`` times a second (older ones are coalesced: a page shows the newest), and
 handed to every viewer's bounded queue; a viewer whose queue is full loses its oldest frame
 (``updates_dropped``), a viewer that takes longer than ``SEND_TIMEOUT_S`` to accept one is
@@ -142,11 +143,11 @@ class WebView:
         self._seek: Seek | None = None
         self.guard: Guard | None = None
         self._assets = _load_assets()
-        # shared with the publishing threads, under _lock
-        self._lock = threading.Lock()
+        # shared with the publishing threads without a lock: deques (append and popleft are atomic)
+        # and a flag that only ever makes a drain redundant, never missed (see _drain)
         self._inbox: deque[dict[str, Any]] = deque(maxlen=queue_frames)
         self._inbox_events: deque[dict[str, Any]] = deque(maxlen=EVENT_HISTORY)
-        self._inbox_scene: dict[str, Any] | None = None
+        self._inbox_scene: deque[dict[str, Any]] = deque(maxlen=1)
         self._scheduled = False
         # the loop's own
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -223,25 +224,22 @@ class WebView:
 
     def publish_scene(self, scene: dict) -> None:
         """The static world; sent to every viewer now and to each one that connects later."""
-        with self._lock:
-            self._inbox_scene = scene
+        self._inbox_scene.append(scene)
         self._schedule()
 
     def publish(self, update: dict) -> None:
         """An update (stamped with ``sent`` = now, ms since the epoch, unless it has one); never blocks."""
         if "sent" not in update:
             update = {**update, "sent": now_ms()}
-        with self._lock:
-            self._stats["updates_published"] += 1
-            if len(self._inbox) == self._frames:  # the oldest unsent one is superseded
-                self._stats["updates_coalesced"] += 1
-            self._inbox.append(update)
+        self._stats["updates_published"] += 1
+        if len(self._inbox) == self._frames:  # the oldest unsent one is superseded
+            self._stats["updates_coalesced"] += 1
+        self._inbox.append(update)
         self._schedule()
 
     def event(self, event: dict) -> None:
         """An event-log line; kept (the last 200) for viewers that connect later."""
-        with self._lock:
-            self._inbox_events.append(event)
+        self._inbox_events.append(event)
         self._schedule()
 
     def set_replay(self, seek: Callable[[float], dict]) -> None:
@@ -274,13 +272,16 @@ class WebView:
         self.close()
 
     def _schedule(self) -> None:
-        """Wake the loop once per batch of calls (a flag under the lock: O(1), never waits)."""
-        with self._lock:
-            if self._scheduled or self._loop is None:
-                return
-            self._scheduled = True
+        """Wake the loop once per batch of calls (O(1), never waits).
+
+        Two threads may both see the flag down and both wake it: a drain with nothing to do.
+        """
+        loop = self._loop
+        if self._scheduled or loop is None:
+            return
+        self._scheduled = True
         with contextlib.suppress(RuntimeError):  # closed: the view is gone, publishing is a no-op
-            self._loop.call_soon_threadsafe(self._drain)
+            loop.call_soon_threadsafe(self._drain)
 
     # -- the loop --------------------------------------------------------------------------
 
@@ -310,9 +311,8 @@ class WebView:
         site = web.SockSite(runner, sock)
         await site.start()
         self._stopped = asyncio.Event()
-        with self._lock:
-            self._loop = asyncio.get_running_loop()
-            self._scheduled = True
+        self._scheduled = True  # before the loop is visible: publishers leave the first drain to us
+        self._loop = asyncio.get_running_loop()
         self._loop.call_soon(self._drain)  # whatever was published before start
         watchdog = asyncio.ensure_future(self._watch_senders())
         ready.set()
@@ -329,18 +329,22 @@ class WebView:
         """Hand what was published to the viewers: the scene, events, the newest update."""
         loop = asyncio.get_running_loop()
         now = loop.time()
-        with self._lock:
-            scene, self._inbox_scene = self._inbox_scene, None
-            events = list(self._inbox_events)
-            self._inbox_events.clear()
-            wait = self._next_fanout - now if self._inbox else 0.0
-            updates: list[dict[str, Any]] = []
-            if wait <= 0:
-                updates = list(self._inbox)
-                self._inbox.clear()
-            self._scheduled = wait > 0
-        if wait > 0:
+        wait = self._next_fanout - now if self._inbox else 0.0
+        if wait > 0:  # the updates wait for their turn (max_rate); the flag stays up till then
             loop.call_later(wait, self._drain)
+        else:
+            # the flag goes down BEFORE the queues are emptied: whatever is published from now on
+            # either is taken below or schedules another drain; nothing is left behind
+            self._scheduled = False
+        scene = None
+        while self._inbox_scene:
+            scene = self._inbox_scene.popleft()
+        events = []
+        while self._inbox_events:
+            events.append(self._inbox_events.popleft())
+        updates: list[dict[str, Any]] = []
+        while wait <= 0 and self._inbox:
+            updates.append(self._inbox.popleft())
         if scene is not None:
             self._set_scene(scene)
         for e in events:
