@@ -8,8 +8,9 @@
    (tools/arena/web/browser.py).  The page records, for every update it draws, the time from
    the update's ``sent`` stamp (taken in ``publish``) to the animation frame that drew it
    (``kobot.latency``); the benchmark reads it through Selenium: p50, p95, max, and p95 over
-   the first and the second half (a growing backlog would show as a rising latency), and the
-   counts published, received and drawn.  CPU: this process's CPU time (the feeder and the
+   the first and the second half (a growing backlog would show as a rising latency), the
+   counts published, received and drawn, and the page's own JavaScript time per drawn update
+   (``kobot.drawMs``).  CPU: this process's CPU time (the feeder and the
    server; the browser is other processes) and the web server thread's own, over wall time.
 2. **Viewers vs the publisher**: a pose loop like the station's (sleep to the next 1/``--loop-hz``
    deadline, publish) for ``--loop-seconds`` with 0 viewers, then with ``--viewers`` WebSocket
@@ -146,7 +147,7 @@ def page(robots: int, rate: float, seconds: float) -> None:
     with Browser(1400, 1000) as b:
         b.driver.get(url)
         time.sleep(3.0)  # the page loads and draws its first frames
-        b.driver.execute_script("window.kobot.latency = []")
+        b.driver.execute_script("window.kobot.latency = []; window.kobot.drawMs = []")
         base = b.driver.execute_script("return [window.kobot.received, window.kobot.rendered]")
         published0 = view.stats()["updates_published"]
         assert view.native_id is not None
@@ -160,8 +161,8 @@ def page(robots: int, rate: float, seconds: float) -> None:
         cpu, web = time.process_time() - cpu0, thread_cpu(view.native_id) - web0
         published = view.stats()["updates_published"] - published0
         time.sleep(1.0)  # the last updates arrive
-        lat, received, rendered, coalesced = b.driver.execute_script(
-            "const k = window.kobot; return [k.latency, k.received, k.rendered, k.coalesced]"
+        lat, draw, received, rendered, coalesced = b.driver.execute_script(
+            "const k = window.kobot; return [k.latency, k.drawMs, k.received, k.rendered, k.coalesced]"
         )
     stats = view.stats()
     view.close()
@@ -177,6 +178,8 @@ def page(robots: int, rate: float, seconds: float) -> None:
         f" max {max(lat):.1f}; p95 first half {pct(lat[:half], 0.95):.1f}, second half"
         f" {pct(lat[half:], 0.95):.1f}"
     )
+    js = f"p50 {pct(draw, 0.5):.2f} ms, p95 {pct(draw, 0.95):.2f} ms"
+    print(f"  the page's JavaScript per drawn update: {js}")
     print(
         f"  CPU: this process {100 * cpu / wall:.1f} % of one core (feeder + server),"
         f" the web server thread {100 * web / wall:.1f} %"

@@ -32,12 +32,14 @@ const COLOURS = { // Okabe & Ito's colour-blind-safe palette
 const $ = (id) => document.getElementById(id);
 
 // What the benchmark and tests read (through Selenium): counts and per-update latency, ms.
-const kobot = (window.kobot = { latency: [], received: 0, rendered: 0, coalesced: 0, errors: 0, lastUpdate: null });
+const kobot = (window.kobot = {
+  latency: [], drawMs: [], received: 0, rendered: 0, coalesced: 0, errors: 0, lastUpdate: null,
+});
 
 const view = {
   scene: null, robots: new Map(), prefix: "", series: emptySeries(), fixedSeries: false,
   tSteady: null, t: null, pending: null, frame: 0, operator: false, ws: null, retry: 500,
-  duration: null, playing: null, lastSeekSent: 0,
+  duration: null, playing: null, rows: new Map(), chartSize: null, chartAt: 0, chartTimer: 0,
 };
 
 function emptySeries() { return { t: [], nas: [], nas_truth: [], nas_self: [] }; }
@@ -213,7 +215,10 @@ function render() {
   const msg = view.pending;
   view.pending = null;
   if (!msg || !view.scene) return;
+  const start = performance.now();
   drawUpdate(msg);
+  if (kobot.drawMs.length >= 5000) kobot.drawMs.splice(0, 1000);
+  kobot.drawMs.push(performance.now() - start);
   kobot.rendered++;
   kobot.lastUpdate = msg.t;
   if (finite(msg.sent)) {
@@ -263,7 +268,10 @@ function drawUpdate(msg) {
   if (view.scene.mode === "replay" && t !== null && !view.sliding) $("slider").value = t;
   if (view.scene.mode === "replay") $("slider-t").textContent = clock(t);
   updateRows(msg.robots || []);
-  drawChart();
+  // the chart: 4 redraws a second is plenty; a skipped one is drawn when its quarter second is up
+  const wait = 250 - (performance.now() - view.chartAt);
+  if (wait <= 0) drawChart();
+  else if (!view.chartTimer) view.chartTimer = setTimeout(() => { view.chartTimer = 0; drawChart(); }, wait);
 }
 
 function addPoint(msg) {
@@ -290,16 +298,19 @@ const COLUMNS = ["method", "state", "behaviour", "epsilon", "actions", "last_rew
 function buildTable(ids) {
   const body = $("robots-body");
   body.replaceChildren();
+  view.rows.clear();
   for (const id of ids) addRow(id);
   $("robots-count").textContent = ids.length ? `${ids.length}` : "";
 }
 function addRow(id) {
   const tr = document.createElement("tr");
   tr.dataset.row = id;
+  tr.cells_ = {};
   const name = document.createElement("td");
   name.className = "rname";
   const chip = document.createElement("i");
   chip.className = "swatch";
+  tr.swatch_ = chip;
   name.append(chip, document.createTextNode(id));
   tr.appendChild(name);
   for (const c of COLUMNS) {
@@ -307,6 +318,7 @@ function addRow(id) {
     td.dataset.col = c;
     if (["epsilon", "actions", "last_reward", "faults", "last_seen_s"].includes(c)) td.className = "num";
     tr.appendChild(td);
+    tr.cells_[c] = td;
   }
   const op = document.createElement("td");
   op.className = "op-col";
@@ -320,6 +332,7 @@ function addRow(id) {
   op.appendChild(stop);
   tr.appendChild(op);
   $("robots-body").appendChild(tr);
+  view.rows.set(id, tr);
   return tr;
 }
 function cell(row, c) {
@@ -333,26 +346,28 @@ function cell(row, c) {
   return String(v);
 }
 function updateRows(rows) {
-  const body = $("robots-body");
   for (const row of rows) {
-    let tr = body.querySelector(`tr[data-row="${CSS.escape(row.id)}"]`);
-    if (!tr) tr = addRow(row.id);
+    const tr = view.rows.get(row.id) || addRow(row.id);
     for (const c of COLUMNS) {
-      const td = tr.querySelector(`td[data-col="${c}"]`), text = cell(row, c);
+      const td = tr.cells_[c], text = cell(row, c);
       if (td.textContent !== text) td.textContent = text;
     }
     const lost = row.tracked === false || row.link_ok === false;
     tr.classList.toggle("lost", lost);
     tr.classList.toggle("bad", row.last_save_ok === false || (finite(row.faults) && row.faults > 0));
-    const b = (row.behaviour || "UNKNOWN").toUpperCase();
-    tr.querySelector(".swatch").style.background = lost ? COLOURS.LOST : COLOURS[b] || COLOURS.UNKNOWN;
-    tr.querySelector('td[data-col="behaviour"]').dataset.b = lost ? "LOST" : b;
+    const b = (row.behaviour || "UNKNOWN").toUpperCase(), mark = lost ? "LOST" : b;
+    if (tr.cells_.behaviour.dataset.b !== mark) {
+      tr.cells_.behaviour.dataset.b = mark;
+      tr.swatch_.style.background = lost ? COLOURS.LOST : COLOURS[b] || COLOURS.UNKNOWN;
+    }
   }
 }
 
 // -- the NAS chart (canvas, drawn by hand) --------------------------------------------------------
 function drawChart() {
-  const canvas = $("chart"), box = canvas.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
+  view.chartAt = performance.now();
+  const canvas = $("chart"), dpr = window.devicePixelRatio || 1;
+  const box = view.chartSize || canvas.getBoundingClientRect();
   const w = Math.max(200, box.width), h = Math.max(120, box.height);
   if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
     canvas.width = Math.round(w * dpr);
@@ -594,7 +609,11 @@ function footer() {
 document.getElementById("btn-start").addEventListener("click", () => control("start", null));
 document.getElementById("btn-stop").addEventListener("click", () => control("stop", null));
 document.getElementById("btn-stop-all").addEventListener("click", () => control("stop-all", null));
-window.addEventListener("resize", drawChart);
+new ResizeObserver((entries) => {
+  const r = entries[entries.length - 1].contentRect;
+  view.chartSize = { width: r.width, height: r.height };
+  drawChart();
+}).observe($("chart"));
 new ResizeObserver(textScale).observe($("arena"));
 window.addEventListener("hashchange", () => { if (takeToken()) checkOperator(); });
 setupReplayControls();
