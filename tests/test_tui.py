@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -68,3 +69,22 @@ def test_missing_values_lost_robots_and_the_steady_state() -> None:
 
 def test_the_sparkline_scales_nas_and_leaves_gaps() -> None:
     assert sparkline([0.0, 0.5, 1.0, None, math.nan]) == "▁▅█  "
+
+
+def test_started_it_redraws_the_terminal_until_closed() -> None:
+    import io
+
+    out = io.StringIO()
+    view = TerminalView(Console(file=out, width=100, force_terminal=True), refresh_hz=20.0)
+    view.start()
+    try:
+        view.publish(messages.update(3.0, [], nas=0.75, robots=[messages.robot_row("kobot-01")]))
+        deadline = time.monotonic() + 5.0
+        while "0.750" not in out.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        view.close()
+    assert "0.750" in out.getvalue() and "kobot-01" in out.getvalue()
+    size = len(out.getvalue())
+    time.sleep(0.2)
+    assert len(out.getvalue()) == size  # closed: nothing more is drawn

@@ -468,3 +468,40 @@ def test_the_views_import_nothing_heavy_until_asked() -> None:
         timeout=60,
     )
     one_line_exit_2(p, "aiohttp", "kobot-agent[arena]")
+
+
+def test_a_robot_row_from_its_status_reply() -> None:
+    status = {
+        "state": "RUNNING",
+        "method": "rla",
+        "behaviour": "WAIT",
+        "epsilon": 0.25,
+        "actions": 12,
+        "last_reward": -1.0,
+        "last_save_ok": False,
+        "save_failures": 2,
+        "hal": {"mcu_faults": 1},
+    }
+    row = messages.row_from_status("kobot-03", status, last_seen_s=0.7, link_ok=True, tracked=False)
+    assert row == {
+        "id": "kobot-03",
+        "method": "rla",
+        "state": "RUNNING",
+        "behaviour": "WAIT",
+        "epsilon": 0.25,
+        "actions": 12,
+        "last_reward": -1.0,
+        "last_save_ok": False,
+        "faults": 3,
+        "last_seen_s": 0.7,
+        "link_ok": True,
+        "tracked": False,
+    }
+    never = messages.row_from_status("kobot-04", None, last_seen_s=None, link_ok=False, tracked=None)
+    assert never["faults"] is None and never["state"] is None and never["link_ok"] is False
+    with pytest.raises(ValueError, match="unknown robot row keys: colour"):
+        messages.robot_row("kobot-01", colour="red")
+    with pytest.raises(ValueError, match="mode 'live'"):
+        messages.scene(
+            "live", {"width": 1, "height": 1}, {"x": 0, "y": 0, "radius": 1, "sigma_m": 1, "peak": 1}, [], []
+        )
