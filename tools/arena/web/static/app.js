@@ -507,7 +507,7 @@ function addEvent(e) {
   when.textContent = finite(e.t) ? `${e.t.toFixed(1)} s` : new Date().toLocaleTimeString();
   const kind = document.createElement("span");
   kind.className = "kind";
-  kind.textContent = e.kind || "event";
+  kind.textContent = (e.kind || "event").replace(/_/g, " ");
   const text = document.createElement("span");
   text.className = "msg";
   text.textContent = (e.robot ? `${e.robot}: ` : "") + (e.message || "");
