@@ -401,7 +401,8 @@ function drawChart() {
     ctx.moveTo(X(t) + 0.5, T);
     ctx.lineTo(X(t) + 0.5, T + ph);
     ctx.stroke();
-    ctx.fillText(tickLabel(t, step), X(t), T + ph + 6);
+    ctx.textAlign = X(t) > L + pw - 24 ? "right" : "center"; // the last label stays inside
+    ctx.fillText(tickLabel(t, step), Math.min(X(t), w - 2), T + ph + 6);
   }
   ctx.save();
   ctx.beginPath();
