@@ -6,5 +6,6 @@
 - :mod:`tools.arena.steady`: the steady-state rule and its offline check;
 - :mod:`tools.arena.fleetlink`: STATUS / START / STOP over the signed link, under a run lease;
 - :mod:`tools.arena.run`: the run itself; :mod:`tools.arena.record`: the run folder;
-- :mod:`tools.arena.calibrate`: the tracker -> arena transform; :mod:`tools.arena.cli`: the command.
+- :mod:`tools.arena.calibrate`: the tracker -> arena transform; :mod:`tools.arena.cli`: the command;
+- :mod:`tools.arena.web` and :mod:`tools.arena.tui`: the live views (browser, terminal; the `arena` extra).
 """
