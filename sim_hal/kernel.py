@@ -1,6 +1,7 @@
-"""The optional compiled kernel (``simkernel/``, distribution ``kobot-simkernel``).
+"""The optional compiled kernel (the C sources in ``simkernel/src``).
 
-``pip install ./simkernel`` builds ``kobot_simkernel``, a C extension that steps a swarm's
+``pip install .`` builds ``kobot_simkernel`` where it can (a C compiler and Python's headers;
+an optional extension of the project, setup.py), a C extension that steps a swarm's
 world exactly as :class:`~sim_hal.swarm.Swarm` does, only faster: kinematics with contact,
 walls and the grid (``sim_hal.world``), frames and the ``silent`` checks
 (``sim_hal.sensing``), the blocked-time meter, NAS sampling and the fast path's stepping
@@ -19,8 +20,9 @@ every call returns with the World up to date, and the controllers are Python obj
 
 ``sim.kernel`` picks the implementation: ``auto`` (the default) uses the kernel when it is
 installed and ``sim.exact`` is false; ``python`` never does; ``compiled`` requires it (and
-with ``sim.exact`` the kernel steps plainly too).  The project's own wheel stays pure Python:
-without the kernel everything works as before.
+with ``sim.exact`` the kernel steps plainly too).  The wheel ``deploy/fleet`` builds for
+robots stays pure Python (``KOBOT_PURE_PYTHON=1``): without the kernel everything works as
+before, only slower, and the tools say so once (:func:`notice`).
 """
 
 from __future__ import annotations
@@ -38,7 +40,10 @@ if TYPE_CHECKING:
 
 #: the kernel interface this module speaks (kobot_simkernel.API must match)
 API = 1
-INSTALL = "pip install ./simkernel"
+#: how to get it: it is built with the project when a C compiler and Python's headers are there
+INSTALL = "install gcc and python3-dev, then pip install . again"
+#: the distribution that carried the kernel before it was built with the project
+OLD_DISTRIBUTION = "kobot-simkernel"
 _log = logging.getLogger(__name__)
 _warned: set[str] = set()
 
@@ -51,9 +56,35 @@ def _module() -> tuple[Any | None, str, bool]:
         return None, f"the compiled kernel is not installed ({INSTALL})", False
     found = getattr(kobot_simkernel, "API", None)
     if found != API:
-        why = f"the installed compiled kernel speaks API {found}, this simulator {API} (reinstall: {INSTALL})"
+        why = f"the installed compiled kernel speaks API {found}, this simulator {API} ({_reinstall()})"
         return None, why, True
     return kobot_simkernel, "", False
+
+
+def _reinstall() -> str:
+    """The fix for a stale kernel: an old separate distribution is removed first."""
+    from importlib import metadata
+
+    try:
+        metadata.distribution(OLD_DISTRIBUTION)
+    except metadata.PackageNotFoundError:
+        return f"reinstall: {INSTALL}"
+    return (
+        f"an old {OLD_DISTRIBUTION} is installed: pip uninstall {OLD_DISTRIBUTION}, then pip install . again"
+    )
+
+
+def name(swarm: Swarm) -> str:
+    """Which implementation steps ``swarm``: ``compiled`` or ``python`` (kobot-sim --json's ``kernel``)."""
+    return "python" if swarm.kernel is None else "compiled"
+
+
+def notice() -> str | None:
+    """One line for a tool to print once when runs will step in Python for want of the kernel."""
+    module, why, _ = _module()
+    if module is not None:
+        return None
+    return f"{why}: stepping in pure Python (the same results, about 5 times slower)"
 
 
 def available() -> bool:

@@ -121,8 +121,8 @@ class SimConfig:
     #: promises and never skip ahead (several times slower; the fast path is tested against it)
     exact: bool = False
     #: which implementation steps it: ``auto`` (the compiled kernel when it is installed and
-    #: ``exact`` is false, else Python), ``python``, or ``compiled`` (required; ``pip install
-    #: ./simkernel``); bit-identical results whichever (sim_hal/kernel.py)
+    #: ``exact`` is false, else Python), ``python``, or ``compiled`` (required; ``pip install .``
+    #: builds it where a C compiler is there); bit-identical results whichever (sim_hal/kernel.py)
     kernel: Literal["auto", "python", "compiled"] = "auto"
 
 

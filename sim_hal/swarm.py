@@ -15,7 +15,7 @@ Two ways to step, with bit-identical results (tests/test_fast_path.py):
   awake are jumped.
 
 Either way runs in Python or, when the optional compiled kernel is installed
-(``pip install ./simkernel``, ``sim.kernel``), in C with the same results
+(built by ``pip install .`` where a C compiler is there; ``sim.kernel``), in C with the same results
 (sim_hal/kernel.py); ``world`` stays the view in both.
 """
 

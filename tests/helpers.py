@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import threading
 import time
@@ -9,6 +10,16 @@ from collections.abc import Callable
 from typing import TypeVar
 
 T = TypeVar("T")
+
+
+def provided(available: bool, reason: str, env: str) -> bool:
+    """Whether an optional part of a test can run: False when not ``available`` (the test goes on
+    without it), but a failure naming ``reason`` when ``env`` is "1" (.ci/run provides the thing)."""
+    if not available and os.environ.get(env) == "1":
+        import pytest
+
+        pytest.fail(f"{reason}, but {env}=1 (.ci/run provides it)", pytrace=False)
+    return available
 
 #: A thread or process that did not run for this long is stalled (a blocked write, a deadlock),
 #: not merely late: timing checks that add the measured lateness to their bound require less.

@@ -46,6 +46,7 @@ TOOLS = {
     "kobot-experiments": "tools.experiments.cli",
     "kobot-markers": "tools.markers",
     "kobot-calibrate": "tools.calibrate",
+    "kobot-deploy": "tools.deploy",
     "deploy/fleet": None,
 }
 #: the modules ``python -m`` runs for a tool

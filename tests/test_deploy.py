@@ -53,9 +53,10 @@ BUILD_IGNORE = shutil.ignore_patterns(
     ".git", ".venv", "build", "dist", "collected", "*.egg-info", "__pycache__", ".*cache", ".hypothesis"
 )
 
-needs_ssh = pytest.mark.skipif(
-    not (SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
-    reason="needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+needs_ssh = pytest.mark.needs(
+    bool(SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
+    "needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+    "KOBOT_REQUIRE_SSHD",
 )
 needs_root = pytest.mark.skipif(
     os.geteuid() != 0, reason="deploy/fleet runs install.sh with sudo for non-root logins"

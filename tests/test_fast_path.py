@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import provided
 
 from hal.commands import SILENT_FLOOR, MotionCommand
 from sim_hal.kernel import INSTALL, available
@@ -23,6 +24,13 @@ from sim_hal.swarm import Swarm
 
 KERNEL = available()
 NO_KERNEL = f"the compiled kernel is not installed ({INSTALL}; .ci/run builds it)"
+REQUIRE = "KOBOT_REQUIRE_KERNEL"
+needs_kernel = pytest.mark.needs(KERNEL, NO_KERNEL, REQUIRE)
+
+
+def with_kernel() -> bool:
+    """Whether to compare with the kernel too (a failure under .ci/run when it is missing)."""
+    return provided(KERNEL, NO_KERNEL, REQUIRE)
 
 METHODS = {
     "beeclust": [("controller.method", "beeclust")],
@@ -90,7 +98,7 @@ def test_fast_path_is_bit_identical_to_plain_stepping(preset, method, noise):
     fast = _run(preset, overrides, seed, exact=False)
     plain = _run(preset, overrides, seed, exact=True)
     _assert_same(fast, plain)
-    if KERNEL:
+    if with_kernel():
         compiled = _run(preset, overrides, seed, exact=False, kernel="compiled")
         _assert_same(compiled, plain)
         assert compiled["issued"] == fast["issued"], "the kernel stepped the controllers differently"
@@ -109,11 +117,11 @@ def test_trajectories_are_identical_tick_by_tick(method):
     fast = _run("paper-static", overrides, 5, exact=False, every=1)
     plain = _run("paper-static", overrides, 5, exact=True, every=1)
     _assert_same(fast, plain)
-    if KERNEL:
+    if with_kernel():
         _assert_same(_run("paper-static", overrides, 5, exact=False, every=1, kernel="compiled"), plain)
 
 
-@pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
+@needs_kernel
 @pytest.mark.parametrize("method", ["beeclust", "lba", "rla-vdbe"])
 def test_kernel_at_a_thousand_robots_is_bit_identical(method):
     """The arena scaled to keep the paper's density (benchmarks/bench_sim.py), 1000 robots."""
@@ -135,7 +143,7 @@ def test_kernel_at_a_thousand_robots_is_bit_identical(method):
     assert compiled["issued"] == fast["issued"]
 
 
-@pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
+@needs_kernel
 def test_kernel_plain_stepping_is_python_plain_stepping():
     """``sim.kernel: compiled`` with ``sim.exact``: the kernel steps every robot every tick."""
     overrides = [*METHODS["rla-cyclical"], ("duration", 600.0), ("noise.sigma_deg", 10.0)]
@@ -148,7 +156,7 @@ def test_kernel_plain_stepping_is_python_plain_stepping():
 @pytest.mark.parametrize("kernel", ["python", "compiled"])
 def test_external_robot_and_blocked_time_are_the_same_either_way(kernel):
     """An outside-driven robot pushed into a wall (blocked_s counts it) among stepped peers."""
-    if kernel == "compiled" and not KERNEL:
+    if kernel == "compiled" and not with_kernel():
         pytest.skip(NO_KERNEL)
     runs = []
     for exact, how in ((False, kernel), (True, "python")):
@@ -169,7 +177,7 @@ def test_short_ticks_meter_blocked_time_the_same_on_every_path():
     plain = _run("paper-static", overrides, 3, exact=True, every=400)
     assert plain["summary"]["blocked_s"] > 0  # the literal definition counts these moves
     _assert_same(_run("paper-static", overrides, 3, exact=False, every=400), plain)
-    if KERNEL:
+    if with_kernel():
         _assert_same(_run("paper-static", overrides, 3, exact=False, every=400, kernel="compiled"), plain)
 
 

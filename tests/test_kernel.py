@@ -12,13 +12,9 @@ from __future__ import annotations
 import gc
 import logging
 import math
-import shutil
-import subprocess
 import sys
 import types
 import weakref
-import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,8 +29,8 @@ from sim_hal.scenario import load_scenario
 from sim_hal.snapshot import render
 from sim_hal.swarm import Swarm
 
-needs_kernel = pytest.mark.skipif(
-    not glue.available(), reason=f"the compiled kernel is not installed ({glue.INSTALL}; .ci/run builds it)"
+needs_kernel = pytest.mark.needs(
+    glue.available(), f"the compiled kernel is not installed ({glue.INSTALL})", "KOBOT_REQUIRE_KERNEL"
 )
 CROWDED = [("robots", 40), ("arena.width", 1.6), ("arena.height", 2.4)]
 
@@ -286,19 +282,3 @@ def test_exact_steps_in_python_unless_the_kernel_is_required():
     assert Swarm(sc, 1).kernel is None
     with pytest.raises(ConfigError, match=r"kernel"):
         load_scenario("paper-static", [("sim.kernel", "fast")])
-
-
-def test_the_projects_wheel_stays_pure_python(tmp_path):
-    """Robots install the operator's one wheel (deploy/fleet): the kernel is not in it."""
-    root = Path(__file__).resolve().parents[1]
-    tree = tmp_path / "src"
-    ignore = shutil.ignore_patterns(".git", ".venv*", "build", "dist", "*.egg-info", "__pycache__", ".*cache")
-    shutil.copytree(root, tree, ignore=ignore)
-    argv = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path / "out"), str(tree)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    (wheel,) = (tmp_path / "out").glob("*.whl")
-    assert wheel.name.startswith("kobot_agent-") and wheel.name.endswith("-py3-none-any.whl")
-    names = zipfile.ZipFile(wheel).namelist()
-    assert "sim_hal/kernel.py" in names
-    assert not [n for n in names if n.startswith("simkernel/") or n.endswith((".so", ".pyd", ".c"))]
