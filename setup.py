@@ -5,6 +5,7 @@
   where a C compiler and Python's headers are there, and when it cannot be built the install
   goes on in pure Python with one notice.  ``KOBOT_PURE_PYTHON=1`` leaves it out altogether:
   the wheel ``deploy/fleet`` builds for robots (another architecture) is py3-none-any.
+- The git commit it is built from goes into ``hal/BUILD_COMMIT`` (every run folder names it).
 - The firmware sources (``firmware/``) and the robot-side deploy files (``deploy/install.sh``,
   the unit, the example inventory) are copied into the packages (``sim_hal/hil/firmware_src``,
   ``tools/deploy_files``), so ``kobot-hil --mcu firmware`` and ``kobot-deploy`` work from an
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -90,6 +92,22 @@ class BuildPyWithShared(build_py):
             dest = Path(self.build_lib) / target
             shutil.rmtree(dest, ignore_errors=True)
             shutil.copytree(src, dest, ignore=shutil.ignore_patterns(*skip))
+        commit = _git_commit()
+        if commit:  # hal/rundir.py names it in every run folder of an installed package
+            (Path(self.build_lib) / "hal" / "BUILD_COMMIT").write_text(commit + "\n")
+
+
+def _git_commit() -> str:
+    """The checkout's short commit (``+dirty`` with local edits), or "" outside git."""
+    try:
+        git = {"cwd": HERE, "capture_output": True, "text": True}
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], **git)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], **git)
+    except OSError:
+        return ""
+    if head.returncode != 0:
+        return ""
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def ext_modules() -> list[Extension]:

@@ -16,7 +16,6 @@ from typing import Any
 from hal.cliutil import (
     Parser,
     add_set_option,
-    check_output_dir,
     check_output_file,
     csv_line,
     fail,
@@ -24,8 +23,10 @@ from hal.cliutil import (
     strict_json,
 )
 from hal.config import ConfigError, parse_override
+from hal.rundir import claim
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
+from sim_hal import kernel, provenance
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
 from sim_hal.watch import add_options as add_watch_options
@@ -34,6 +35,8 @@ from sim_hal.watch import plan as plan_watch
 #: the CSV files' columns (numbers rounded by hal.cliutil's policy, by column name)
 NAS_COLUMNS = ("t", "nas")
 TRACE_COLUMNS = ("robot", "t", "epoch", "landmark", "action", "epsilon", "outcome", "reward")
+#: what kobot-sim writes into --out (--force removes these before a new run writes them)
+OUT_FILES = ("nas.csv", "summary.json", "world.json", "trace.csv", "learning", "run.yaml", "scenario.yaml")
 
 #: shorthand flags and the dotted key each one sets
 SHORTHANDS = {
@@ -81,7 +84,13 @@ def build_parser() -> Parser:
         "sim.exact=true steps every robot every tick, ignoring the controllers' promises "
         "(slower, bit-identical results)",
     )
-    p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="write nas.csv, summary.json, run.yaml, scenario.yaml (and learning output) here; "
+        "an existing folder must be empty unless --force",
+    )
+    p.add_argument("--force", action="store_true", help="replace an earlier run's files in --out")
     p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -102,6 +111,7 @@ def overrides_from(args: Any) -> list[tuple[str, Any]]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         scenario = load_scenario(args.scenario, overrides_from(args))
         swarm = Swarm(scenario, args.seed, trace=args.out is not None)
@@ -130,10 +140,14 @@ def main(argv: list[str] | None = None) -> int:
         fail("interrupted", "kobot-sim", code=130)
     summary = swarm.summary()
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
+    summary["kernel"] = kernel.name(swarm)
     if tty and not args.quiet:
         print(file=sys.stderr)
     if args.out is not None:
-        write_outputs(args.out, swarm, summary)
+        provenance.describe_run(
+            args.out, scenario, prog="kobot-sim", argv=args.argv, kernel=summary["kernel"], seed=args.seed
+        )
+        write_outputs(args.out, swarm, {**summary, "parameters": provenance.parameters(scenario)})
     if args.snapshot is not None:
         from sim_hal.snapshot import render_swarm, write_png
 
@@ -146,9 +160,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def check_outputs(args: Any) -> None:
-    """Refuse an unwritable ``--out`` or ``--snapshot`` in one line, before the run."""
+    """Refuse an unwritable ``--out`` (or one holding another run, without ``--force``) or
+    ``--snapshot`` in one line, before the run."""
     if args.out is not None:
-        check_output_dir(args.out, "--out", "kobot-sim")
+        claim(args.out, force=args.force, prog="kobot-sim", owned=OUT_FILES)
     if args.snapshot is not None:
         check_output_file(args.snapshot, "--snapshot", "kobot-sim")
 

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError, parse_override
+from hal.rundir import claim
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
-from sim_hal.cli import print_summary
+from sim_hal import kernel, provenance
+from sim_hal.cli import OUT_FILES, print_summary, write_outputs
 from sim_hal.hil.run import MCUS, HilRun
 from sim_hal.scenario import PRESETS, load_scenario
 
@@ -50,6 +53,12 @@ def build_parser() -> Parser:
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="write kobot-sim's files (nas.csv, summary.json, world.json, run.yaml, scenario.yaml) here",
+    )
+    p.add_argument("--force", action="store_true", help="replace an earlier run's files in --out")
     return p
 
 
@@ -73,11 +82,15 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), "kobot-hil")
     if args.firmware is not None and args.mcu != "firmware":
         fail("--firmware needs --mcu firmware", "kobot-hil")
+    if args.out is not None:
+        claim(args.out, force=args.force, prog="kobot-hil", owned=OUT_FILES)
     start = time.perf_counter()
     try:
-        run = HilRun(scenario, args.seed, size, mcu=args.mcu, firmware=args.firmware)
+        run = HilRun(scenario, args.seed, size, mcu=args.mcu, firmware=args.firmware, progress=_building)
     except Exception as exc:
         fail(f"cannot start the kobot path: {_one_line(exc)}", "kobot-hil", code=1)
+    if run.fov_note is not None:
+        print(f"kobot-hil: {run.fov_note}", file=sys.stderr)
 
     def progress(t: float) -> None:
         if not args.quiet:
@@ -95,5 +108,17 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a BackendFault mid-run: the kobot path failed
         fail(f"tick {run.ticks}: {exc}", "kobot-hil", code=1)
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
+    summary["kernel"] = kernel.name(run.swarm)
+    if args.out is not None:
+        provenance.describe_run(
+            args.out, scenario, prog="kobot-hil", argv=argv, kernel=summary["kernel"], seed=args.seed,
+            extra={"mcu": args.mcu, "camera_size": list(size), "camera_fov_deg": run.camera_fov_deg},
+        )  # fmt: skip
+        write_outputs(args.out, run.swarm, {**summary, "parameters": provenance.parameters(scenario)})
     print_summary(summary, args.json)
     return 0
+
+
+def _building(line: str) -> None:
+    """The firmware's first build takes about a minute: show its progress, one line a step."""
+    print(f"kobot-hil: building the firmware: {line}", file=sys.stderr, flush=True)

@@ -34,15 +34,38 @@ class FirmwareUnavailable(RuntimeError):
     """The firmware cannot be built here (no firmware sources, no CMake or no C++ compiler)."""
 
 
+#: the copy of firmware/ that setup.py puts into the installed package
+PACKAGED = Path(__file__).resolve().parent / "firmware_src"
+#: what to do when no sources are found (an install from a tree without firmware/)
+NO_SOURCES = (
+    "no firmware sources found: reinstall the project from its checkout (pip install .), "
+    "or set KOBOT_FIRMWARE_DIR to its firmware/ folder, or pass --firmware PATH"
+)
+
+
+def _is_sources(path: Path) -> bool:
+    return (path / "CMakeLists.txt").is_file() and (path / "core" / "src").is_dir()
+
+
 def source_dir() -> Path | None:
-    """The ``firmware/`` folder: ``$KOBOT_FIRMWARE_DIR``, next to this package, or in the cwd."""
+    """The firmware sources: ``$KOBOT_FIRMWARE_DIR``, the checkout's ``firmware/`` next to this
+    package, the installed package's copy, or ``firmware/`` in the cwd."""
     env = os.environ.get("KOBOT_FIRMWARE_DIR")
     candidates = [Path(env)] if env else []
-    candidates += [Path(__file__).resolve().parents[2] / "firmware", Path.cwd() / "firmware"]
-    for c in candidates:
-        if (c / "CMakeLists.txt").is_file() and (c / "core" / "src").is_dir():
-            return c
-    return None
+    candidates += [Path(__file__).resolve().parents[2] / "firmware", PACKAGED, Path.cwd() / "firmware"]
+    return next((c for c in candidates if _is_sources(c)), None)
+
+
+def default_build_dir(source: Path) -> Path:
+    """``firmware/build/host`` in a checkout; for the installed copy (site-packages may not be
+    writable) a folder under ``$XDG_CACHE_HOME/kobot-agent`` (``~/.cache``) named by its version."""
+    if source.resolve() != PACKAGED.resolve():
+        return source / "build" / "host"
+    from kobot_agent import __version__
+
+    cache = os.environ.get("XDG_CACHE_HOME")
+    base = Path(cache) if cache and os.path.isabs(cache) else Path.home() / ".cache"
+    return base / "kobot-agent" / f"firmware-{__version__}"
 
 
 def compiler() -> str | None:
@@ -53,22 +76,25 @@ def compiler() -> str | None:
     return None
 
 
-def build(source: Path | None = None, build_dir: Path | None = None) -> Path:
+def build(
+    source: Path | None = None, build_dir: Path | None = None, progress: Callable[[str], None] | None = None
+) -> Path:
     """Build the host programs (``kobot-mcu-sim`` and ``core_tests``) and return the simulator.
 
-    The default build folder is ``firmware/build/host`` (ignored by git).  Raises
-    :class:`FirmwareUnavailable` with a one-line reason when it cannot be built here, and
-    ``RuntimeError`` with the compiler's last lines when the build fails.
+    The default build folder is :func:`default_build_dir`.  ``progress`` gets a line for each
+    step of a build that has work to do (CMake's ``[ 40%] Building ...`` lines): the first build
+    takes about a minute.  Raises :class:`FirmwareUnavailable` with a one-line reason when it
+    cannot be built here, and ``RuntimeError`` with the compiler's last lines when the build fails.
     """
     source = source or source_dir()
     if source is None:
-        raise FirmwareUnavailable("no firmware/ sources found (set KOBOT_FIRMWARE_DIR)")
+        raise FirmwareUnavailable(NO_SOURCES)
     cmake = shutil.which("cmake")
     if cmake is None:
         raise FirmwareUnavailable("cmake is not installed")
     if compiler() is None:
         raise FirmwareUnavailable("no C++ compiler (c++, g++ or clang++) is installed")
-    build_dir = Path(build_dir or source / "build" / "host")
+    build_dir = Path(build_dir or default_build_dir(source))
     build_dir.mkdir(parents=True, exist_ok=True)
     with open(build_dir / ".build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time in a folder
@@ -76,25 +102,38 @@ def build(source: Path | None = None, build_dir: Path | None = None) -> Path:
         if not (build_dir / "CMakeCache.txt").is_file():
             release = "-DCMAKE_BUILD_TYPE=RelWithDebInfo"
             steps.append([cmake, "-S", str(source), "-B", str(build_dir), release])
+            if progress is not None:
+                progress(f"first use: configuring with CMake in {build_dir} (about a minute in all)")
         steps.append([cmake, "--build", str(build_dir), "-j", "2"])
         for cmd in steps:
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-15:])
-                raise RuntimeError(f"building the firmware failed ({' '.join(cmd[:2])}):\n{tail}")
+            _step(cmd, progress)
     return build_dir / BINARY
 
 
-def resolve(path: str | Path | None = None) -> Path:
+def _step(cmd: list[str], progress: Callable[[str], None] | None) -> None:
+    """Run one build step, handing its progress lines on; RuntimeError with its last lines on failure."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: deque[str] = deque(maxlen=15)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line.rstrip())
+        if progress is not None and line.startswith("["):  # CMake's "[ 40%] Building CXX object ..."
+            progress(line.strip())
+    if proc.wait() != 0:
+        tail = "\n".join(lines)
+        raise RuntimeError(f"building the firmware failed ({' '.join(cmd[:2])}):\n{tail}")
+
+
+def resolve(path: str | Path | None = None, progress: Callable[[str], None] | None = None) -> Path:
     """The simulator to run: ``path`` itself if it is the built program, else built from sources."""
     if path is not None:
         p = Path(path)
         if p.is_file() and os.access(p, os.X_OK):
             return p
         if p.is_dir():
-            return build(p)
+            return build(p, progress=progress)
         raise FirmwareUnavailable(f"{str(p)!r} is neither {BINARY} nor a firmware source folder")
-    return build()
+    return build(progress=progress)
 
 
 class FirmwareCrashed(RuntimeError):

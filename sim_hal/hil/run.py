@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from hal.frames import SensorFrame
-from hal.kobot.backend import KobotBackend, nominal_matrix, open_backend
+from hal.kobot.backend import PI_CAMERA_V2_HFOV_DEG, KobotBackend, nominal_matrix, open_backend
 from hal.kobot.calibration import FloorCalibration
 from hal.kobot.drive import DiffDrive
 from hal.kobot.mcu_emulator import McuEmulator
@@ -34,6 +34,32 @@ from sim_hal.swarm import Swarm
 SYNC_TIMEOUT_S = 2.0
 #: the microcontrollers robot 0 can run on
 MCUS = ("emulator", "firmware")
+#: the smallest marker edge (pixels) at the landmark range that the detector still reads reliably
+MIN_MARKER_PX = 12.0
+
+
+def camera_fov(scenario: Scenario, size: tuple[int, int]) -> tuple[float, str | None]:
+    """Robot 0's camera field of view (deg) and, when it cannot be the scenario's, one line why.
+
+    The emulated camera is a pinhole: it matches the scenario's ``sensing.fov_deg`` (what the
+    simulated peers see) when a marker at ``sensing.landmark_range`` stays at least
+    ``MIN_MARKER_PX`` wide at that width, i.e. up to 2 atan(W / 2 / f_min).  A wider view (the
+    paper presets' 180 deg, a fisheye's) is kept at the Pi camera's, the real robot's optics.
+    """
+    want = scenario.sensing.fov_deg
+    f_min = MIN_MARKER_PX * scenario.sensing.landmark_range / MARKER_EDGE_M
+    widest = math.degrees(2.0 * math.atan(0.5 * size[0] / f_min))
+    if want <= widest:
+        return want, None
+    pi = PI_CAMERA_V2_HFOV_DEG
+    w, h = size
+    why = (
+        f"robot 0's camera sees {pi:g} deg (the Pi camera's), not the scenario's {want:g} deg "
+        f"(sensing.fov_deg): a {w}x{h} pinhole wider than {widest:.0f} deg shows a "
+        f"{MARKER_EDGE_M * 100:g} cm marker at {scenario.sensing.landmark_range:g} m "
+        f"under {MIN_MARKER_PX:g} px"
+    )
+    return pi, why
 
 
 class HilRun:
@@ -47,14 +73,18 @@ class HilRun:
         report_period: float = 0.01,
         mcu: str = "emulator",
         firmware: str | Path | None = None,
+        progress: Any = None,
     ) -> None:
         """``mcu``: ``emulator`` (the Python one) or ``firmware`` (the compiled core; ``firmware``
-        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package)."""
+        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package or
+        in it; ``progress(line)`` hears each step of a first build)."""
         if mcu not in MCUS:
             raise ValueError(f"unknown mcu {mcu!r} (known: {', '.join(MCUS)})")
         self.swarm = Swarm(scenario, seed, external=(ROBOT,))
         self.dt = scenario.dt
-        k = nominal_matrix(camera_size)
+        #: robot 0's camera field of view (deg) and why it is not the scenario's (None: it is)
+        self.camera_fov_deg, self.fov_note = camera_fov(scenario, camera_size)
+        k = nominal_matrix(camera_size, self.camera_fov_deg)
         floor = FloorCalibration(FLOOR_RAW, BRIGHT_RAW)
         self.drive_model = DiffDrive(max_wheel_mm_s=scenario.robot.max_speed * 1000.0)
         self.robot = SimRobot(self.swarm, floor, Odometry(TICKS_PER_REV), self.drive_model.axle_m)
@@ -74,7 +104,7 @@ class HilRun:
                 self.robot.on_wheels,
                 report_period=report_period,
                 max_wheel_mm_s=limit,
-                binary=resolve(firmware),
+                binary=resolve(firmware, progress),
             ).start()
         else:
             self.emulator = McuEmulator(
@@ -135,6 +165,7 @@ class HilRun:
         cam, link = self.backend.camera, self.backend.link.stats()
         out.update(
             mcu=self.mcu,
+            camera_fov_deg=self.camera_fov_deg,
             camera_frames=cam.frames if cam else 0,
             landmark_detections=cam.detections if cam else 0,
             sim_landmark_sightings=self.robot.sim_sightings,

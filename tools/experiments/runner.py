@@ -11,7 +11,6 @@ process as they arrive, so remote workers need no shared disk.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import multiprocessing
@@ -23,33 +22,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sim_hal.provenance import CODE_PACKAGES, code_version  # noqa: F401  (re-exported)
 from tools.experiments.grids import Run
 from tools.experiments.progress import Progress
 from tools.experiments.simulate import RESULT_VERSION, simulate
 
 ROOT = Path(__file__).resolve().parents[2]
-CODE_PACKAGES = ("kobot_agent", "hal", "sim_hal", "simkernel")  # simkernel: the optional C kernel
-SKIP = {"__pycache__", "build"}  # generated, not sources
 
 Result = dict[str, Any]
-
-
-@functools.cache
-def code_version(root: Path = ROOT) -> str:
-    """SHA-256 (first 16 hex) of every .py, .yaml, .c and .h file under kobot_agent/, hal/,
-    sim_hal/ and simkernel/ (the kernel computes the runs when installed), and of every installed
-    method plugin's sources (an edited plugin invalidates its runs)."""
-    from kobot_agent.methods.registry import plugin_sources
-
-    h = hashlib.sha256()
-    for pkg in CODE_PACKAGES:
-        for path in sorted((root / pkg).rglob("*")):
-            if path.suffix in (".py", ".yaml", ".c", ".h") and not SKIP & set(path.relative_to(root).parts):
-                h.update(str(path.relative_to(root)).encode() + b"\0")
-                h.update(path.read_bytes() + b"\0")
-    for path in plugin_sources():
-        h.update(b"plugin:" + path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
 
 
 def run_key(run: Run, version: str) -> str:
