@@ -4,22 +4,28 @@
 - :func:`require_module`: a missing optional dependency refused in one line naming the fix;
 - :func:`check_output_file`, :func:`check_output_dir`: an unwritable output refused before work;
 - :func:`strict_json`, :func:`rounded`, :func:`csv_number`: numbers as a user reads them (no NaN
-  tokens, no ``0.4440000000000001``), rounded by one policy (:data:`DECIMALS_BY_NAME`).
+  tokens, no ``0.4440000000000001``), rounded by one policy (:data:`DECIMALS_BY_NAME`);
+- :func:`interruptible`: Ctrl-C and SIGTERM end a tool in one line (exit 130 or 143).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import importlib
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
 EXIT_USAGE = 2
+F = TypeVar("F", bound=Callable[..., int])
 
 
 class DefaultsHelpFormatter(argparse.HelpFormatter):
@@ -72,6 +78,57 @@ def fail(message: str, prog: str | None = None, code: int = EXIT_USAGE) -> NoRet
     prog = prog or (sys.argv[0].rsplit("/", 1)[-1] if sys.argv else "kobot")
     print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
     raise SystemExit(code)
+
+
+# -- interrupts -------------------------------------------------------------------------------
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt (so one handler ends both)."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def interrupt_code(exc: BaseException) -> int:
+    """The exit status for an interrupt: 143 (128 + SIGTERM) for SIGTERM, 130 for Ctrl-C."""
+    return 128 + (signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
+
+
+def interruptible(prog: str, hint: Callable[[], str] | None = None) -> Callable[[F], F]:
+    """Wrap a tool's ``main``: SIGTERM is handled as Ctrl-C, and either ends the tool with one
+    line, ``prog: interrupted`` (and ``hint()``, e.g. how to resume), no traceback.
+
+    Clean-up runs as the interrupt unwinds (``finally`` blocks, context managers: a process pool
+    is terminated there), so no child process outlives the tool.
+    """
+
+    def wrap(main: F) -> F:
+        @functools.wraps(main)
+        def run(*args: Any, **kwargs: Any) -> int:
+            previous = None
+            with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
+                previous = signal.signal(signal.SIGTERM, _on_sigterm)
+            try:
+                return main(*args, **kwargs)
+            except KeyboardInterrupt as exc:
+                with contextlib.suppress(ValueError):
+                    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends it at once
+                what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+                extra = hint() if hint is not None else ""
+                if sys.stderr.isatty():  # end a progress line first
+                    print(file=sys.stderr)
+                print(f"{prog}: {what}{': ' + extra if extra else ''}", file=sys.stderr, flush=True)
+                return interrupt_code(exc)
+            finally:
+                if previous is not None:
+                    with contextlib.suppress(ValueError):
+                        signal.signal(signal.SIGTERM, previous)
+
+        return run  # type: ignore[return-value]
+
+    return wrap
 
 
 # -- optional dependencies --------------------------------------------------------------------

@@ -128,11 +128,27 @@ class Recording:
         for sample in self.samples:
             yield from sample_rows(sample)
 
+    def to_dataframe(self) -> Any:
+        """The trajectory CSV's table as a pandas DataFrame (``t, robot, x, y, theta, state``, one row
+        per robot per sample, full precision).  pandas is not a dependency: ``ImportError`` with the
+        fix when it is not installed."""
+        return dataframe(list(self.rows()), TRAJECTORY_COLUMNS)
+
     def write_csv(self, path: str | os.PathLike[str]) -> None:
         """Write the samples as a trajectory CSV (header and one row per robot per sample)."""
         with open(path, "w", encoding="utf-8") as fh:
             fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
             fh.writelines(csv_line(TRAJECTORY_COLUMNS, row) for row in self.rows())
+
+
+def dataframe(rows: Sequence[Any], columns: Sequence[str]) -> Any:
+    """``rows`` (tuples or mappings) as a pandas DataFrame with these columns; pandas is imported
+    only here, and its absence is one clear ``ImportError`` naming the fix."""
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError("pandas is not installed (to_dataframe needs it): pip install pandas") from None
+    return pd.DataFrame.from_records(list(rows), columns=list(columns))
 
 
 def sample_rows(sample: Sample) -> Iterable[tuple[Any, ...]]:

@@ -25,17 +25,33 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail
-from hal.config import ConfigError
+from hal import rundir
+from hal.cliutil import Parser, add_set_option, fail, interruptible
+from hal.config import ConfigError, to_dict
 from kobot_agent import __version__
 from tools.experiments import grids
 from tools.experiments.export import write_csv
 from tools.experiments.progress import Progress
-from tools.experiments.runner import CODE_PACKAGES, Cache, code_version, execute
+from tools.experiments.runner import Cache, code_version, execute
 
 PROG = "kobot-experiments"
 NAMES = grids.PAPER
 SWEEP_ONLY = ("methods", "overrides", "duration", "scenario")
+FORMATS = ("png", "pdf", "svg")
+#: what a run writes into --out (--force removes these first; the run cache is kept)
+OUT_FILES = (
+    "results.csv", "series.csv", "REPORT.md", "sweep.json", "run.yaml", "scenarios.yaml",
+    *(f"*.{ext}" for ext in FORMATS),
+)  # fmt: skip
+#: the progress of the command being run: runs done of total (for the interrupt's one line)
+_RUNNING: dict[str, Progress] = {}
+
+
+def _resume_hint() -> str:
+    progress = _RUNNING.get("progress")
+    if progress is None or not progress.total:
+        return "no run had started"
+    return f"{progress.done} of {progress.total} runs done and cached; rerun the same command to resume"
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -74,6 +90,17 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="trial t uses seed K + t, to calibrate on seeds a report does not use (default: 0)",
     )
     p.add_argument("--quick", action="store_true", help="short runs and 2 trials: a smoke run of the grids")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print how many runs there are (and how many are cached); run none",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the results of another run in --out (the run cache there is kept)",
+    )
+    p.add_argument("--format", choices=FORMATS, default="png", help="figure file format (PNG at 300 dpi)")
     p.add_argument(
         "--executor", choices=("local", "dask"), default="local", help="where the runs go (default: local)"
     )
@@ -158,6 +185,10 @@ def preflight(args: argparse.Namespace) -> None:
             args.notes_text = args.notes.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             fail(f"--notes {args.notes}: cannot be read ({getattr(exc, 'strerror', None) or exc})", PROG)
+    if args.dry_run:
+        return
+    # before the cache folder is made in it: refuse a folder holding another run
+    rundir.claim(args.out, force=args.force, prog=PROG, owned=OUT_FILES, identity=identity(args))
     dirs = [("--out", args.out)]
     if not args.no_cache:
         dirs.append(("--cache", args.cache or args.out / "cache"))
@@ -170,8 +201,23 @@ def preflight(args: argparse.Namespace) -> None:
             fail(f"{flag} {d}: not writable ({exc.strerror or exc})", PROG)
 
 
+def identity(args: argparse.Namespace) -> dict[str, Any]:
+    """What makes two invocations the same run (so a rerun into the same --out resumes it)."""
+    keys = ("experiment", "quick", "trials", "seed_base", "methods", "overrides", "duration", "scenario")
+    return {k: getattr(args, k) for k in keys}
+
+
+def _scenarios(names: Sequence[str]) -> dict[str, Any]:
+    """The resolved scenarios (with their controller config) that the runs start from."""
+    from sim_hal.scenario import load_scenario
+
+    return {name: to_dict(load_scenario(name)) for name in dict.fromkeys(names)}
+
+
+@interruptible(PROG, _resume_hint)
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
+    _RUNNING.clear()
     started, load_start = time.monotonic(), os.getloadavg()
     sweep = None
     if args.experiment == "sweep":
@@ -191,9 +237,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     preflight(args)
     # import the simulator before hashing it and before the pool forks its workers
     import sim_hal.swarm  # noqa: F401
+    from sim_hal import kernel
 
     version = args.code_version or code_version()
-    git = "n/a (code version pinned)" if args.code_version else _git_head()
+    git = "n/a (code version pinned)" if args.code_version else (rundir.commit() or "?")
     out: Path = args.out
     cache = None if args.no_cache else Cache(args.cache or out / "cache", version)
     if sweep is not None:
@@ -203,11 +250,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         experiments = grids.build(quick=args.quick, trials=args.trials, seed_base=args.seed_base)
         chosen = [experiments[n] for n in (NAMES if args.experiment == "all" else (args.experiment,))]
         runs = grids.unique_runs(chosen)
+    engine = "compiled" if kernel.available() else "python"
+    head = f"{PROG} {args.experiment}: {len(runs)} runs"
+    if args.dry_run:
+        cached = (
+            sum(cache.get(r) is not None for r in runs) if cache is not None and cache.root.is_dir() else 0
+        )
+        print(f"{head} ({cached} cached, {len(runs) - cached} to compute); dry run: nothing was run")
+        return 0
+    used = (
+        [sweep.scenario] if sweep is not None else sorted({c.scenario for e in chosen for c in e.conditions})
+    )
+    rundir.describe(
+        out, prog=PROG, argv=argv, code_version=version, kernel=engine, identity=identity(args),
+        extra={"runs": len(runs), "workers": args.workers, "executor": args.executor},
+        files={"scenarios.yaml": _scenarios(used)},
+    )  # fmt: skip
     print(
-        f"{PROG} {args.experiment}: {len(runs)} runs, {args.workers} workers, "
-        f"code {version}{' (quick)' if args.quick else ''}",
+        f"{head}, {args.workers} workers, code {version}, kernel {engine}{' (quick)' if args.quick else ''}",
         file=sys.stderr,
     )
+    if engine == "python":
+        print(f"{PROG}: {kernel.notice()}", file=sys.stderr)
     t0 = time.monotonic()
     results, stats = execute(
         runs,
@@ -215,11 +279,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         workers=args.workers,
         executor=args.executor,
         scheduler=args.scheduler,
-        progress=Progress(),
+        progress=_RUNNING.setdefault("progress", Progress()),
     )
     sim_wall = time.monotonic() - t0
     meta = {
-        "command": f"{PROG} " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": rundir.command_line(PROG, argv),
         "code_version": version,
         "git": git,
         "runs": stats.total,
@@ -271,24 +335,6 @@ def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: flo
         file=sys.stderr,
     )
     return 0
-
-
-def _git_head() -> str:
-    """HEAD's short hash, with ``+dirty`` when the simulator's sources differ from it (best effort)."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", *CODE_PACKAGES],
-            cwd=root, capture_output=True, text=True,
-        )  # fmt: skip
-    except OSError:
-        return "?"
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else "?"
 
 
 if __name__ == "__main__":

@@ -1,4 +1,9 @@
-"""The raw results as CSV: one row per run (results.csv), one row per NAS window (series.csv)."""
+"""The raw results as CSV: one row per run (results.csv), one row per NAS window (series.csv).
+
+Each condition key (``method``, ``noise``, ``period``, ``amp``, ``sigma``, ``fov``: the tags of
+the grids' conditions) has a column of its own, empty where a condition does not set it, so a
+spreadsheet or ``pandas.read_csv`` filters on it directly.
+"""
 
 from __future__ import annotations
 
@@ -32,25 +37,32 @@ def rounded(key: str, value: Any) -> Any:
     return round(value, DIGITS.get(key, 4))
 
 
-def _tags(cond_tags: tuple[tuple[str, Any], ...]) -> str:
-    return ";".join(f"{k}={v}" for k, v in cond_tags)
+def condition_keys(experiments: list[Experiment]) -> list[str]:
+    """Every condition tag of these experiments, in first-seen order (``scenario`` has its own column)."""
+    keys: dict[str, None] = {}
+    for e in experiments:
+        for c in e.conditions:
+            keys.update((k, None) for k, _ in c.tags if k != "scenario")
+    return list(keys)
 
 
 def write_csv(out: Path, experiments: list[Experiment], results: dict[Run, dict[str, Any]]) -> None:
     """results.csv and series.csv under ``out``; a run shared by experiments appears under each."""
+    keys = condition_keys(experiments)
     with open(out / "results.csv", "w", newline="") as fr, open(out / "series.csv", "w", newline="") as fs:
         rows, series = csv.writer(fr), csv.writer(fs)
-        rows.writerow(("experiment", "condition", "scenario", "seed", "duration", *RUN_COLUMNS))
-        series.writerow(("experiment", "condition", "seed", "t", "nas"))
+        rows.writerow(("experiment", *keys, "scenario", "seed", "duration", *RUN_COLUMNS))
+        series.writerow(("experiment", *keys, "scenario", "seed", "t", "nas"))
         for e in experiments:
             for c in e.conditions:
+                tags = dict(c.tags)
+                cond = [tags.get(k, "") for k in keys]
                 for run in e.runs_of(c):
                     res = results.get(run)
                     if res is None:
                         continue
                     s = res["summary"]
-                    tag = _tags(c.tags)
                     cells = (rounded(k, s.get(k)) for k in RUN_COLUMNS)
-                    rows.writerow((e.name, tag, run.scenario, run.seed, run.duration, *cells))
+                    rows.writerow((e.name, *cond, run.scenario, run.seed, run.duration, *cells))
                     for t, v in zip(res["nas"]["t"], res["nas"]["v"], strict=True):
-                        series.writerow((e.name, tag, run.seed, t, rounded("nas", v)))
+                        series.writerow((e.name, *cond, run.scenario, run.seed, t, rounded("nas", v)))

@@ -11,13 +11,17 @@ process as they arrive, so remote workers need no shared disk.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
 import hashlib
 import json
 import multiprocessing
 import os
+import signal
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,19 +76,36 @@ class SweepStats:
     computed: int = 0
 
 
+def _worker_init() -> None:
+    """In each worker: Ctrl-C is the parent's to handle (it terminates the pool), and on Linux
+    the worker dies with its parent even when the parent is killed outright."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent died before prctl took effect
+            os._exit(1)
+
+
+def _paired(fn: Callable[[Run], Result], run: Run) -> tuple[Run, Result]:
+    return run, fn(run)
+
+
 def _local(runs: list[Run], workers: int, fn: Callable[[Run], Result]) -> Iterator[tuple[Run, Result]]:
+    """The runs on a pool of ``workers`` processes, as they finish.  However the caller stops
+    (done, an error, Ctrl-C or SIGTERM raised in it), the pool is terminated: no worker outlives it."""
     # fork: workers run exactly the code this process imported when the code version was taken
     methods = multiprocessing.get_all_start_methods()
     ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(fn, r): r for r in runs}
-        try:
-            for fut in as_completed(futures):
-                yield futures[fut], fut.result()
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    pool = ctx.Pool(processes=workers, initializer=_worker_init)
+    try:
+        yield from pool.imap_unordered(functools.partial(_paired, fn), runs)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
 
 
 def _dask(runs: list[Run], workers: int, scheduler: str | None, fn: Callable[[Run], Result]):
@@ -139,13 +160,18 @@ def execute(
             stream = ((r, fn(r)) for r in todo)
         else:
             stream = _local(todo, workers, fn)
-        for run, result in stream:
-            results[run] = result
-            stats.computed += 1
-            if cache is not None:
-                cache.put(run, result)
-            if progress is not None:
-                progress.advance()
+        try:
+            for run, result in stream:
+                results[run] = result
+                stats.computed += 1
+                if cache is not None:
+                    cache.put(run, result)
+                if progress is not None:
+                    progress.advance()
+        finally:
+            close = getattr(stream, "close", None)
+            if close is not None:  # a pool is terminated now, not when the generator is collected
+                close()
     if progress is not None:
         progress.finish()
     return results, stats

@@ -1,7 +1,10 @@
 """Custom sweeps: ``kobot-experiments sweep --methods A,B --set KEY=V1,V2 ...``, the cross product.
 
 Every point of methods x (values of each key) x trials is one ``Run`` on the same
-runner, cache and progress bar as the paper's grids.  Everything is checked before
+runner, cache and progress bar as the paper's grids.  A key of a method's own section
+(``controller.lba.tau_e``, ``controller.rla.sigma``, a plugin's ``controller.<name>.*``) is
+crossed with that method only: the other methods run once, with the key left out (an empty
+cell in its column), instead of repeating the same simulation for every value.  Everything is checked before
 anything runs: each method name (``grids.method_overrides``) and each key and value,
 by building the scenario with the overrides of every point.  A value is stored as
 the scenario holds it after building (``360`` for a float key becomes ``360.0``), so
@@ -44,14 +47,21 @@ class Sweep:
     def names(self) -> list[str]:
         return [k for k, _ in self.keys]
 
+    def values(self, method: str, key: str) -> tuple[Any, ...]:
+        """The values ``key`` takes for ``method``: its own, or ``(None,)`` where it does not apply."""
+        return dict(self.keys)[key] if applies(method, key) else (None,)
+
     def points(self) -> list[tuple[str, tuple[Any, ...]]]:
-        """(method, one value per key) for every point of the cross product."""
-        combos = list(itertools.product(*(v for _, v in self.keys)))
-        return [(m, c) for m in self.methods for c in combos]
+        """(method, one value per key; None: the key does not apply) for every point of the sweep."""
+        out = []
+        for m in self.methods:
+            out += [(m, c) for c in itertools.product(*(self.values(m, k) for k in self.names))]
+        return out
 
     def overrides(self, method: str, values: Sequence[Any]) -> grids.Overrides:
         merged = dict(grids.method_overrides(method))
-        merged.update(zip(self.names, values, strict=True))  # a swept key wins over the method's
+        # a swept key wins over the method's; one that does not apply to the method is left out
+        merged.update((k, v) for k, v in zip(self.names, values, strict=True) if applies(method, k))
         return tuple(sorted(merged.items()))
 
     def run(self, method: str, values: Sequence[Any], seed: int) -> Run:
@@ -60,6 +70,17 @@ class Sweep:
     def runs(self) -> list[Run]:
         seeds = range(self.seed_base, self.seed_base + self.trials)
         return [self.run(m, v, s) for m, v in self.points() for s in seeds]
+
+
+def applies(method: str, key: str) -> bool:
+    """Whether a swept key concerns ``method``: every key does, but a method section's keys
+    (``controller.<name>.*`` of a registered method) only concern that method."""
+    from kobot_agent.methods.registry import names
+
+    parts = key.split(".")
+    if len(parts) < 3 or parts[0] != "controller" or parts[1] not in names():
+        return True
+    return parts[1] == grids.method_of(method)
 
 
 def split_values(raw: str) -> list[str]:
@@ -138,21 +159,69 @@ def build(
     return sweep
 
 
+def rows(sweep: Sweep, results: dict[Run, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per finished run: ``method``, each swept key (None where it does not apply),
+    ``seed``, then the summary's figures (:data:`~tools.experiments.export.RUN_COLUMNS`)."""
+    out = []
+    for m, values in sweep.points():
+        for seed in range(sweep.seed_base, sweep.seed_base + sweep.trials):
+            res = results.get(sweep.run(m, values, seed))
+            if res is not None:
+                s = res["summary"]
+                out.append({"method": m, **dict(zip(sweep.names, values, strict=True)), "seed": seed}
+                           | {k: s.get(k) for k in RUN_COLUMNS})  # fmt: skip
+    return out
+
+
 def write_csv(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> int:
-    """results.csv: one row per run (method, each swept key, seed, the summary's figures); rows written."""
-    n = 0
+    """results.csv: :func:`rows`, numbers rounded, empty where a key does not apply; rows written."""
+    table = rows(sweep, results)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(("method", *sweep.names, "seed", *RUN_COLUMNS))
-        for m, values in sweep.points():
-            for seed in range(sweep.seed_base, sweep.seed_base + sweep.trials):
-                res = results.get(sweep.run(m, values, seed))
-                if res is None:
-                    continue
-                s = res["summary"]
-                w.writerow((m, *values, seed, *(rounded(k, s.get(k)) for k in RUN_COLUMNS)))
-                n += 1
-    return n
+        for row in table:
+            w.writerow(("" if v is None else rounded(k, v) for k, v in row.items()))
+    return len(table)
+
+
+@dataclass
+class SweepResults:
+    """A finished sweep from Python: the validated :class:`Sweep` and each run's result."""
+
+    sweep: Sweep
+    results: dict[Run, dict[str, Any]]
+
+    def rows(self) -> list[dict[str, Any]]:
+        """results.csv's rows as dicts, at full precision (see :func:`rows`)."""
+        return rows(self.sweep, self.results)
+
+    def to_dataframe(self) -> Any:
+        """The rows as a pandas DataFrame (pandas is not a dependency: ImportError naming the fix)."""
+        from sim_hal.record import dataframe
+
+        return dataframe(self.rows(), ["method", *self.sweep.names, "seed", *RUN_COLUMNS])
+
+
+def run(
+    methods: Sequence[str],
+    sets: Sequence[str] = (),
+    *,
+    scenario: str = grids.STATIC,
+    trials: int = grids.FULL_TRIALS,
+    seed_base: int = 0,
+    duration: float | None = None,
+    workers: int = 1,
+    cache: str | Path | None = None,
+) -> SweepResults:
+    """``kobot-experiments sweep`` from Python: the same checks, runner and (with ``cache``, a
+    folder) the same cache, so a repeated call is read back.  ``sets`` are the ``--set`` texts,
+    ``KEY=V1,V2,...``; bad input raises ``ConfigError`` or ``ValueError`` before anything runs."""
+    from tools.experiments.runner import Cache, code_version, execute
+
+    sweep = build(scenario, list(methods), list(sets), trials, seed_base, duration)
+    store = Cache(Path(cache), code_version()) if cache is not None else None
+    results, _ = execute(sweep.runs(), store, workers=workers)
+    return SweepResults(sweep, results)
 
 
 def _numeric(values: Sequence[Any]) -> bool:
@@ -197,17 +266,26 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
         for c, (base, name) in enumerate((("nas_steady", "steady NAS"), ("nas_tail_mean", "tail mean"))):
             ax = axes[r, c]
             for k, m in enumerate(sweep.methods):
-                for j, combo in enumerate(combos):
+                own = [c for c in combos if all(applies(m, sweep.keys[i][0]) or c[n] == combos[0][n]
+                                                 for n, i in enumerate(others))]  # fmt: skip
+                for j, combo in enumerate(own):
                     q = []
                     for x in xs:
                         values = list(combo)
                         if xi is not None:
                             values.insert(xi, x)
+                        # a key that does not apply to m: its one run, drawn flat across the axis
+                        values = [
+                            v if applies(m, key) else None
+                            for (key, _), v in zip(sweep.keys, values, strict=True)
+                        ]
                         runs = [results.get(sweep.run(m, values, s)) for s in seeds]
                         q.append(quartiles([res["summary"].get(base + suffix) for res in runs if res]))
                     q = np.array(q)
                     extra = ", ".join(
-                        f"{sweep.keys[i][0]} = {_label(v)}" for i, v in zip(others, combo, strict=True)
+                        f"{sweep.keys[i][0]} = {_label(v)}"
+                        for i, v in zip(others, combo, strict=True)
+                        if applies(m, sweep.keys[i][0])
                     )
                     ax.errorbar(
                         _shift(pos, k - (len(sweep.methods) - 1) / 2, log), q[:, 1],
