@@ -126,7 +126,7 @@ def show_state(cfg: AgentConfig) -> int:
     except StateMismatch as exc:
         summary.update(matches_config=False, error=str(exc))
     print(strict_json(summary))
-    return 0 if summary["matches_config"] else 1
+    return 0  # a valid state, whether or not it fits this config (matches_config says which)
 
 
 def open_link(cfg: AgentConfig, runtime: Runtime) -> Any:
@@ -219,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
             runtime.link.close()
         backend.close()
     log.info("stopped after %d ticks (%d overruns), exit %d", runtime.ticks, runtime.overruns, code)
+    result = getattr(backend, "result", None)  # the sim backend: how the simulated swarm did
+    if result is not None:
+        print(f"kobot-agent: {result()}", flush=True)
     return code
 
 

@@ -41,6 +41,15 @@ class SimBackend:
     def close(self) -> None:
         self._closed = True
 
+    def result(self) -> str:
+        """One line for the end of a run: the simulated time and the swarm's NAS (docs/model.md §7.1)."""
+        s = self.swarm.summary()
+        return (
+            f"simulated {self.swarm.t:.0f} s of {self.swarm.world.n} robots: the swarm's NAS "
+            f"{self.swarm.world.nas():.2f} at the end, steady NAS {s['nas_steady']:.2f} (mean of the "
+            f"last {self.swarm.scenario.nas.steady_samples} samples), {s['nas_mean']:.2f} over the run"
+        )
+
     def diagnostics(self) -> dict[str, Any]:
         """Simulation-only figures for status lines (never given to the controller)."""
         world = self.swarm.world

@@ -66,7 +66,8 @@ class Recorder:
                 )
 
 
-def mean_reward(recorders: list[Recorder]) -> float:
-    """The mean reward per rewarded action over the swarm (0 when none was)."""
+def mean_reward(recorders: list[Recorder]) -> float | None:
+    """The mean reward per rewarded action over the swarm; None (JSON null) when no action was
+    rewarded (BEECLUST, a run too short): undefined, not 0."""
     rewarded = sum(r.rewarded for r in recorders)
-    return sum(r.reward_sum for r in recorders) / rewarded if rewarded else 0.0
+    return sum(r.reward_sum for r in recorders) / rewarded if rewarded else None

@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any, Literal
 
 import yaml
@@ -167,12 +168,42 @@ def preset_data(name: str) -> dict[str, Any]:
     return data
 
 
-def load_scenario(name_or_path: str, overrides: Iterable[tuple[str, Any]] = ()) -> Scenario:
-    """A preset by name (or a YAML file by path), with dotted overrides applied."""
+def _merged(base: dict[str, Any], data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` over ``base``, section by section (a key ``data`` sets wins; the rest is the base's)."""
+    out = dict(base)
+    for key, value in data.items():
+        out[key] = (
+            _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
+    return out
+
+
+def scenario_data(name_or_path: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A scenario as data: a preset, or a YAML file, which may extend a preset or another file
+    with ``base: NAME`` (a file's path relative to it); its keys then override the base's."""
     if name_or_path in PRESETS:
-        data = preset_data(name_or_path)
-    elif name_or_path.endswith((".yaml", ".yml")):
-        data = read_yaml_file(name_or_path, "scenario file")
-    else:
+        return preset_data(name_or_path)
+    if not name_or_path.endswith((".yaml", ".yml")):
         raise ConfigError(f"unknown scenario {name_or_path!r} (known: {', '.join(PRESETS)})")
-    return build(Scenario, apply_overrides(data, overrides))
+    data = read_yaml_file(name_or_path, "scenario file")
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(
+            f"scenario file {name_or_path!r}: base: expected a preset name or a YAML file, got {base!r}"
+        )
+    if base not in PRESETS:
+        base = str(Path(name_or_path).parent / base)
+    key = str(Path(name_or_path).resolve())
+    if key in _seen:
+        raise ConfigError(f"scenario file {name_or_path!r}: base: {base!r} extends itself")
+    inherited = scenario_data(base, (*_seen, key))
+    inherited.pop("name", None)  # the file is a scenario of its own
+    return _merged(inherited, data)
+
+
+def load_scenario(name_or_path: str, overrides: Iterable[tuple[str, Any]] = ()) -> Scenario:
+    """A preset by name (or a YAML file by path, which may extend a preset: ``base: paper-static``),
+    with dotted overrides applied."""
+    return build(Scenario, apply_overrides(scenario_data(name_or_path), overrides))

@@ -10,6 +10,7 @@ from tools.experiments.bootstrap import (
     HOLDS,
     INCONCLUSIVE,
     NA,
+    TOO_FEW,
     Interval,
     _bc_percentiles,
     bootstrap,
@@ -61,11 +62,11 @@ def test_verdicts_on_constructed_data_both_ways_and_straddling():
     assert verdict(straddle, ">", 0.0) == INCONCLUSIVE
     # "<=" reads the same interval the other way round
     assert verdict(above, "<=", 0.0) == FAILS and verdict(straddle, "<=", 0.0) == INCONCLUSIVE
-    assert verdict(Interval(0.1, 0.05, 0.15), "<=", 0.2) == HOLDS
+    assert verdict(Interval(0.1, 0.05, 0.15, 10), "<=", 0.2) == HOLDS
 
 
 def test_a_tie_up_to_rounding_is_neither_above_nor_below():
-    tie = Interval(1e-16, 0.0, 2e-16)
+    tie = Interval(1e-16, 0.0, 2e-16, 10)
     assert verdict(tie, ">", 0.0) == FAILS and verdict(tie, "<", 0.0) == FAILS
     assert verdict(tie, ">=", 0.0) == HOLDS and verdict(tie, "<=", 0.0) == HOLDS
 
@@ -133,3 +134,42 @@ def test_combined_verdicts():
     assert combine([HOLDS, INCONCLUSIVE]) == INCONCLUSIVE
     assert combine([INCONCLUSIVE, FAILS]) == FAILS
     assert combine([HOLDS, NA]) == NA
+
+
+def test_no_verdict_below_five_trials():
+    """Finding 4: two trials (--quick) gave bold verdicts; below five the claim has too few trials."""
+    rng = np.random.default_rng(7)
+    for n, expected in ((2, TOO_FEW), (4, TOO_FEW), (5, HOLDS)):
+        high, low = rng.normal(0.7, 0.01, n), rng.normal(0.3, 0.01, n)
+        ci = bootstrap([high, low], _diff)
+        assert ci.trials == n
+        assert verdict(ci, ">", 0.0) == expected
+    # a missing trial counts as missing: 5 rows of which one is NaN are 4 trials
+    five = np.array([0.7, 0.71, 0.69, np.nan, 0.72])
+    assert bootstrap([five, five - 0.4], _diff).trials == 4
+    assert combine([HOLDS, TOO_FEW]) == TOO_FEW and combine([FAILS, TOO_FEW]) == TOO_FEW
+
+
+def test_intervals_agree_with_scipy_bootstrap():
+    """Cross-checked against scipy.stats.bootstrap (scipy is in the test extra only): a median's
+    interval against scipy's BCa (on symmetric data the acceleration is about 0, so BCa is our BC)
+    and a paired difference of medians against its percentile interval (an unbiased quantity,
+    where BC is the percentile interval), within the resamples' Monte-Carlo error."""
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(11)
+    for n in (10, 20, 40):
+        x, y = rng.normal(0.5, 0.1, n), rng.normal(0.3, 0.1, n)
+        ours = bootstrap([x], lambda m: m[0], n_boot=20000, seed=1)
+        ref = stats.bootstrap((x,), np.median, n_resamples=20000, method="BCa", random_state=2)
+        width = ref.confidence_interval.high - ref.confidence_interval.low
+        assert ours.lo == pytest.approx(ref.confidence_interval.low, abs=0.15 * width)
+        assert ours.hi == pytest.approx(ref.confidence_interval.high, abs=0.15 * width)
+        # a difference of medians of independent groups (the same indices in both: paired, as ours)
+        ours = bootstrap([x, y], _diff, n_boot=20000, seed=1)
+        ref = stats.bootstrap(
+            (x, y), lambda a, b: np.median(a) - np.median(b), n_resamples=20000, method="percentile",
+            paired=True, vectorized=False, random_state=2,
+        )  # fmt: skip
+        width = ref.confidence_interval.high - ref.confidence_interval.low
+        assert ours.lo == pytest.approx(ref.confidence_interval.low, abs=0.15 * width)
+        assert ours.hi == pytest.approx(ref.confidence_interval.high, abs=0.15 * width)

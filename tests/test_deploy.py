@@ -410,6 +410,23 @@ def dry_run(inventory: Path, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(argv, capture_output=True, text=True, timeout=60)
 
 
+def test_dry_run_reports_every_problem_of_a_robot_not_only_the_first(tmp_path: Path) -> None:
+    """Issue 27 finding 6: a robot with a typo, a bad value and a missing calibration key: all three."""
+    broken = {k: v for k, v in CALIBRATION.items() if "ticks" not in k}
+    broken |= {"hal.kobot.serial.prot": "/dev/serial0", "hal.kobot.floor.bright": "bright"}
+    inventory = tmp_path / "FLEET.yaml"
+    inventory.write_text(
+        yaml.safe_dump({"robots": [{"id": "kobot-01", "host": "192.0.2.1", "config": broken}]})
+    )
+    proc = dry_run(inventory)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    invalid = [line.strip() for line in proc.stdout.splitlines() if "INVALID" in line]
+    assert len(invalid) == 3, proc.stdout
+    assert any("hal.kobot.serial.prot: unknown key" in line for line in invalid)
+    assert any("hal.kobot.floor.bright" in line for line in invalid)
+    assert any("hal.kobot.odometry.ticks_per_rev: missing" in line for line in invalid)
+
+
 def test_dry_run_names_every_robot_with_an_invalid_config_and_exits_non_zero(tmp_path: Path) -> None:
     """Issue 11 item 4: the whole config, backend keys and calibration, is checked before copying."""
     no_ticks = {k: v for k, v in CALIBRATION.items() if "ticks" not in k}

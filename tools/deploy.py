@@ -261,6 +261,35 @@ def service_commands(robot: Robot, sudo: str) -> dict[str, str]:
     return commands
 
 
+def _base_overrides(robot: Robot) -> dict[str, Any]:
+    etc = robot.install_env.get("KOBOT_ETC", DEFAULT_ETC)
+    return {
+        "hal.backend": DEFAULT_BACKEND,
+        "link.enabled": True,
+        "link.port": robot.link_port,
+        "link.key_file": f"{etc}/fleet.key",
+    }
+
+
+def config_problems(robot: Robot) -> list[str]:
+    """Every problem of the robot's config, not only the first: each inventory key checked on its
+    own (a typo, a bad value), then the keys that passed together (a missing calibration key)."""
+    base, problems, good = _base_overrides(robot), [], {}
+    for key, value in robot.config.items():
+        try:
+            load_config(None, {**base, key: value}.items(), complete=False)
+        except ConfigError as exc:
+            problems.append(str(exc))
+        else:
+            good[key] = value
+    try:
+        load_config(None, {**base, **good}.items())
+    except ConfigError as exc:
+        if str(exc) not in problems:
+            problems.append(str(exc))
+    return problems
+
+
 def robot_config(robot: Robot) -> AgentConfig:
     """The robot's full config, checked against the agent's schema as the agent would check it.
 
@@ -269,14 +298,7 @@ def robot_config(robot: Robot) -> AgentConfig:
     required keys (the kobot backend's calibration) must be set: a typo or a missing key is a
     StepFailed naming it, before anything is copied.
     """
-    etc = robot.install_env.get("KOBOT_ETC", DEFAULT_ETC)
-    overrides = {
-        "hal.backend": DEFAULT_BACKEND,
-        "link.enabled": True,
-        "link.port": robot.link_port,
-        "link.key_file": f"{etc}/fleet.key",
-        **robot.config,
-    }
+    overrides = {**_base_overrides(robot), **robot.config}
     try:
         return load_config(None, overrides.items())
     except ConfigError as exc:
@@ -643,10 +665,15 @@ def plan(opts: argparse.Namespace, robots: Sequence[Robot], wheel: str) -> tuple
             f"    ssh: {shlex.join(remote.ssh_base())} {remote.login()}",
             f"    install.sh env: {env}",
         ]
+        problems = config_problems(robot) if opts.command == "deploy" else []
         try:
-            lines += [f"    {step}" for step in _plan_steps(opts, robot, svc)]
+            if not problems:
+                lines += [f"    {step}" for step in _plan_steps(opts, robot, svc)]
         except StepFailed as exc:
-            lines.append(f"    INVALID: {exc} (nothing would be done on this robot)")
+            problems = [str(exc).removeprefix("config: ")]
+        if problems:
+            lines += [f"    INVALID: config: {problem}" for problem in problems]
+            lines.append("    (nothing would be done on this robot)")
             invalid.append(robot.id)
     return "\n".join(lines), invalid
 

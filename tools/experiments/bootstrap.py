@@ -23,7 +23,9 @@ resample gives every condition's median, and the quantity is recomputed from tho
 
 A test compares the quantity with a threshold fixed in advance: it *holds* when the
 whole interval satisfies the comparison, *does not hold* when the whole interval
-violates it, and is *inconclusive* when the interval straddles the threshold.
+violates it, and is *inconclusive* when the interval straddles the threshold.  Below
+``MIN_TRIALS`` trials (the paper's five) a bootstrap of a median says little, so no verdict
+is given: *too few trials*.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ LEVEL = 0.95
 TIE = 1e-9
 
 HOLDS, FAILS, INCONCLUSIVE, NA = "holds", "does not hold", "inconclusive", "n/a"
+TOO_FEW = "too few trials"
+#: fewer trials than this in any group of a quantity: no verdict (TOO_FEW)
+MIN_TRIALS = 5
 
 #: each comparison with the rounding tolerance on the side that keeps a tie from counting as an ordering
 _OPS: dict[str, Callable[[float, float], bool]] = {
@@ -80,6 +85,8 @@ class Interval:
     estimate: float
     lo: float
     hi: float
+    #: finite trials in the smallest group the quantity was computed from
+    trials: int = 0
 
     @property
     def ok(self) -> bool:
@@ -123,7 +130,8 @@ def bootstrap(
     if len(boot) < n_boot / 2:
         return MISSING
     lo, hi = _bc_percentiles(boot, point, level)
-    return Interval(point, float(np.percentile(boot, lo)), float(np.percentile(boot, hi)))
+    n = min(int(np.count_nonzero(~np.isnan(a.reshape(len(a), -1)).any(axis=1))) for a in arrays)
+    return Interval(point, float(np.percentile(boot, lo)), float(np.percentile(boot, hi)), n)
 
 
 def _bc_percentiles(boot: np.ndarray, point: float, level: float) -> tuple[float, float]:
@@ -137,9 +145,12 @@ def _bc_percentiles(boot: np.ndarray, point: float, level: float) -> tuple[float
 
 
 def verdict(ci: Interval, op: str, threshold: float) -> str:
-    """holds / does not hold / inconclusive for ``quantity op threshold`` read on the interval."""
+    """holds / does not hold / inconclusive for ``quantity op threshold`` read on the interval;
+    too few trials below ``MIN_TRIALS``."""
     if not ci.ok:
         return NA
+    if ci.trials < MIN_TRIALS:
+        return TOO_FEW
     cmp = _OPS[op]
     lo_ok, hi_ok = cmp(ci.lo, threshold), cmp(ci.hi, threshold)
     if lo_ok and hi_ok:
@@ -151,6 +162,8 @@ def verdict(ci: Interval, op: str, threshold: float) -> str:
 
 def combine(verdicts: Sequence[str]) -> str:
     """The verdict of several tests that must all hold: any failure fails, any gap is n/a."""
+    if TOO_FEW in verdicts:
+        return TOO_FEW
     if FAILS in verdicts:
         return FAILS
     if NA in verdicts or not verdicts:

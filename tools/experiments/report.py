@@ -36,12 +36,14 @@ COUNT_TEXT = {
     bootstrap.HOLDS: ("holds", "hold"),
     bootstrap.FAILS: ("does not hold", "do not hold"),
     bootstrap.INCONCLUSIVE: ("inconclusive", "inconclusive"),
+    bootstrap.TOO_FEW: ("has too few trials", "have too few trials"),
     bootstrap.NA: ("n/a", "n/a"),
 }
 VERDICT_TEXT = {
     bootstrap.HOLDS: "holds",
     bootstrap.FAILS: "**does not hold**",
     bootstrap.INCONCLUSIVE: "*inconclusive*",
+    bootstrap.TOO_FEW: "too few trials",
     bootstrap.NA: "n/a",
 }
 
@@ -121,6 +123,8 @@ def _claim_lines(label: str, cl: list[Claim]) -> list[str]:
             note = f" {c.why_not[:1].upper()}{c.why_not[1:]}"
         elif c.verdict == bootstrap.INCONCLUSIVE:
             note = " The interval straddles the threshold: these trials cannot decide."
+        elif c.verdict == bootstrap.TOO_FEW:
+            note = f" No verdict below {bootstrap.MIN_TRIALS} trials."
         lines.append(f"- {head}: {c.measured}; {tests}: {VERDICT_TEXT[c.verdict]}.{note}")
     return [*lines, ""]
 

@@ -16,12 +16,13 @@ from __future__ import annotations
 import csv
 import hashlib
 import itertools
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hal.config import ConfigError, parse_override
+from hal.config import ConfigError, parse_override, to_dict
 from tools.experiments import grids
 from tools.experiments.export import RUN_COLUMNS, rounded
 from tools.experiments.grids import Run
@@ -138,7 +139,9 @@ def build(
     if len(set(names)) != len(names):
         raise ConfigError(f"--set: a key is given twice ({', '.join(names)})")
     base = load_scenario(scenario)
-    sha = "" if scenario in PRESETS else hashlib.sha256(Path(scenario).read_bytes()).hexdigest()
+    # a YAML scenario's key is its resolved contents (a base it extends included)
+    resolved = json.dumps(to_dict(base), sort_keys=True, default=str).encode()
+    sha = "" if scenario in PRESETS else hashlib.sha256(resolved).hexdigest()
     dur = base.duration if duration is None else duration
     canon: list[list[Any]] = [[] for _ in parsed]
     for i, (key, values) in enumerate(parsed):  # each value alone, to name the bad one
