@@ -19,6 +19,7 @@ from hal.cliutil import (
     check_output_file,
     csv_line,
     fail,
+    interruptible,
     rounded,
     strict_json,
 )
@@ -109,6 +110,7 @@ def overrides_from(args: Any) -> list[tuple[str, Any]]:
     return out
 
 
+@interruptible("kobot-sim")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
@@ -130,14 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
 
     start = time.perf_counter()
-    try:
-        if watch is None:
-            swarm.run(scenario.duration, progress)
-        else:
-            watch.run(swarm, scenario.duration, progress)
-    except KeyboardInterrupt:
-        print(file=sys.stderr)
-        fail("interrupted", "kobot-sim", code=130)
+    if watch is None:  # Ctrl-C or SIGTERM: one line (interruptible)
+        swarm.run(scenario.duration, progress)
+    else:
+        watch.run(swarm, scenario.duration, progress)
     summary = swarm.summary()
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
     summary["kernel"] = kernel.name(swarm)

@@ -26,5 +26,3 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
             if os.environ.get(env) == "1":
                 pytest.fail(f"{reason}, but {env}=1 (.ci/run provides it)", pytrace=False)
             pytest.skip(reason)
-
-

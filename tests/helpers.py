@@ -21,6 +21,7 @@ def provided(available: bool, reason: str, env: str) -> bool:
         pytest.fail(f"{reason}, but {env}=1 (.ci/run provides it)", pytrace=False)
     return available
 
+
 #: A thread or process that did not run for this long is stalled (a blocked write, a deadlock),
 #: not merely late: timing checks that add the measured lateness to their bound require less.
 STALL_S = 0.5

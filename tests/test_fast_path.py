@@ -32,6 +32,7 @@ def with_kernel() -> bool:
     """Whether to compare with the kernel too (a failure under .ci/run when it is missing)."""
     return provided(KERNEL, NO_KERNEL, REQUIRE)
 
+
 METHODS = {
     "beeclust": [("controller.method", "beeclust")],
     "lba": [("controller.method", "lba")],

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, require_module
+from hal.cliutil import Parser, check_output_file, fail, interruptible, require_module
 from hal.kobot import cvcompat
 from hal.kobot.settings import SerialSettings
 from kobot_agent import __version__
@@ -266,6 +266,7 @@ def build_parser() -> Parser:
     return p
 
 
+@interruptible("kobot-calibrate")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.what == "camera":

@@ -43,7 +43,7 @@ from typing import Any
 
 import yaml
 
-from hal.cliutil import Parser
+from hal.cliutil import Parser, interruptible
 from hal.config import ConfigError, apply_overrides, to_dict
 from kobot_agent import __version__ as PROJECT_VERSION
 from kobot_agent.config import SYSTEM_STATE_DIR, AgentConfig, load_config
@@ -782,6 +782,7 @@ def parser(prog: str = PROG, checkout: Path | None = None) -> argparse.ArgumentP
     return p
 
 
+@interruptible("kobot-deploy")
 def main(argv: Sequence[str] | None = None, prog: str = PROG, checkout: Path | None = None) -> int:
     """Parse, plan or run the command on every selected robot; 0 if all ok, 1 if any failed, 2 usage.
 

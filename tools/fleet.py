@@ -19,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hal.cliutil import Parser, rounded, strict_json
+from hal.cliutil import Parser, interruptible, rounded, strict_json
 from kobot_agent import __version__
 from kobot_agent.link import (
     DEFAULT_PORT,
@@ -48,6 +48,7 @@ class _Parser(Parser):
         raise UsageError(message)
 
 
+@interruptible("kobot-fleet")
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (``kobot-fleet = tools.fleet:main``); returns the exit status."""
     try:

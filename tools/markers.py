@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, require_module
+from hal.cliutil import Parser, check_output_file, fail, interruptible, require_module
 from hal.config import ConfigError
 from hal.png import write_png
 from kobot_agent import __version__
@@ -170,6 +170,7 @@ def build_parser() -> Parser:
     return p
 
 
+@interruptible("kobot-markers")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     require_module("cv2", PROG, PROG)

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from hal.cliutil import Parser, add_set_option, fail
+from hal.cliutil import Parser, add_set_option, fail, interruptible
 from hal.config import ConfigError, parse_override
 from hal.rundir import claim
 from kobot_agent import __version__
@@ -68,6 +68,7 @@ def _one_line(exc: Exception) -> str:
     return text.splitlines()[0] if text else repr(exc)
 
 
+@interruptible("kobot-hil")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     flags = {"robots": args.robots, "duration": args.duration, "controller.method": args.method}
@@ -103,8 +104,6 @@ def main(argv: list[str] | None = None) -> int:
         with run:
             run.run(scenario.duration, progress)
             summary = run.summary()
-    except KeyboardInterrupt:
-        fail("interrupted", "kobot-hil", code=130)
     except Exception as exc:  # a BackendFault mid-run: the kobot path failed
         fail(f"tick {run.ticks}: {exc}", "kobot-hil", code=1)
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
