@@ -1,8 +1,9 @@
 """A run as an animation: GIF (Pillow) or MP4 (the ``ffmpeg`` program), frames by sim_hal/snapshot.py.
 
-Frames are drawn after the run from recorded samples (sim_hal/record.py), so an animated run
-is the same run as any other.  Each frame shows the arena, the cue where it was, the landmarks
-with ids, the robots with heading and behaviour-state colour, the time, the NAS and a scale bar.
+Frames are drawn (matplotlib) after the run from recorded samples (sim_hal/record.py), so an
+animated run is the same run as any other.  Each frame shows the arena in metres, the cue where
+it was, the landmarks with ids, the robots with heading and behaviour-state colour, and a title
+naming the run (method, scenario, seed), the time and the NAS.
 
 - :func:`animation_problem`: what stops an animation from being written (file name, Pillow,
   ffmpeg), as one line, so a command line can refuse before the run;
@@ -22,14 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from sim_hal.record import Sample
-from sim_hal.snapshot import NO_STATE, PANEL, STATE_COLOURS, Painter
+from sim_hal.snapshot import Painter
 from sim_hal.world import World
 
 FORMATS = (".gif", ".mp4")
 #: the most frames a file may hold: a GIF's are all in memory while Pillow writes it
 MAX_FRAMES = {".gif": 1000, ".mp4": 100000}
 #: a frame's longest side (px) by default: the arena at most this big, at most 120 px per m
-DEFAULT_SIDE_PX = 480
+DEFAULT_SIDE_PX = 600
+MATPLOTLIB_FIX = "pip install 'kobot-agent[plot]'"
 PILLOW_FIX = "pip install 'kobot-agent[plot]' (or pip install pillow)"
 FFMPEG_FIX = "sudo apt install ffmpeg (macOS: brew install ffmpeg), or write a .gif"
 
@@ -55,6 +57,10 @@ def animation_problem(path: str | os.PathLike[str]) -> str | None:
             return f"{path}: Pillow (PIL) is not installed (a .gif animation needs it): {PILLOW_FIX}"
     elif shutil.which("ffmpeg") is None:
         return f"{path}: ffmpeg is not on PATH (an .mp4 animation needs it): {FFMPEG_FIX}"
+    try:
+        importlib.import_module("matplotlib")
+    except ImportError:
+        return f"{path}: matplotlib is not installed (an animation's frames need it): {MATPLOTLIB_FIX}"
     return None
 
 
@@ -64,11 +70,13 @@ def write_animation(
     samples: Sequence[Sample],
     fps: float = 10.0,
     scale: float | None = None,
+    label: str = "",
 ) -> int:
     """Write ``samples`` as frames (``fps`` a second) to a .gif or .mp4 ``path``; the frame count.
 
     The file appears whole or not at all (written beside it, then renamed).  ``scale`` is in
-    px per m (:func:`default_scale` when None).
+    px per m (:func:`default_scale` when None); ``label`` heads each frame's title
+    (:func:`sim_hal.snapshot.run_label`: method, scenario, seed).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -77,7 +85,7 @@ def write_animation(
         raise AnimationError(problem)
     if not samples:
         raise AnimationError(f"{path}: no frames to write")
-    painter = Painter(world, default_scale(world) if scale is None else scale)
+    painter = Painter(world, default_scale(world) if scale is None else scale, label)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent or ".")
     os.close(fd)
     try:
@@ -91,50 +99,19 @@ def write_animation(
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise AnimationError(f"{path}: {reason}") from exc
     finally:
+        painter.close()
         if os.path.exists(tmp):
             os.unlink(tmp)
     return len(samples)
 
 
-class Palette:
-    """The GIF's one palette: every colour the painter uses exactly, the cue's greys to 1 level in 2.
-
-    A frame's colours are looked up once each (a colour outside the palette gets its nearest).
-    """
-
-    def __init__(self) -> None:
-        from sim_hal import snapshot as s
-
-        fixed = [s.WHITE, s.WALL, s.PANEL, s.TEXT, s.SCALE_BAR, s.HEADING, s.LANDMARK, NO_STATE]
-        colours = list(dict.fromkeys(fixed + list(STATE_COLOURS.values())))
-        colours += [(g, g, g) for g in range(0, 256, 2) if (g, g, g) not in colours]
-        self.rgb = np.array(colours, dtype=np.int32)
-        self.flat = [int(c) for c in self.rgb.ravel()]
-        self._index: dict[int, int] = {}
-
-    def _nearest(self, key: int) -> int:
-        if key not in self._index:
-            rgb = np.array([key >> 16, (key >> 8) & 255, key & 255])
-            self._index[key] = int(np.argmin(((self.rgb - rgb) ** 2).sum(axis=1)))
-        return self._index[key]
-
-    def indices(self, frame: np.ndarray) -> np.ndarray:
-        """The (h, w) palette indices of an (h, w, 3) RGB frame."""
-        f = frame.astype(np.uint32)
-        keys, inverse = np.unique((f[..., 0] << 16) | (f[..., 1] << 8) | f[..., 2], return_inverse=True)
-        lut = np.array([self._nearest(int(k)) for k in keys], dtype=np.uint8)
-        return lut[inverse].reshape(frame.shape[:2])
-
-
 def _write_gif(path: str, painter: Painter, samples: Sequence[Sample], fps: float) -> None:
     from PIL import Image
 
-    palette = Palette()
-    frames = []
-    for s in samples:
-        frame = Image.fromarray(palette.indices(painter.draw(s)), "P")
-        frame.putpalette(palette.flat)
-        frames.append(frame)
+    frames = [
+        Image.fromarray(painter.draw(s)).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+        for s in samples
+    ]
     duration = max(round(1000.0 / fps), 10)
     frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0)
 
@@ -154,7 +131,7 @@ def _write_mp4(path: str, painter: Painter, samples: Sequence[Sample], fps: floa
         "-pix_fmt", "yuv420p", "-f", "mp4", path,
     ]  # fmt: skip
     frame = np.empty((even_h, even_w, 3), np.uint8)
-    frame[:] = PANEL  # the padding, if any, continues the panel
+    frame[:] = 255  # the padding, if any, white as the figure
     with subprocess.Popen(command, stdin=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
         assert proc.stdin is not None and proc.stderr is not None
         try:

@@ -20,6 +20,7 @@ from hal.cliutil import (
     csv_line,
     fail,
     interruptible,
+    require_module,
     rounded,
     strict_json,
 )
@@ -164,6 +165,7 @@ def check_outputs(args: Any) -> None:
         claim(args.out, force=args.force, prog="kobot-sim", owned=OUT_FILES)
     if args.snapshot is not None:
         check_output_file(args.snapshot, "--snapshot", "kobot-sim")
+        require_module("matplotlib", "--snapshot", "kobot-sim")
 
 
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:

@@ -1,205 +1,203 @@
-"""A picture of the world: arena, cue, landmarks with their ids, robots, time, NAS and a scale bar.
+"""A picture of the world, drawn with matplotlib (the ``plot`` extra): arena, cue, landmarks with
+their ids, robots with heading and a colour per behaviour state, and a title naming the run
+(method, scenario, seed), the time and the NAS, with axes in metres and a legend of the states.
 
-Rasterised with numpy (labels in the 5 x 7 font of sim_hal/font.py) and written by the project's
-one PNG writer (hal/png.py), so a snapshot needs no plotting package.  One pixel is ``1 / scale``
-metres; y points up as in the arena.  Below the arena a panel holds the time and NAS, the legend
-of behaviour-state colours and the scale bar.  The animation (sim_hal/animate.py) draws its
-frames with the same :class:`Painter`.
+The arena is drawn at ``scale`` pixels per metre, y up as in the arena (docs/model.md §2); the
+figure's text is 10 to 12 pt at 100 dpi, readable at the picture's size.  The animation
+(sim_hal/animate.py) draws its frames with the same :class:`Painter`; the PNG goes through the
+project's one PNG writer (hal/png.py).  Colours are colour-blind safe (sim_hal/palette.py).
 
 - :func:`render`: the world now (or as a :class:`~sim_hal.record.Sample` says) as an RGB array;
-- :func:`render_swarm`: a swarm now, with every annotation (what ``kobot-sim --snapshot`` writes).
+- :func:`render_swarm`: a swarm now, titled with its run (what ``kobot-sim --snapshot`` writes).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from hal.png import write_png
-from sim_hal.font import ADVANCE, HEIGHT, LINE, draw_text, text_size
+from sim_hal.palette import STATE_COLOURS, rgb255
 from sim_hal.record import STATES, Sample, observe
 from sim_hal.swarm import Swarm
-from sim_hal.world import Landmark, World
+from sim_hal.world import World
 
-__all__ = ["STATE_COLOURS", "Painter", "render", "render_swarm", "write_png"]
+__all__ = ["STATE_COLOURS", "Painter", "render", "render_swarm", "run_label", "write_png"]
 
-WHITE = (255, 255, 255)
-WALL = (40, 40, 40)
-PANEL = (246, 246, 246)
-TEXT = (20, 20, 20)
-#: the scale bar's colour (nothing else is drawn in it)
-SCALE_BAR = (0, 0, 0)
-HEADING = (255, 255, 255)
-LANDMARK = (120, 40, 160)
-#: a robot's colour by its behaviour state; NO_STATE when the picture has no states
-STATE_COLOURS: dict[str, tuple[int, int, int]] = {
-    "WALK": (40, 110, 230),
-    "TURN": (240, 150, 20),
-    "WAIT": (215, 30, 30),
-    "DRIVE": (30, 160, 60),
-}
-NO_STATE = (110, 110, 110)
-BORDER = 6
-#: scale bar lengths to choose from (m): the longest that fits in 40 % of the arena's width
-NICE_LENGTHS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+DPI = 100
+#: a robot's colour when the picture has no states (the world as it is, no sample)
+NO_STATE = "#999999"
+LANDMARK = "#CC79A7"
+#: margins around the arena (px): room for the title, the axes' labels and the legend
+LEFT, RIGHT, TOP, BOTTOM, LEGEND = 64, 16, 64, 48, 124
 
 
-def render(world: World, scale: float = 120.0, sample: Sample | None = None) -> np.ndarray:
+def run_label(swarm: Swarm) -> str:
+    """What a picture of ``swarm`` says it shows: method, scenario and seed."""
+    sc = swarm.scenario
+    return f"{sc.controller.method}, {sc.name}, seed {swarm.seed}"
+
+
+def render(world: World, scale: float = 120.0, sample: Sample | None = None, label: str = "") -> np.ndarray:
     """The world as an RGB image (rows top to bottom = y from height down to 0).
 
     With a ``sample`` (:func:`sim_hal.record.observe`) the robots, cue, time, NAS and state
     colours are the sample's; without one, the world's robots as they are now, in one colour.
+    ``label`` heads the title (:func:`run_label`).
     """
-    return Painter(world, scale).draw(sample)
+    painter = Painter(world, scale, label)
+    try:
+        return painter.draw(sample)
+    finally:
+        painter.close()
 
 
 def render_swarm(swarm: Swarm, scale: float = 120.0) -> np.ndarray:
-    """``swarm`` now: robots coloured by behaviour state, time and NAS in the panel."""
-    return render(swarm.world, scale, observe(swarm))
+    """``swarm`` now: robots coloured by behaviour state, titled with the run, the time and NAS."""
+    return render(swarm.world, scale, observe(swarm), run_label(swarm))
 
 
-def scale_bar_length(width_m: float) -> float:
-    """The scale bar's length (m): the longest of :data:`NICE_LENGTHS` within 40 % of ``width_m``."""
-    fitting = [v for v in NICE_LENGTHS if v <= 0.4 * width_m]
-    return fitting[-1] if fitting else NICE_LENGTHS[0]
+def _plt() -> Any:
+    import matplotlib
 
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-def _metres(value: float) -> str:
-    return f"{value:g} m" if value >= 1 else f"{value * 100:g} cm"
+    return plt
 
 
 class Painter:
-    """Draws frames of one world at one ``scale`` (px per m), the static parts drawn once."""
+    """Draws frames of one world at one ``scale`` (px per m) on one matplotlib figure."""
 
-    def __init__(self, world: World, scale: float = 120.0) -> None:
-        self.world = world
-        self.scale = float(scale)
-        self.arena_w = int(world.width * scale) + 2 * BORDER
-        self.arena_h = int(world.height * scale) + 2 * BORDER
-        self.font_scale = 2 if self.arena_w >= 300 else 1
-        self._legend = self._layout_legend()
-        rows = len(self._legend) + 3  # time and NAS, the legend's lines, the scale bar (2 lines)
-        self.panel_h = rows * LINE * self.font_scale + BORDER
-        self.shape = (self.arena_h + self.panel_h, self.arena_w, 3)
-        self.bar_m = scale_bar_length(world.width)
-        #: where the scale bar is drawn: (top row, left column, length in px)
-        self.bar = (self._row(len(self._legend) + 1) + 2 * self.font_scale, BORDER, round(self.bar_m * scale))
-        cols = (np.arange(self.arena_w) - BORDER + 0.5) / scale
-        rows_m = world.height - (np.arange(self.arena_h) - BORDER + 0.5) / scale
-        self._px, self._py = np.meshgrid(cols, rows_m)
-        self._backgrounds: dict[tuple[float, float], np.ndarray] = {}
+    def __init__(self, world: World, scale: float = 120.0, label: str = "") -> None:
+        from matplotlib.figure import Figure
 
-    # -- layout ----------------------------------------------------------------------------
+        self.world, self.scale, self.label = world, float(scale), label
+        aw, ah = world.width * self.scale, world.height * self.scale
+        self.width = math.ceil(LEFT + aw + LEGEND + RIGHT)
+        self.height = math.ceil(TOP + ah + BOTTOM)
+        self.shape = (self.height, self.width, 3)
+        self.fig = Figure(figsize=(self.width / DPI, self.height / DPI), dpi=DPI)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    def _row(self, line: int) -> int:
-        """The top pixel row of the panel's text line ``line`` (0 first)."""
-        return self.arena_h + BORDER + line * LINE * self.font_scale
+        FigureCanvasAgg(self.fig)
+        self.ax = self.fig.add_axes(
+            (LEFT / self.width, BOTTOM / self.height, aw / self.width, ah / self.height)
+        )
+        self._draw_static()
+        self._dynamic: list[Any] = []
+        self._cue_at: tuple[float, float] | None = None
+        self._cue_image: Any = None
+        self._background: Any = None
 
-    def _layout_legend(self) -> list[list[tuple[int, str]]]:
-        """The legend's items (x, state) on as many lines as the width needs."""
-        f = self.font_scale
-        lines: list[list[tuple[int, str]]] = [[]]
-        x = BORDER
-        for name in STATES:
-            item_w = (HEIGHT + ADVANCE) * f + text_size(name, f)[0]
-            if lines[-1] and x + item_w > self.arena_w - BORDER:
-                lines.append([])
-                x = BORDER
-            lines[-1].append((x, name))
-            x += item_w + 2 * ADVANCE * f
-        return lines
+    def _draw_static(self) -> None:
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Rectangle
 
-    # -- the static layers -----------------------------------------------------------------
-
-    def _background(self, cue: tuple[float, float]) -> np.ndarray:
-        """Arena, cue at ``cue``, landmarks with ids, legend and scale bar (cached per cue place)."""
-        key = (round(cue[0], 6), round(cue[1], 6))
-        if key not in self._backgrounds:
-            self._backgrounds[key] = self._draw_background(cue)
-        return self._backgrounds[key]
-
-    def _draw_background(self, cue_at: tuple[float, float]) -> np.ndarray:
-        world, f = self.world, self.font_scale
-        h, w = self.arena_h, self.arena_w
-        img = np.empty(self.shape, np.uint8)
-        img[:] = PANEL
-        img[:h] = WALL
-        img[BORDER : h - BORDER, BORDER : w - BORDER] = WHITE
-        px, py = self._px, self._py
-        inside = (px >= 0) & (px <= world.width) & (py >= 0) & (py <= world.height)
-        cue = world.cue
-        dx, dy = cue.x - cue_at[0], cue.y - cue_at[1]  # the cue's shape, moved to where it was
-        on_cue = inside & ((px - cue_at[0]) ** 2 + (py - cue_at[1]) ** 2 <= cue.radius2)
-        level = np.zeros_like(px)
-        intensity = np.vectorize(cue.intensity)
-        level[on_cue] = intensity(px[on_cue] + dx, py[on_cue] + dy) / 255.0
-        shade = (255 - 150 * level - 40 * on_cue).clip(0, 255).astype(np.uint8)
-        arena = img[:h]
-        for c in range(3):
-            arena[..., c] = np.where(on_cue, shade, arena[..., c])
+        ax, world = self.ax, self.world
+        ax.set_xlim(0, world.width)
+        ax.set_ylim(0, world.height)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x (m)", fontsize=10)
+        ax.set_ylabel("y (m)", fontsize=10)
+        ax.tick_params(labelsize=9)
+        for spine in ax.spines.values():
+            spine.set_linewidth(2.0)
         for lm in world.landmarks:
-            sx, sy = 0.05 * abs(lm.ny) + 0.02, 0.05 * abs(lm.nx) + 0.02
-            arena[(abs(px - lm.x) <= sx) & (abs(py - lm.y) <= sy)] = LANDMARK
-            self._landmark_id(img, lm)
-        for line, items in enumerate(self._legend):
-            top = self._row(line + 1)
-            for x, name in items:
-                r = HEIGHT * f / 2
-                self._disc_px(img, x + r, top + r, r, STATE_COLOURS[name])
-                draw_text(img, name, x + (HEIGHT + ADVANCE) * f, top, TEXT, f)
-        top, left, length = self.bar
-        img[top : top + 3 * f, left : left + length] = SCALE_BAR
-        img[top - 2 * f : top + 5 * f, left : left + f] = SCALE_BAR  # end ticks
-        img[top - 2 * f : top + 5 * f, left + length - f : left + length] = SCALE_BAR
-        draw_text(img, _metres(self.bar_m), left + length + ADVANCE * f, top - f, TEXT, f)
-        return img
+            w, h = 0.1 * abs(lm.ny) + 0.04, 0.1 * abs(lm.nx) + 0.04
+            ax.add_patch(
+                Rectangle((lm.x - w / 2, lm.y - h / 2), w, h, color=LANDMARK, zorder=3, clip_on=False)
+            )
+            ax.annotate(
+                str(lm.marker_id), (lm.x + 0.12 * lm.nx, lm.y + 0.12 * lm.ny), ha="center", va="center",
+                fontsize=10, zorder=3,
+            )  # fmt: skip
+        handles = [
+            Line2D([], [], ls="", marker="o", ms=9, mfc=STATE_COLOURS[s], mec="k", label=s) for s in STATES
+        ]
+        handles.append(Line2D([], [], ls="", marker="s", ms=8, color=LANDMARK, label="landmark (id)"))
+        self.fig.legend(
+            handles=handles, loc="upper left", fontsize=9, frameon=False, title="state", title_fontsize=9,
+            bbox_to_anchor=((LEFT + self.world.width * self.scale + 8) / self.width, 1 - TOP / self.height),
+        )  # fmt: skip
+        self.title = self.fig.text(
+            LEFT / self.width, 1 - 8 / self.height, "", ha="left", va="top", fontsize=11, linespacing=1.4
+        )
 
-    def _landmark_id(self, img: np.ndarray, lm: Landmark) -> None:
-        """The landmark's id, just inside the arena from its marker."""
-        f = self.font_scale
-        text = str(lm.marker_id)
-        tw, th = text_size(text, f)
-        gap = 0.07 + (tw / 2 + 3 * f) / self.scale  # clear of the marker, whatever the text's width
-        cx, cy = self.to_px(lm.x + gap * lm.nx, lm.y + gap * lm.ny)
-        draw_text(img, text, round(cx - tw / 2), round(cy - th / 2), TEXT, f)
-
-    # -- per frame -------------------------------------------------------------------------
+    def _cue(self, at: tuple[float, float]) -> None:
+        """The cue's intensity (darker is brighter light), centred at ``at``."""
+        if self._cue_image is not None:
+            self._cue_image.remove()
+        cue = self.world.cue
+        r = cue.radius
+        n = 101
+        axis = np.linspace(-r, r, n)
+        dx, dy = np.meshgrid(axis, axis)
+        inside = dx**2 + dy**2 <= cue.radius2
+        level = np.vectorize(cue.intensity)(cue.x + dx, cue.y + dy) / 255.0
+        rgba = np.ones((n, n, 4))
+        rgba[..., :3] = (1.0 - 0.6 * level)[..., None] - 0.12
+        rgba[..., 3] = inside
+        self._cue_image = self.ax.imshow(
+            rgba, extent=(at[0] - r, at[0] + r, at[1] - r, at[1] + r), origin="lower", zorder=1,
+            interpolation="bilinear",
+        )  # fmt: skip
+        self._cue_at = at
 
     def to_px(self, x: float, y: float) -> tuple[float, float]:
         """(column, row) of arena point (x, y), as floats."""
-        return BORDER + x * self.scale - 0.5, BORDER + (self.world.height - y) * self.scale - 0.5
-
-    def _disc_px(self, img: np.ndarray, cx: float, cy: float, r: float, colour: tuple[int, int, int]) -> None:
-        """Fill the disc of radius ``r`` px around pixel (cx, cy), touching only its bounding box."""
-        h, w = img.shape[:2]
-        c0, c1 = max(math.floor(cx - r), 0), min(math.ceil(cx + r) + 1, w)
-        r0, r1 = max(math.floor(cy - r), 0), min(math.ceil(cy + r) + 1, h)
-        if c0 >= c1 or r0 >= r1:
-            return
-        yy, xx = np.ogrid[r0:r1, c0:c1]
-        img[r0:r1, c0:c1][(xx - cx) ** 2 + (yy - cy) ** 2 <= r * r] = colour
+        return LEFT + x * self.scale, self.height - BOTTOM - y * self.scale
 
     def draw(self, sample: Sample | None = None) -> np.ndarray:
         """One picture: the sample's moment, or the world as it is now when ``sample`` is None."""
+        from matplotlib.collections import LineCollection, PatchCollection
+        from matplotlib.patches import Circle
+
         world = self.world
         if sample is None:
             cue, xs, ys, ths = (world.cue.x, world.cue.y), world.xs, world.ys, world.ths
             states: tuple[str, ...] | None = None
         else:
             cue, xs, ys, ths, states = sample.cue, sample.x, sample.y, sample.theta, sample.state
-        img = self._background(cue).copy()
-        s = self.scale
-        r = world.radius * s
-        for i in range(len(xs)):
-            cx, cy = self.to_px(float(xs[i]), float(ys[i]))
-            colour = STATE_COLOURS.get(states[i], NO_STATE) if states is not None else NO_STATE
-            self._disc_px(img, cx, cy, r, colour)
-            c, sn = math.cos(float(ths[i])), math.sin(float(ths[i]))
-            for k in range(1, 8):  # the heading: a line of dots from the centre to the rim
-                self._disc_px(img, cx + r * k / 8 * c, cy - r * k / 8 * sn, max(0.1 * r, 0.8), HEADING)
+        for artist in self._dynamic:
+            artist.remove()
+        self._dynamic = []
+        at = (float(cue[0]), float(cue[1]))
+        if self._background is None or self._cue_at != at:  # the static parts, drawn once per cue place
+            self._cue(at)
+            self.title.set_text("")
+            self.fig.canvas.draw()
+            self._background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+        self.fig.canvas.restore_region(self._background)
+        r = world.radius
+        names = states if states is not None else ("",) * len(xs)
+        colours = [STATE_COLOURS.get(s, NO_STATE) for s in names]
+        bodies = PatchCollection(
+            [Circle((float(x), float(y)), r) for x, y in zip(xs, ys, strict=True)],
+            facecolors=colours, edgecolors="k", linewidths=0.8, zorder=4,
+        )  # fmt: skip
+        heads = LineCollection(
+            [((x, y), (x + r * math.cos(t), y + r * math.sin(t))) for x, y, t in zip(xs, ys, ths, strict=True)],  # noqa: E501
+            colors="k", linewidths=1.4, zorder=5,
+        )  # fmt: skip
+        self._dynamic = [self.ax.add_collection(bodies), self.ax.add_collection(heads)]
+        head = self.label or "the world"
         if sample is not None:
-            f = self.font_scale
-            text = f"t {sample.t:.1f} s   NAS {sample.nas:.4f}"
-            draw_text(img, text, BORDER, self._row(0), TEXT, f)
-        return img
+            self.title.set_text(f"{head}\nt = {sample.t:.1f} s    NAS = {sample.nas:.2f}")
+        else:
+            self.title.set_text(head)
+        for artist in self._dynamic:
+            self.ax.draw_artist(artist)
+        self.fig.draw_artist(self.title)
+        buf = np.asarray(self.fig.canvas.buffer_rgba())
+        return np.ascontiguousarray(buf[: self.height, : self.width, :3])
+
+    def close(self) -> None:
+        """Let the figure go (a Painter holds one matplotlib figure)."""
+        self.fig.clear()
+
+    def rgb(self, colour: str) -> tuple[int, int, int]:
+        """A palette colour as the 0-255 triple the picture holds."""
+        return tuple(int(v) for v in rgb255(colour))  # type: ignore[return-value]

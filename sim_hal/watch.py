@@ -107,9 +107,10 @@ class Watch:
         if self.animate is None or self.frames is None:
             return None
         from sim_hal.animate import AnimationError, write_animation
+        from sim_hal.snapshot import run_label
 
         try:
-            write_animation(self.animate, swarm.world, self.frames.samples, self.fps)
+            write_animation(self.animate, swarm.world, self.frames.samples, self.fps, label=run_label(swarm))
         except AnimationError as exc:
             return f"--animate {exc}"
         return None

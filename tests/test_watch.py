@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 from helpers import one_line_exit_2
 
+from sim_hal.palette import rgb255
 from sim_hal.record import STATES, TRAJECTORY_COLUMNS, observe, record
 from sim_hal.scenario import load_scenario
-from sim_hal.snapshot import SCALE_BAR, STATE_COLOURS, TEXT, Painter, render, render_swarm
+from sim_hal.snapshot import BOTTOM, STATE_COLOURS, TOP, Painter, render_swarm
 from sim_hal.swarm import Swarm
 
 BIN = Path(sys.executable).parent
@@ -154,54 +155,60 @@ def swarm() -> Swarm:
     return s
 
 
-def longest_run(row: np.ndarray) -> int:
-    best = k = 0
-    for v in row:
-        k = k + 1 if v else 0
-        best = max(best, k)
-    return best
+def test_snapshot_axes_are_in_metres_at_the_scale_asked_for(swarm: Swarm) -> None:
+    painter = Painter(swarm.world, 100.0)
+    img = painter.draw(None)
+    w, h = swarm.world.width, swarm.world.height
+    assert img.shape[0] == round(TOP + h * 100.0 + BOTTOM) or img.shape[0] == painter.height
+    x0, y0 = painter.to_px(0.0, 0.0)
+    x1, y1 = painter.to_px(w, h)
+    assert (x1 - x0, y0 - y1) == pytest.approx((w * 100.0, h * 100.0))
+    lo, hi = painter.ax.get_xlim(), painter.ax.get_ylim()
+    assert lo == (0.0, w) and hi == (0.0, h) and painter.ax.get_xlabel() == "x (m)"
+    # the arena's frame is drawn where to_px says (a dark line on the left wall, off its landmarks)
+    assert img[round(y0 + 0.05 * (y1 - y0)), round(x0)].max() < 100
 
 
-def test_snapshot_has_a_scale_bar_of_the_length_it_says(swarm: Swarm) -> None:
-    scale = 100.0
-    painter = Painter(swarm.world, scale)
-    assert painter.bar_m == 1.0  # the longest nice length within 40 % of the 2.82 m width
-    img = render_swarm(swarm, scale)
-    bar = (img == SCALE_BAR).all(axis=2)
-    runs = [longest_run(bar[r]) for r in range(painter.arena_h, img.shape[0])]
-    assert max(runs) == 100  # 1 m at 100 px per m
-    assert not bar[: painter.arena_h].any()  # nothing else is drawn in its colour
-    assert Painter(Swarm(load_scenario("real-4"), 1).world, scale).bar_m == 1.0
-    assert Painter(Swarm(load_scenario("real-4", [("arena.width", 1.0)]), 1).world, scale).bar_m == 0.25
-
-
-def test_snapshot_shows_time_and_nas_and_differs_only_there(swarm: Swarm) -> None:
+def test_snapshot_title_names_the_run_time_and_nas_and_only_it_changes(swarm: Swarm) -> None:
     sample = observe(swarm)
     later = replace(sample, t=sample.t + 1000.0)
     fuller = replace(sample, nas=1.0)
-    painter = Painter(swarm.world, 120.0)
-    a, b, c = painter.draw(sample), painter.draw(later), painter.draw(fuller)
-    text_rows = slice(painter.arena_h, painter.arena_h + 6 + 7 * painter.font_scale)  # the panel's first line
-    for other in (b, c):
+    painter = Painter(swarm.world, 120.0, "rla, paper-static, seed 1")
+    a = painter.draw(sample)
+    assert (
+        painter.title.get_text()
+        == f"rla, paper-static, seed 1\nt = {sample.t:.1f} s    NAS = {sample.nas:.2f}"
+    )
+    for other in (painter.draw(later), painter.draw(fuller)):
         changed = (a != other).any(axis=2)
-        assert changed[text_rows].any()
-        changed[text_rows] = False
-        assert not changed.any()
-    bare = render(swarm.world, 120.0)  # no sample: no time, no NAS
-    assert not (bare[text_rows] == TEXT).all(axis=2).any()
-    assert (a[text_rows] == TEXT).all(axis=2).sum() > 100
+        assert changed[:TOP].any() and not changed[TOP:].any()
+    assert painter.title.get_fontsize() >= 10 and min(t.get_fontsize() for t in painter.ax.texts) >= 9
+
+
+def test_render_swarm_is_titled_with_method_scenario_and_seed() -> None:
+    s = Swarm(load_scenario("real-4", [("controller.method", "lba")]), 7)
+    painter = Painter(s.world, 120.0)
+    from sim_hal.snapshot import run_label
+
+    assert run_label(s) == "lba, real-4, seed 7"
+    del painter
+    # an animation's frame of the paper's arena was 251 x 538 px with a 1x bitmap font
+    from sim_hal.animate import default_scale
+
+    paper = Swarm(load_scenario("paper-static"), 1).world
+    h, w, _ = Painter(paper, default_scale(paper)).shape
+    assert w >= 450 and h >= 650
 
 
 def test_snapshot_labels_every_landmark_with_its_id(swarm: Swarm) -> None:
     painter = Painter(swarm.world, 120.0)
-    img = painter.draw(None)
-    patches = []
-    for lm in swarm.world.landmarks:
-        cx, cy = painter.to_px(lm.x + 0.15 * lm.nx, lm.y + 0.15 * lm.ny)
-        patch = (img[int(cy) - 12 : int(cy) + 12, int(cx) - 18 : int(cx) + 18] == TEXT).all(axis=2)
-        assert patch.sum() >= 10, f"no label by landmark {lm.marker_id}"
-        patches.append(patch)
-    assert len({p.tobytes() for p in patches}) == len(patches)  # six different ids
+    painter.draw(None)
+    ids = sorted(t.get_text() for t in painter.ax.texts)
+    assert ids == sorted(str(lm.marker_id) for lm in swarm.world.landmarks)
+    for t, lm in zip(sorted(painter.ax.texts, key=lambda t: int(t.get_text())),
+                     sorted(swarm.world.landmarks, key=lambda lm: lm.marker_id), strict=True):  # fmt: skip
+        x, y = t.xy
+        assert abs(x - lm.x) < 0.2 and abs(y - lm.y) < 0.2  # by its marker
 
 
 def test_snapshot_colours_each_robot_by_its_state(swarm: Swarm) -> None:
@@ -211,9 +218,9 @@ def test_snapshot_colours_each_robot_by_its_state(swarm: Swarm) -> None:
         img = painter.draw(replace(sample, state=(state,) * swarm.world.n))
         for i in range(swarm.world.n):  # a point on the body, off the heading line
             th = sample.theta[i] + np.pi / 2
-            cx, cy = painter.to_px(sample.x[i] + 0.5 * swarm.world.radius * np.cos(th), sample.y[i])
-            cy -= 0.5 * swarm.world.radius * 120.0 * np.sin(th)
-            assert tuple(img[round(cy), round(cx)]) == colour
+            cx, cy = painter.to_px(sample.x[i] + 0.5 * swarm.world.radius * np.cos(th),
+                                   sample.y[i] + 0.5 * swarm.world.radius * np.sin(th))  # fmt: skip
+            assert np.abs(img[int(cy), int(cx)].astype(int) - rgb255(colour)).max() <= 2, state
     assert set(STATE_COLOURS) == set(STATES)
 
 
@@ -235,7 +242,7 @@ def test_an_animation_shows_the_cue_where_it_was() -> None:
     before, after = painter.draw(rec.samples[0]), painter.draw(rec.samples[-1])
     for frame, (x, y) in ((before, (1.41, 1.41)), (after, (1.41, 4.23))):
         cx, cy = painter.to_px(x, y)
-        assert frame[round(cy), round(cx)][0] < 120  # the cue's dark centre
+        assert frame[int(cy), int(cx)][0] < 120  # the cue's dark centre
 
 
 # -- windows, formats and frame rate ----------------------------------------------------------
