@@ -72,7 +72,7 @@ def command_line(prog: str, argv: Sequence[str] | None) -> str:
 def _entries(out: Path) -> list[Path]:
     try:
         return sorted(out.iterdir())
-    except FileNotFoundError:
+    except OSError:  # not there yet, or not a folder: check_output_dir names the problem
         return []
 
 
@@ -186,7 +186,8 @@ def describe(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     head = f"# how this folder's run was made (written by {prog}; docs/python-api.md#run-folders)\n"
-    (out / RUN_FILE).write_text(head + yaml.safe_dump(data, sort_keys=False, width=1_000_000), encoding="utf-8")
+    text = yaml.safe_dump(data, sort_keys=False, width=1_000_000)  # the command on one line
+    (out / RUN_FILE).write_text(head + text, encoding="utf-8")
     for name, content in (files or {}).items():
         (out / name).write_text(yaml.safe_dump(_plain(content), sort_keys=False), encoding="utf-8")
     return data

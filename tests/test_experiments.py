@@ -335,7 +335,7 @@ def test_report_gives_intervals_and_verdicts_both_ways_and_inconclusive():
 
 
 def test_report_says_where_the_two_readings_disagree():
-    noise = grids.build(quick=True, trials=4)["noise"]
+    noise = grids.build(quick=True, trials=5)["noise"]
     # steady NAS paper-like; the tail mean has LBA flat: the readings disagree on "LBA falls faster"
     results = _synthetic(
         [noise],
@@ -380,7 +380,7 @@ def test_figures_are_png_files_that_say_what_they_show(tmp_path, monkeypatch):
 
 
 def test_a_tie_up_to_rounding_is_not_an_ordering():
-    real = grids.build(quick=True)["real"]
+    real = grids.build(quick=True, trials=5)["real"]
     nas = {"beeclust": 0.1666666666666666, "lba": 0.16666666666666663, "rla-cyclical": 0.3}
     results = _synthetic([real], lambda c: nas[c.tag("method")])
     _, cl = claims_static.real(real, results, STEADY)

@@ -295,11 +295,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "load_start": [round(x, 2) for x in load_start],
     }
     if sweep is not None:
-        return _finish_sweep(out, sweep, results, meta, started)
+        return _finish_sweep(out, sweep, results, meta, started, args.format)
     write_csv(out, chosen, results)
     from tools.experiments import figures, report
 
-    written = figures.draw_all(out, chosen, results)
+    written = figures.draw_all(out, chosen, results, args.format)
     meta |= {"load": os.getloadavg(), "wall_s": time.monotonic() - started}
     notes = getattr(args, "notes_text", None)
     report.write(out / "REPORT.md", chosen, results, meta, figures=written, notes=notes)
@@ -311,13 +311,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float) -> int:
-    """Write a sweep's results.csv, sweep.png and sweep.json (the command, code, load and timings)."""
+def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float, fmt: str) -> int:
+    """Write a sweep's results.csv, sweep.FMT and sweep.json (the command, code, load and timings,
+    the figure's caption)."""
+    from tools.experiments import figures
     from tools.experiments import sweep as sweeps
 
     rows = sweeps.write_csv(out / "results.csv", sweep, results)
-    sweeps.draw(out / "sweep.png", sweep, results)
+    figure = out / f"sweep.{fmt}"
+    sweeps.draw(figure, sweep, results)
     meta |= {
+        "figure": figure.name,
+        "caption": figures.CAPTIONS.pop(figure, ""),
         "load": [round(x, 2) for x in os.getloadavg()],
         "wall_s": round(time.monotonic() - started, 3),
         "scenario": sweep.scenario,
@@ -331,7 +336,7 @@ def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: flo
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(
         f"done in {meta['wall_s']:.0f} s ({meta['computed']} computed, {meta['cached']} cached); "
-        f"results.csv ({rows} rows), sweep.png and sweep.json in {out}",
+        f"results.csv ({rows} rows), {figure.name} and sweep.json in {out}",
         file=sys.stderr,
     )
     return 0

@@ -1,8 +1,11 @@
-"""The paper's figures as PNGs: median line, quartile band or bars, dashed line at the cue move.
+"""The paper's figures: median line, quartile band or bars, dashed line at the cue move.
 
-Every figure says in a footer what its lines and shades are, the scenario, the run
-length and the number of trials, and marks the paper's values where the paper gives
-them.  matplotlib is an optional extra (``plot``), imported only when a figure is drawn.
+PNG at 300 dpi, PDF or SVG (``--format``).  Each figure's caption (what its lines and shades
+are, the scenario, the run length and the trials) goes into the report under the figure, not
+into the picture; the paper's values are marked where the paper gives them.  Colours are the
+colour-blind-safe Okabe-Ito palette (sim_hal/palette.py; deuteranopia checked in
+tests/test_figures.py), with a line style per method as well.  matplotlib is an optional extra
+(``plot``), imported only when a figure is drawn.
 """
 
 from __future__ import annotations
@@ -14,15 +17,25 @@ from typing import Any
 
 import numpy as np
 
+from sim_hal.palette import METHOD_COLOURS, OKABE_ITO, OTHER_COLOURS
 from tools.experiments import grids
 from tools.experiments.grids import Experiment
 from tools.experiments.stats import Results, band, scalar, summary_field, trials
 
-COLORS = {"beeclust": "0.3", "lba": "tab:blue", "rla-cyclical": "tab:red", "rla-vdbe": "tab:green"}
+COLORS = dict(METHOD_COLOURS)
+#: a line style per method too, so that no reading depends on colour alone
+STYLES = {"beeclust": "-", "lba": "--", "rla-cyclical": "-.", "rla-vdbe": ":"}
 LABELS = {"beeclust": "BEECLUST", "lba": "LBA", "rla-cyclical": "RLA cyclical", "rla-vdbe": "RLA VDBE"}
 #: colours for methods beyond the paper's four (a plugin added to the grids), in turn
-OTHER_COLORS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+OTHER_COLORS = OTHER_COLOURS
+#: figure file formats (--format); PNGs at DPI
+FORMATS = ("png", "pdf", "svg")
+DPI = 300
+#: each drawn figure's caption, by path (save() files them; the report prints them)
+CAPTIONS: dict[Path, str] = {}
 #: Fig. 14: the paper's real-robot medians (N = 4; §5.2 gives no numbers for N = 6)
+#: Fig. 8: the arg-max action and the others
+BEST, OTHER_ACTION = OKABE_ITO["vermillion"], "#AAAAAA"
 REAL_ROBOTS = {"real-4": {"beeclust": 0.45, "lba": 0.58, "rla-cyclical": 0.62}}
 #: Fig. 7: the paper's steady NAS before the move, per noise level (deg)
 PAPER_BEFORE = {
@@ -53,6 +66,7 @@ def _plt() -> Any:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    plt.rcParams.update({"font.size": 10, "legend.fontsize": 9, "axes.titlesize": 10.5})
     return plt
 
 
@@ -64,11 +78,13 @@ def _change_line(ax: Any, exp: Experiment, results: Results) -> None:
                 return
 
 
-def _series_plot(ax: Any, runs: list[dict[str, Any]], get: Callable, color: str, label: str) -> None:
+def _series_plot(
+    ax: Any, runs: list[dict[str, Any]], get: Callable, color: str, label: str, ls: str = "-"
+) -> None:
     t, q1, med, q3 = band([get(r) for r in runs])
     if len(t):
-        ax.plot(t, med, color=color, lw=1.2, label=label)
-        ax.fill_between(t, q1, q3, color=color, alpha=0.25, lw=0)
+        ax.plot(t, med, color=color, lw=1.4, ls=ls, label=label)
+        ax.fill_between(t, q1, q3, color=color, alpha=0.2, lw=0)
 
 
 def _nas(r: dict[str, Any]) -> tuple[list[float], list[float | None]]:
@@ -92,9 +108,8 @@ def setup_text(exp: Experiment) -> str:
 
 
 def caption(fig: Any, text: str) -> None:
-    """A footer under the axes (drawn by ``save``, which leaves room for it)."""
-    fig.text(0.01, 0.005, text, fontsize=7, ha="left", va="bottom", wrap=True)
-    fig._kobot_caption = True
+    """The figure's caption: ``save`` files it (CAPTIONS) for the report, the picture stays clean."""
+    fig._kobot_caption = text
 
 
 def _paper_ticks(ax: Any, values: dict[str, float], x0: float, x1: float) -> None:
@@ -111,7 +126,7 @@ def environment(exp: Experiment, results: Results, path: Path) -> None:
         for m in grids.METHODS:
             for c in exp.select(method=m, noise=noise):
                 runs = trials(exp, c, results)
-                _series_plot(ax, runs, _nas, color(m), label(m))
+                _series_plot(ax, runs, _nas, color(m), label(m), STYLES.get(m, "-"))
                 change = change or next((r["change_time"] for r in runs if r.get("change_time")), None)
         _change_line(ax, exp, results)
         if change:
@@ -129,12 +144,14 @@ def environment(exp: Experiment, results: Results, path: Path) -> None:
     save(fig, path)
 
 
-def _errorbars(ax: Any, x: Any, q: np.ndarray, color: str, label: str | None, **kw: Any) -> None:
+def _errorbars(ax: Any, x: Any, q: np.ndarray, color: str, label: str | None, **kw: Any) -> Any:
     if len(q):
-        ax.errorbar(
+        kw.setdefault("zorder", 3)
+        return ax.errorbar(
             x, q[:, 1], yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], color=color, label=label,
-            marker="o", ms=3, capsize=3, lw=1.2, **kw,
+            marker="o", ms=4, capsize=3, lw=1.4, **kw,
         )  # fmt: skip
+    return None
 
 
 def noise(exp: Experiment, results: Results, path: Path) -> None:
@@ -143,13 +160,13 @@ def noise(exp: Experiment, results: Results, path: Path) -> None:
     x = np.arange(len(grids.NOISE_DEG))
     for k, m in enumerate(grids.METHODS):
         q = np.array([scalar(exp, c, results, summary_field("nas_steady")) for c in exp.select(method=m)])
-        _errorbars(ax, x + (k - 1.5) * 0.06, q, color(m), label(m))
+        _errorbars(ax, x + (k - 1.5) * 0.06, q, color(m), label(m), ls=STYLES.get(m, "-"))
     ax.axhline(0.37, color=COLORS["beeclust"], ls=":", lw=1.5, label="paper: BEECLUST 0.37")
     ax.plot([0], [0.70], "D", color=COLORS["lba"], mfc="none", ms=8, label="paper: LBA ~0.7 at 0 deg")
     ax.set_xticks(x, [f"{z:g}" for z in grids.NOISE_DEG])
     ax.set(xlabel="odometry noise sigma_n (deg; categories, not to scale)", ylabel="steady " + NAS_AXIS)
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(ncol=2)
     caption(
         fig,
         f"{setup_text(exp)}, {trials_text(exp, results)}. Points: median steady NAS (mean of the last "
@@ -181,12 +198,15 @@ def sensitivity(exp: Experiment, results: Results, path: Path) -> None:
             _errorbars(ax, values, q, color(method), None)
             if (tag, i) in PAPER_SENSITIVITY:
                 x0, v = PAPER_SENSITIVITY[tag, i]
-                ax.plot([x0, max(values)], [v, v], "k:", lw=1.5, label=f"paper ~{v:g}")
-                ax.legend(fontsize=7, loc="lower right")
-            if tag == "sigma":
+                ax.plot([x0, max(values)], [v, v], "k:", lw=1.5, label=f"paper ~{v:g}", zorder=1)
+                ax.legend(fontsize=8, loc="lower right")
+            if tag == "sigma":  # a short segment around sigma = 50, behind the data: it hides no point
                 v = 0.7 if i == 0 else 0.3
-                ax.plot([50.0], [v], "kD", mfc="none", ms=8, label=f"paper ~{v:g} at sigma 50")
-                ax.legend(fontsize=7, loc="lower right")
+                ax.plot(
+                    [50.0 / 1.6, 50.0 * 1.6], [v, v], color=OKABE_ITO["vermillion"], ls=(0, (1, 1)), lw=2.5,
+                    zorder=1, label=f"paper ~{v:g} at sigma 50",
+                )  # fmt: skip
+                ax.legend(fontsize=8, loc="lower right")
             if log:
                 ax.set_xscale("log")
             ax.set(ylim=(0, 1), xlabel=xlabel if i else "")
@@ -196,8 +216,8 @@ def sensitivity(exp: Experiment, results: Results, path: Path) -> None:
     caption(
         fig,
         f"{setup_text(exp)}, {trials_text(exp, results)}. Points: median steady NAS (share of robots on "
-        f"the cue, last 100 samples of each half); bars: {QUARTILES}. Dotted and diamonds: the paper's "
-        "approximate values (Fig. 10).",
+        f"the cue, last 100 samples of each half); bars: {QUARTILES}. Dotted: the paper's approximate "
+        "values (Fig. 10; at sigma = 50 a short segment behind the point, which it does not hide).",
     )
     save(fig, path)
 
@@ -213,7 +233,7 @@ def period(exp: Experiment, results: Results, path: Path) -> None:
     _change_line(ax, exp, results)
     ax.set(xlabel="time (s)", ylabel=NAS_AXIS + ", 500 s windows", ylim=(0, 1))
     ax.set_title("RLA cyclical, AMP = 1", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend()
     caption(
         fig,
         f"{setup_text(exp)}, {trials_text(exp, results)}. Lines: median over the trials of NAS in 500 s "
@@ -243,7 +263,7 @@ def epsilon(exp: Experiment, results: Results, path: Path) -> None:
                 label = None if r is None else f"landmark {ids[r] if r < len(ids) else r}"
                 ax.plot(t[sel], eps[sel], lw=0.8, label=label)
             if rows != [None]:
-                ax.legend(fontsize=7)
+                ax.legend(fontsize=8)
         _change_line(ax, exp, results)
         ax.set(title=f"epsilon of robot 0, {name}", xlabel="time (s)", ylim=(0, 1.05))
     axes[0].set_ylabel("epsilon (exploration probability)")
@@ -272,7 +292,7 @@ def reward(exp: Experiment, results: Results, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(9, 4.4))
     for cond, m in zip(_trace_conditions(exp), ("rla-cyclical", "rla-vdbe"), strict=True):
         name = "cyclical p = 100" if m == "rla-cyclical" else "VDBE sigma = 50"
-        _series_plot(ax, trials(exp, cond, results), _rebinned_reward, color(m), name)
+        _series_plot(ax, trials(exp, cond, results), _rebinned_reward, color(m), name, STYLES[m])
     _change_line(ax, exp, results)
     ax.set(xlabel="time (s)", ylabel="mean reward per action, 2000 s windows")
     ax.legend(fontsize=8)
@@ -304,7 +324,7 @@ def policy(exp: Experiment, results: Results, path: Path) -> None:
             best = int(np.argmax(q[k]))
             for j, (l, psi) in enumerate(actions):
                 wx, wy = world_vector(lm, l, psi)
-                color, lw, z = ("red", 2.0, 3) if j == best else ("pink", 0.6, 1)
+                color, lw, z = (BEST, 2.2, 3) if j == best else (OTHER_ACTION, 0.7, 1)
                 ax.annotate(
                     "",
                     (lm["x"] + wx, lm["y"] + wy),
@@ -320,18 +340,19 @@ def policy(exp: Experiment, results: Results, path: Path) -> None:
             )  # fmt: skip
         ax.set(xlim=(-0.5, w + 0.5), ylim=(-0.3, h + 0.3), aspect="equal", xlabel="x (m)", ylabel="y (m)")
         handles = [
-            Line2D([], [], color="red", lw=2, label="arg-max action of the landmark"),
-            Line2D([], [], color="pink", lw=1, label="the other actions (length l, angle psi)"),
+            Line2D([], [], color=BEST, lw=2, label="arg-max action of the landmark"),
+            Line2D([], [], color=OTHER_ACTION, lw=1, label="the other actions (length l, angle psi)"),
             Line2D([], [], color="k", marker="s", ls="", label="landmark (ArUco id)"),
             Circle((0, 0), 1, color="0.2", alpha=0.3, label="cue"),
         ]
-        ax.legend(handles=handles, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2)
+        ax.legend(handles=handles, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2)
     ax.set_title("Learned actions per landmark", fontsize=10)
     caption(
         fig,
         f"{setup_text(exp)}, {trials_text(exp, results)}. Arrows start at a landmark and end at "
-        "each action's target T = R + (l, psi), in the landmark's frame (docs/model.md §5); red: the action "
-        "with the highest Q, averaged over all robots and trials, at the end of the run.",
+        "each action's target T = R + (l, psi), in the landmark's frame (docs/model.md §5); thick "
+        "vermillion: the action with the highest Q, averaged over all robots and trials, at the end "
+        "of the run.",
     )
     save(fig, path)
 
@@ -358,13 +379,16 @@ def real(exp: Experiment, results: Results, path: Path) -> None:
             whis=(0, 100),
             widths=0.5,
             patch_artist=True,
-            boxprops={"facecolor": "pink"},
+            boxprops={"facecolor": "#DDDDDD"},
             medianprops={"color": "k"},
         )
         paper = REAL_ROBOTS.get(scen)
         if paper:
-            ax.plot(pos, [paper[m] for m in methods], "D", color="tab:blue", label="paper, real robots")
-            ax.legend(fontsize=8)
+            ax.plot(
+                pos + 0.32, [paper[m] for m in methods], "D", color=OKABE_ITO["vermillion"], ms=7,
+                label="paper, real robots (beside the box)",
+            )  # fmt: skip
+            ax.legend()
         ax.set_xticks(pos, [label(m) for m in methods])
         ax.set(title=f"({tag}) {scen} (simulated)", ylim=(0, 1))
     axes[0].set_ylabel("steady " + NAS_AXIS)
@@ -410,7 +434,7 @@ def fov(exp: Experiment, results: Results, path: Path) -> None:
             if j == 0:
                 ax.set_ylabel(f"{name} {NAS_AXIS.removeprefix('NAS ')}")
             if i == 0:
-                ax.legend(fontsize=7, loc="lower right")
+                ax.legend(fontsize=8, loc="lower right")
     axes[0, 0].set_xticks(x, [f"{f:g}" for f in grids.FOV_DEG])
     caption(
         fig,
@@ -434,7 +458,7 @@ def late_move(exp: Experiment, results: Results, path: Path) -> None:
         runs = trials(exp, c, results)
         t, q1, q2, q3 = band([_nas(r) for r in runs])
         if len(t):
-            ls = styles.get(tags.get("sigma", 1.0), "-")
+            ls = styles.get(tags.get("sigma", 1.0), STYLES.get(m, "-"))
             ax.plot(t, q2, color=color(m), ls=ls, lw=1.2, label=name)
             ax.fill_between(t, q1, q3, color=color(m), alpha=0.15, lw=0)
     _change_line(ax, exp, results)
@@ -451,9 +475,12 @@ def late_move(exp: Experiment, results: Results, path: Path) -> None:
 
 
 def save(fig: Any, path: Path) -> None:
-    """Lay out (leaving room for a footer), write the PNG and close the figure."""
-    fig.tight_layout(rect=(0, 0.07 if getattr(fig, "_kobot_caption", False) else 0, 1, 1))
-    fig.savefig(path, dpi=110)
+    """Lay out, write the figure (its format from ``path``'s suffix; PNG at DPI), file its caption
+    in CAPTIONS and close it."""
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Title": path.stem} if path.suffix != ".svg" else None)
+    CAPTIONS[path] = getattr(fig, "_kobot_caption", "")
     _plt().close(fig)
 
 
@@ -470,12 +497,12 @@ DRAW = {
 }
 
 
-def draw_all(out: Path, experiments: list[Experiment], results: Results) -> list[Path]:
-    """Draw every figure of these experiments into ``out``; the paths written."""
-    written = []
+def draw_all(out: Path, experiments: list[Experiment], results: Results, fmt: str = "png") -> dict[Path, str]:
+    """Draw every figure of these experiments into ``out`` as ``fmt``; each path with its caption."""
+    written = {}
     for exp in experiments:
         for name, draw in DRAW[exp.name]:
-            path = Path(out) / f"{name}.png"
+            path = Path(out) / f"{name}.{fmt}"
             draw(exp, results, path)
-            written.append(path)
+            written[path] = CAPTIONS.pop(path, "")
     return written

@@ -169,7 +169,7 @@ def render(
     experiments: Sequence[Experiment],
     results: Results,
     meta: dict[str, Any],
-    figures: Sequence[Path] = (),
+    figures: Sequence[Path] | dict[Path, str] = (),
 ) -> str:
     """The report as Markdown."""
     checked = evaluate(experiments, results)
@@ -219,16 +219,23 @@ def render(
         )
     else:
         lines.append("The two readings agree on every claim.")
-    names = {p.stem for p in figures}
+    paths = {Path(p).stem: Path(p) for p in figures}
+    captions = figures if isinstance(figures, dict) else {}
     by_name = {}
     for lab, name, cl in rows:
         by_name.setdefault(name, []).append((lab, cl))
     for e in experiments:
         lines += ["", f"## {e.title}", ""]
-        for fig in (f for f in (e.figure, "fig13_reward") if f in names):
+        for fig in (f for f in (e.figure, "fig13_reward") if f in paths):
             if fig == "fig13_reward" and e.name != "traces":
                 continue
-            lines += [f"![{fig}]({fig}.png)", ""]
+            path = paths[fig]
+            lines += [
+                f"![{fig}]({path.name})" if path.suffix != ".pdf" else f"[{fig} (PDF)]({path.name})",
+                "",
+            ]
+            if captions.get(path):
+                lines += [f"*{fig}.* {captions[path]}", ""]
         for lab, cl in by_name.get(e.name, []):
             lines += _claim_lines(lab, cl)
         values = [checked[e.name][rd][0] for rd in READINGS]
@@ -249,7 +256,7 @@ def write(
     experiments: Sequence[Experiment],
     results: Results,
     meta: dict[str, Any],
-    figures: Sequence[Path] = (),
+    figures: Sequence[Path] | dict[Path, str] = (),
     notes: str | None = None,
 ) -> None:
     """Write REPORT.md (see ``render``), with ``notes`` (Markdown) appended as its last section."""

@@ -244,7 +244,7 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
     """
     import numpy as np
 
-    from tools.experiments.figures import COLORS, NAS_AXIS, QUARTILES, _plt, caption, save
+    from tools.experiments.figures import NAS_AXIS, QUARTILES, _plt, caption, color, save
     from tools.experiments.stats import quartiles
 
     plt = _plt()
@@ -263,7 +263,6 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
     others = [i for i in range(len(sweep.keys)) if i != xi]
     combos = list(itertools.product(*(sweep.keys[i][1] for i in others)))
     styles = ["-", "--", ":", "-."]
-    cmap = plt.get_cmap("tab10")
     seeds = range(sweep.seed_base, sweep.seed_base + sweep.trials)
     for r, (when, suffix) in enumerate(rows):
         for c, (base, name) in enumerate((("nas_steady", "steady NAS"), ("nas_tail_mean", "tail mean"))):
@@ -293,7 +292,7 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
                     ax.errorbar(
                         _shift(pos, k - (len(sweep.methods) - 1) / 2, log), q[:, 1],
                         yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], marker="o", ms=3, capsize=3,
-                        color=COLORS.get(m, cmap(k % 10)), ls=styles[j % len(styles)],
+                        color=color(m), ls=styles[j % len(styles)],
                         label=m + (f" ({extra})" if extra else ""),
                     )  # fmt: skip
             if xi is not None:
@@ -304,7 +303,7 @@ def draw(path: Path, sweep: Sweep, results: dict[Run, dict[str, Any]]) -> None:
             ax.set(ylim=(0, 1), title=f"{name}{', ' + when if when else ''}")
             if c == 0:
                 ax.set_ylabel(NAS_AXIS)
-    axes[0, 0].legend(fontsize=7)
+    axes[0, 0].legend(fontsize=8)
     fixed = [f"{k} = {_label(v[0])}" for k, v in sweep.keys if len(v) == 1]
     caption(
         fig,
