@@ -5,8 +5,8 @@
 1. The same workload (paper-static, 10 robots, ``--duration`` simulated seconds) as
    whole processes, alternating: the peer (``--peer``, default
    ``../shared/reference/refsim.py`` from the project root), then ``kobot-sim`` on the
-   compiled kernel (``--set sim.kernel=compiled``, when it is installed: ``pip install
-   ./simkernel``), then ``kobot-sim`` in pure Python (``--set sim.kernel=python``), for
+   compiled kernel (``--set sim.kernel=compiled``, when ``pip install .`` built it), then
+   ``kobot-sim`` in pure Python (``--set sim.kernel=python``), for
    BEECLUST and for RLA with the cyclical schedule, ``--pairs`` rounds each.  Prints each
    wall and CPU time (user + system) and the median of the per-round ratios peer / kobot-sim
    (above 1: kobot-sim is faster), by wall time and by CPU time.  Interleaving keeps the
@@ -140,7 +140,7 @@ def main() -> None:
 
     kernels = ["compiled", "python"] if available() else ["python"]
     if "compiled" not in kernels:
-        print("the compiled kernel is not installed (pip install ./simkernel): timing pure Python only")
+        print("the compiled kernel is not built (pip install . with gcc, python3-dev): timing Python only")
     if args.peer.is_file():
         side_by_side(args.peer, args.pairs, args.duration, kernels)
     else:

@@ -103,16 +103,19 @@ def test_sweep_options_belong_to_sweep(capsys):
     assert exc.value.code == 2 and "--set: only for 'sweep'" in capsys.readouterr().err
 
 
-def test_missing_matplotlib_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+def test_without_matplotlib_the_runs_and_report_go_on_without_figures_said_once(
+    tmp_path, capsys, monkeypatch
+):
+    """The Quick start's install (no plot extra) runs the experiments: tables and report, no figures."""
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises ImportError
-    out = tmp_path / "out"
     for argv in (["real", "--quick"], ["sweep", "--methods", "beeclust", *SHORT]):
-        with pytest.raises(SystemExit) as exc:
-            cli.main([*argv, "--out", str(out)])
+        out = tmp_path / argv[0]
+        assert cli.main([*argv, "--out", str(out), "--workers", "1"]) == 0
         err = capsys.readouterr().err
-        assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
-        assert "matplotlib is missing" in err and "pip install 'kobot-agent[plot]'" in err
-        assert not out.exists()  # no run, no cache, nothing written
+        notes = [line for line in err.splitlines() if "matplotlib is not installed" in line]
+        assert len(notes) == 1 and "pip install 'kobot-agent[plot]'" in notes[0]
+        assert (out / "results.csv").is_file() and not list(out.glob("*.png"))
+    assert (tmp_path / "real" / "REPORT.md").is_file()
 
 
 def test_unwritable_out_is_refused_before_any_work(tmp_path, capsys):

@@ -173,8 +173,15 @@ def preflight(args: argparse.Namespace) -> None:
     """Refuse, in one line and before any work, what would fail after it: no matplotlib, no output."""
     try:
         import matplotlib  # noqa: F401
-    except ImportError:
-        fail("matplotlib is missing (the figures need it): pip install 'kobot-agent[plot]'", PROG)
+    except ImportError:  # the runs, the tables and the report need none: said once, up front
+        args.figures = False
+        print(
+            f"{PROG}: matplotlib is not installed: results and REPORT.md without figures "
+            "(for the figures: pip install 'kobot-agent[plot]')",
+            file=sys.stderr,
+        )
+    else:
+        args.figures = True
     if args.executor == "dask":
         try:
             import distributed  # noqa: F401
@@ -295,11 +302,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "load_start": [round(x, 2) for x in load_start],
     }
     if sweep is not None:
-        return _finish_sweep(out, sweep, results, meta, started, args.format)
+        return _finish_sweep(out, sweep, results, meta, started, args.format if args.figures else None)
     write_csv(out, chosen, results)
     from tools.experiments import figures, report
 
-    written = figures.draw_all(out, chosen, results, args.format)
+    written = figures.draw_all(out, chosen, results, args.format) if args.figures else {}
     meta |= {"load": os.getloadavg(), "wall_s": time.monotonic() - started}
     notes = getattr(args, "notes_text", None)
     report.write(out / "REPORT.md", chosen, results, meta, figures=written, notes=notes)
@@ -311,18 +318,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float, fmt: str) -> int:
-    """Write a sweep's results.csv, sweep.FMT and sweep.json (the command, code, load and timings,
-    the figure's caption)."""
+def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float, fmt: str | None) -> int:
+    """Write a sweep's results.csv, sweep.FMT (no figure when ``fmt`` is None: no matplotlib) and
+    sweep.json (the command, code, load and timings, the figure's caption)."""
     from tools.experiments import figures
     from tools.experiments import sweep as sweeps
 
     rows = sweeps.write_csv(out / "results.csv", sweep, results)
-    figure = out / f"sweep.{fmt}"
-    sweeps.draw(figure, sweep, results)
+    figure = out / f"sweep.{fmt}" if fmt else None
+    if figure is not None:
+        sweeps.draw(figure, sweep, results)
     meta |= {
-        "figure": figure.name,
-        "caption": figures.CAPTIONS.pop(figure, ""),
+        "figure": figure.name if figure else None,
+        "caption": figures.CAPTIONS.pop(figure, "") if figure else "",
         "load": [round(x, 2) for x in os.getloadavg()],
         "wall_s": round(time.monotonic() - started, 3),
         "scenario": sweep.scenario,
@@ -336,7 +344,7 @@ def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: flo
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(
         f"done in {meta['wall_s']:.0f} s ({meta['computed']} computed, {meta['cached']} cached); "
-        f"results.csv ({rows} rows), {figure.name} and sweep.json in {out}",
+        f"results.csv ({rows} rows), {figure.name + ' and ' if figure else ''}sweep.json in {out}",
         file=sys.stderr,
     )
     return 0
