@@ -172,3 +172,38 @@ def test_deploy_fleet_needs_no_activated_venv(tmp_path: Path) -> None:
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == f"deploy/fleet {__import__('kobot_agent').__version__}"
+
+
+def test_ci_fails_instead_of_skipping_what_it_installs(tmp_path: Path) -> None:
+    """Finding 1: a missing kernel or sshd skipped its tests silently.  ``needs`` skips naming why
+    (pytest -rs lists it), and fails when .ci/run's KOBOT_REQUIRE_* says CI provides the thing."""
+    shutil.copy(ROOT / "tests" / "conftest.py", tmp_path / "conftest.py")
+    (tmp_path / "pytest.ini").write_text(
+        "[pytest]\naddopts = -rs\nmarkers =\n    needs(available, reason, env): see conftest\n"
+    )
+    (tmp_path / "test_x.py").write_text(
+        "import pytest\n\n"
+        "@pytest.mark.needs(False, 'the widget is not installed', 'KOBOT_REQUIRE_WIDGET')\n"
+        "def test_widget():\n    pass\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "KOBOT_REQUIRE_WIDGET"}
+    argv = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", str(tmp_path)]
+    skipped = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    assert skipped.returncode == 0, skipped.stdout
+    assert "SKIPPED [1]" in skipped.stdout and "the widget is not installed" in skipped.stdout
+    failed = subprocess.run(
+        argv,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**env, "KOBOT_REQUIRE_WIDGET": "1"},
+        timeout=120,
+    )
+    assert failed.returncode == 1 and "KOBOT_REQUIRE_WIDGET=1" in failed.stdout, failed.stdout
+    ci = (ROOT / ".ci" / "run").read_text()
+    last = ci.rindex(".venv/bin/python -m pytest")
+    assert ci.rindex("export KOBOT_REQUIRE_KERNEL=1 KOBOT_REQUIRE_SSHD=1") < last
+    assert (
+        "-rs"
+        in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["addopts"]
+    )
