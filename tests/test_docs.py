@@ -22,12 +22,14 @@ def test_the_default_config_names_every_agent_key():
     assert all(f"{leaf}:" in text for leaf in leaves)
 
 
-def test_readme_quick_start_is_two_one_line_shell_commands():
+def test_readme_quick_start_is_the_install_and_run_then_the_test_command():
     readme = (ROOT / "README.md").read_text()
     section = readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
     blocks = section.split("```sh\n")[1:]
     commands = [b.split("```", 1)[0].strip() for b in blocks]
-    assert len(commands) == 2 and all("\n" not in c for c in commands)
-    assert "kobot-agent --hal sim" in commands[0]
+    assert len(commands) == 2
+    install, run = commands[0].splitlines()  # the run on a line of its own (tests/test_readme.py runs it)
+    assert install == "python3 -m venv .venv && .venv/bin/pip install -q ." and "kobot-agent --hal sim" in run
+    assert "\n" not in commands[1]
     ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
     assert ci == commands[1]  # CI runs exactly the README's test command

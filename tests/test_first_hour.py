@@ -186,9 +186,13 @@ def test_an_interrupted_sweep_ends_in_one_line_and_leaves_no_process(tmp_path: P
 def test_kobot_sim_ends_in_one_line_on_sigterm(tmp_path: Path) -> None:
     argv = [*_tool("kobot-sim"), "--duration", "100000000", "--set", "sim.kernel=python"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=30)
+    try:
+        first = proc.stderr.readline()  # the first progress line: the run (and its handler) is on
+        assert first.startswith("kobot-sim: t"), first
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 143, err
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "kobot-sim: terminated"
 

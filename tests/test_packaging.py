@@ -13,6 +13,7 @@ machine that cannot build the kernel a failure instead of a skip.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -203,7 +204,5 @@ def test_ci_fails_instead_of_skipping_what_it_installs(tmp_path: Path) -> None:
     ci = (ROOT / ".ci" / "run").read_text()
     last = ci.rindex(".venv/bin/python -m pytest")
     assert ci.rindex("export KOBOT_REQUIRE_KERNEL=1 KOBOT_REQUIRE_SSHD=1") < last
-    assert (
-        "-rs"
-        in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["addopts"]
-    )
+    addopts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["addopts"]
+    assert re.search(r"-r\w*s", addopts), addopts  # the summary names every skip and why

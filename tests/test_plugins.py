@@ -181,8 +181,9 @@ def test_kobot_experiments_sweeps_a_plugin_method_and_its_key(plugin):
         "--set", "controller.fixedwait.wait_s=5,30", "--trials", "1", "--duration", "300",
         "--workers", "1", "--out", str(out))  # fmt: skip
     rows = list(csv.DictReader((out / "results.csv").open()))
+    # the plugin's own key is crossed with the plugin only: BEECLUST runs once, the key's cell empty
     assert sorted((r["method"], r["controller.fixedwait.wait_s"]) for r in rows) == [
-        ("beeclust", "30.0"), ("beeclust", "5.0"), ("fixedwait", "30.0"), ("fixedwait", "5.0"),
+        ("beeclust", ""), ("fixedwait", "30.0"), ("fixedwait", "5.0"),
     ]  # fmt: skip
     assert (out / "sweep.png").stat().st_size > 0
 
@@ -212,7 +213,7 @@ from pathlib import Path
 from tools.experiments import claims, figures, grids, report
 
 grids.METHODS = (*grids.METHODS, "fixedwait", "repeat")
-exps = grids.build(quick=True, trials=3)
+exps = grids.build(quick=True, trials=5)  # verdicts from 5 trials up
 chosen = [exps[n] for n in ("environment", "noise", "fov")]
 nas_of = {"beeclust": 0.37, "lba": 0.7, "rla-cyclical": 0.68, "rla-vdbe": 0.6}
 nas_of |= {"fixedwait": 0.2, "repeat": 0.55}
