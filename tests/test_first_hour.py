@@ -147,6 +147,12 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _ctrl_c_as_in_a_terminal() -> None:
+    """A job started in the background (CI's, a nohup) inherits SIGINT ignored, and Python then
+    leaves it ignored: give the tool the SIGINT of a command typed at a terminal."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupted_sweep_ends_in_one_line_and_leaves_no_process(tmp_path: Path, sig: int) -> None:
     argv = [*_tool("kobot-experiments"), "sweep", "--methods", "beeclust,lba", "--trials", "40"]
@@ -161,8 +167,9 @@ def test_an_interrupted_sweep_ends_in_one_line_and_leaves_no_process(tmp_path: P
         "sim.kernel=python",
     ]
     proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
-    )
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=_ctrl_c_as_in_a_terminal,
+    )  # fmt: skip
     try:
         wait_until(lambda: len(_descendants(proc.pid)) >= 2, timeout=60)  # the pool's workers
         workers = _descendants(proc.pid)
