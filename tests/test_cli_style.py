@@ -48,6 +48,7 @@ TOOLS = {
     "kobot-markers": "tools.markers",
     "kobot-calibrate": "tools.calibrate",
     "kobot-arena": "tools.arena.cli",
+    "kobot-deploy": "tools.deploy",
     "deploy/fleet": None,
 }
 #: the modules ``python -m`` runs for a tool

@@ -55,9 +55,10 @@ BUILD_IGNORE = shutil.ignore_patterns(
     ".git", ".venv", "build", "dist", "collected", "*.egg-info", "__pycache__", ".*cache", ".hypothesis"
 )
 
-needs_ssh = pytest.mark.skipif(
-    not (SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
-    reason="needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+needs_ssh = pytest.mark.needs(
+    bool(SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
+    "needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+    "KOBOT_REQUIRE_SSHD",
 )
 needs_root = pytest.mark.skipif(
     os.geteuid() != 0, reason="deploy/fleet runs install.sh with sudo for non-root logins"
@@ -409,6 +410,23 @@ CALIBRATION = {
 def dry_run(inventory: Path, *args: str) -> subprocess.CompletedProcess[str]:
     argv = [sys.executable, str(FLEET), "--inventory", str(inventory), "deploy", "--dry-run", *args]
     return subprocess.run(argv, capture_output=True, text=True, timeout=60)
+
+
+def test_dry_run_reports_every_problem_of_a_robot_not_only_the_first(tmp_path: Path) -> None:
+    """Issue 27 finding 6: a robot with a typo, a bad value and a missing calibration key: all three."""
+    broken = {k: v for k, v in CALIBRATION.items() if "ticks" not in k}
+    broken |= {"hal.kobot.serial.prot": "/dev/serial0", "hal.kobot.floor.bright": "bright"}
+    inventory = tmp_path / "FLEET.yaml"
+    inventory.write_text(
+        yaml.safe_dump({"robots": [{"id": "kobot-01", "host": "192.0.2.1", "config": broken}]})
+    )
+    proc = dry_run(inventory)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    invalid = [line.strip() for line in proc.stdout.splitlines() if "INVALID" in line]
+    assert len(invalid) == 3, proc.stdout
+    assert any("hal.kobot.serial.prot: unknown key" in line for line in invalid)
+    assert any("hal.kobot.floor.bright" in line for line in invalid)
+    assert any("hal.kobot.odometry.ticks_per_rev: missing" in line for line in invalid)
 
 
 def test_dry_run_names_every_robot_with_an_invalid_config_and_exits_non_zero(tmp_path: Path) -> None:

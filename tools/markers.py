@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, require_module
+from hal.cliutil import Parser, check_output_file, fail, interruptible, require_module
 from hal.config import ConfigError
 from hal.png import write_png
 from kobot_agent import __version__
@@ -269,6 +269,7 @@ def overhead_sheet(args: Any) -> tuple[list[int], float, str, dict[str, Any]]:
     return list(ov.corner_ids), ov.corner_marker_m * 1000.0, ov.dictionary, {"per_page": 1, "labels": labels}
 
 
+@interruptible("kobot-markers")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     require_module("cv2", PROG, PROG)

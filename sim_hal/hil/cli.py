@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail
+from hal.cliutil import Parser, add_set_option, fail, interruptible
 from hal.config import ConfigError, parse_override
+from hal.rundir import claim
 from kobot_agent import __version__
 from kobot_agent.config import ROBOT_ID
 from kobot_agent.methods.registry import names as method_names
-from sim_hal.cli import print_summary
+from sim_hal import kernel, provenance
+from sim_hal.cli import OUT_FILES, print_summary, write_outputs
 from sim_hal.hil.run import MCUS, HilRun
 from sim_hal.scenario import PRESETS, load_scenario
 
@@ -60,6 +63,12 @@ def build_parser() -> Parser:
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="write kobot-sim's files (nas.csv, summary.json, world.json, run.yaml, scenario.yaml) here",
+    )
+    p.add_argument("--force", action="store_true", help="replace an earlier run's files in --out")
     return p
 
 
@@ -69,8 +78,10 @@ def _one_line(exc: Exception) -> str:
     return text.splitlines()[0] if text else repr(exc)
 
 
+@interruptible("kobot-hil")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = sys.argv[1:] if argv is None else list(argv)
     if args.world is not None:
         return _main_world(args)
     if args.robot_id is not None:
@@ -85,13 +96,22 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-hil")
     _check_firmware(args)
+    if args.out is not None:
+        claim(args.out, force=args.force, prog="kobot-hil", owned=OUT_FILES)
     start = time.perf_counter()
     try:
         run = HilRun(
-            scenario, 1 if args.seed is None else args.seed, size, mcu=args.mcu, firmware=args.firmware
+            scenario,
+            1 if args.seed is None else args.seed,
+            size,
+            mcu=args.mcu,
+            firmware=args.firmware,
+            progress=_building,
         )
     except Exception as exc:
         fail(f"cannot start the kobot path: {_one_line(exc)}", "kobot-hil", code=1)
+    if run.fov_note is not None:
+        print(f"kobot-hil: {run.fov_note}", file=sys.stderr)
 
     def progress(t: float) -> None:
         if not args.quiet:
@@ -121,6 +141,7 @@ def _main_world(args: Any) -> int:
 
     owned = {"--scenario": args.scenario, "--robots": args.robots, "--seed": args.seed}
     owned.update({"--method": args.method, "--noise-deg": args.noise_deg, "--set": args.overrides or None})
+    owned["--out"] = args.out  # the world server's --out records the run's ground truth
     given = [flag for flag, value in owned.items() if value is not None]
     if given:
         fail(f"{', '.join(given)}: with --world the world server owns the scenario", "kobot-hil")
@@ -161,10 +182,22 @@ def _run(run: HilRun, duration: float | None, progress: Any, args: Any, start: f
         with run:
             run.run(duration, progress)
             summary = run.summary()
-    except KeyboardInterrupt:
-        fail("interrupted", "kobot-hil", code=130)
     except Exception as exc:  # a BackendFault mid-run: the kobot path failed
         fail(f"tick {run.ticks}: {exc}", "kobot-hil", code=1)
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
+    if run.swarm is not None:  # a world server's robot: the server knows how it steps
+        summary["kernel"] = kernel.name(run.swarm)
+    if args.out is not None:  # only a private swarm's run (--world refuses --out)
+        scenario = run.swarm.scenario
+        provenance.describe_run(
+            args.out, scenario, prog="kobot-hil", argv=args.argv, kernel=summary["kernel"], seed=run.swarm.seed,
+            extra={"mcu": args.mcu, "camera_size": list(_size(args)), "camera_fov_deg": run.camera_fov_deg},
+        )  # fmt: skip
+        write_outputs(args.out, run.swarm, {**summary, "parameters": provenance.parameters(scenario)})
     print_summary(summary, args.json)
     return 0
+
+
+def _building(line: str) -> None:
+    """The firmware's first build takes about a minute: show its progress, one line a step."""
+    print(f"kobot-hil: building the firmware: {line}", file=sys.stderr, flush=True)

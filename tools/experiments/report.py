@@ -36,12 +36,14 @@ COUNT_TEXT = {
     bootstrap.HOLDS: ("holds", "hold"),
     bootstrap.FAILS: ("does not hold", "do not hold"),
     bootstrap.INCONCLUSIVE: ("inconclusive", "inconclusive"),
+    bootstrap.TOO_FEW: ("has too few trials", "have too few trials"),
     bootstrap.NA: ("n/a", "n/a"),
 }
 VERDICT_TEXT = {
     bootstrap.HOLDS: "holds",
     bootstrap.FAILS: "**does not hold**",
     bootstrap.INCONCLUSIVE: "*inconclusive*",
+    bootstrap.TOO_FEW: "too few trials",
     bootstrap.NA: "n/a",
 }
 
@@ -121,6 +123,8 @@ def _claim_lines(label: str, cl: list[Claim]) -> list[str]:
             note = f" {c.why_not[:1].upper()}{c.why_not[1:]}"
         elif c.verdict == bootstrap.INCONCLUSIVE:
             note = " The interval straddles the threshold: these trials cannot decide."
+        elif c.verdict == bootstrap.TOO_FEW:
+            note = f" No verdict below {bootstrap.MIN_TRIALS} trials."
         lines.append(f"- {head}: {c.measured}; {tests}: {VERDICT_TEXT[c.verdict]}.{note}")
     return [*lines, ""]
 
@@ -165,7 +169,7 @@ def render(
     experiments: Sequence[Experiment],
     results: Results,
     meta: dict[str, Any],
-    figures: Sequence[Path] = (),
+    figures: Sequence[Path] | dict[Path, str] = (),
 ) -> str:
     """The report as Markdown."""
     checked = evaluate(experiments, results)
@@ -215,16 +219,23 @@ def render(
         )
     else:
         lines.append("The two readings agree on every claim.")
-    names = {p.stem for p in figures}
+    paths = {Path(p).stem: Path(p) for p in figures}
+    captions = figures if isinstance(figures, dict) else {}
     by_name = {}
     for lab, name, cl in rows:
         by_name.setdefault(name, []).append((lab, cl))
     for e in experiments:
         lines += ["", f"## {e.title}", ""]
-        for fig in (f for f in (e.figure, "fig13_reward") if f in names):
+        for fig in (f for f in (e.figure, "fig13_reward") if f in paths):
             if fig == "fig13_reward" and e.name != "traces":
                 continue
-            lines += [f"![{fig}]({fig}.png)", ""]
+            path = paths[fig]
+            lines += [
+                f"![{fig}]({path.name})" if path.suffix != ".pdf" else f"[{fig} (PDF)]({path.name})",
+                "",
+            ]
+            if captions.get(path):
+                lines += [f"*{fig}.* {captions[path]}", ""]
         for lab, cl in by_name.get(e.name, []):
             lines += _claim_lines(lab, cl)
         values = [checked[e.name][rd][0] for rd in READINGS]
@@ -245,7 +256,7 @@ def write(
     experiments: Sequence[Experiment],
     results: Results,
     meta: dict[str, Any],
-    figures: Sequence[Path] = (),
+    figures: Sequence[Path] | dict[Path, str] = (),
     notes: str | None = None,
 ) -> None:
     """Write REPORT.md (see ``render``), with ``notes`` (Markdown) appended as its last section."""
