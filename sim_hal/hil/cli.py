@@ -188,9 +188,9 @@ def _run(run: HilRun, duration: float | None, progress: Any, args: Any, start: f
     if run.swarm is not None:  # a world server's robot: the server knows how it steps
         summary["kernel"] = kernel.name(run.swarm)
     if args.out is not None:  # only a private swarm's run (--world refuses --out)
-        scenario = run.swarm.scenario
+        scenario, seed = run.swarm.scenario, run.swarm.seed
         provenance.describe_run(
-            args.out, scenario, prog="kobot-hil", argv=args.argv, kernel=summary["kernel"], seed=run.swarm.seed,
+            args.out, scenario, prog="kobot-hil", argv=args.argv, kernel=summary["kernel"], seed=seed,
             extra={"mcu": args.mcu, "camera_size": list(_size(args)), "camera_fov_deg": run.camera_fov_deg},
         )  # fmt: skip
         write_outputs(args.out, run.swarm, {**summary, "parameters": provenance.parameters(scenario)})
