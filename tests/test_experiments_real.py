@@ -74,7 +74,8 @@ def test_real_runs_are_reported_beside_the_simulation_and_the_paper(runs, tmp_pa
     rows = [r for r in doc["rows"] if r["reading"] == "steady NAS"]
     assert {r["method"] for r in rows} == {"beeclust", "lba", "rla-cyclical"}
     assert all(r["real_n"] == 2 and r["sim_n"] == 3 and r["duration"] == 1500.0 for r in rows)
-    assert all(r["near_sim"] in ("holds", "does not hold", "inconclusive") for r in rows)
+    # two real runs are below the report's five-trial floor for a verdict (tools/experiments/bootstrap.py)
+    assert all(r["near_sim"] == "too few trials" for r in rows)
     again = cli.main(["real", *map(str, runs), "--out", str(out), "--trials", "3", "--workers", "1"])
     assert again == 0 and "0 computed" in (out / "REAL.md").read_text()
 

@@ -20,6 +20,7 @@ import socket
 import struct
 import threading
 import time
+import unicodedata
 from collections.abc import Iterator
 from typing import Any, NamedTuple
 
@@ -753,7 +754,15 @@ def test_nothing_crashes_on_closed_sockets(caplog: pytest.LogCaptureFixture) -> 
 
 _names = st.dictionaries(
     st.integers(-(2**31), 2**31 - 1),
-    st.text(st.characters(codec="utf-8", categories=("L", "N", "P", "S")), min_size=1, max_size=40),
+    # letters, digits, punctuation and symbols (no controls, no surrogates), written so Debian 12's
+    # hypothesis 6.67 (the robot leg's) builds it too: its characters() has neither codec nor categories
+    st.text(
+        st.characters(min_codepoint=0x21, max_codepoint=0x2FFFF).filter(
+            lambda c: unicodedata.category(c)[0] in "LNPS"
+        ),
+        min_size=1,
+        max_size=40,
+    ),
     max_size=8,
 )
 _poses = st.lists(
