@@ -432,6 +432,35 @@ def test_the_command_port_answers_connect_and_modeldef(version: str) -> None:
         assert streamer.stats()["commands_answered"] == 4
 
 
+@pytest.mark.parametrize("version", ["3.1", "4.1"])
+def test_set_name_renames_a_body_in_modeldef_and_the_next_frame_says_so(version: str) -> None:
+    """The world server names a slot's body after the robot that joins it, after construction."""
+    major, minor = VERSIONS[version]
+    names = {1: "slot-1", 2: "slot-2"}
+    with receiver() as data, contextlib.ExitStack() as stack:
+        streamer = stack.enter_context(NatNetStreamer(url_of(data), version=version, names=names))
+        client = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+        client.bind(("127.0.0.1", 0))
+        modeldef = struct.pack("<HH", 4, 0)
+        names[2] = "changed-by-the-caller"  # the streamer keeps its own copy
+        described = decode_modeldef(request(streamer, client, modeldef), major, minor)
+        assert [(d.id, d.name) for d in described] == [(1, "slot-1"), (2, "slot-2")]
+        bodies = [MocapBody(i, 0.5 * i, 1.0, 0.0, True) for i in (1, 2)]
+        streamer.publish(0.0, bodies)
+        streamer.set_name(2, "kobot-07")
+        streamer.set_name(5, "kobot-09")  # a body not streamed yet is described from now on
+        streamer.publish(0.1, bodies)
+        streamer.set_name(2, "kobot-07")  # no change: nothing to announce
+        streamer.publish(0.2, bodies)
+        frames = [decode_frame(data.recv(1 << 16), major, minor) for _ in range(3)]
+        assert [f.params & 0x02 for f in frames] == [0x02, 0x02, 0]
+        described = decode_modeldef(request(streamer, client, modeldef), major, minor)
+        assert [(d.id, d.name) for d in described] == [(1, "slot-1"), (2, "kobot-07"), (5, "kobot-09")]
+        for bad_id, bad_name, needle in ((True, "x", "body id"), (3, "", "name"), (3, "a\nb", "name")):
+            with pytest.raises(ValueError, match=needle):
+                streamer.set_name(bad_id, bad_name)
+
+
 def test_the_command_port_moves_when_the_port_below_the_data_port_is_taken() -> None:
     spare, data = _adjacent_ports()
     with spare, data, NatNetStreamer(url_of(data)) as streamer:

@@ -38,7 +38,7 @@ class NatNetStreamer:
     def __init__(self, url, *, version="4.1", noise_m=0.0, dropout=0.0, seed=None, names=None,
                  interface="127.0.0.1", up="y"):
         self.log = open(RECORD, "w")
-        self.names = names
+        self.names = dict(names or {})  # a copy, as the encoder keeps: set_name renames
         json.dump({"init": [url, noise_m, dropout, seed is not None]}, self.log)
         self.log.write("\\n")
         import socket
@@ -51,6 +51,8 @@ class NatNetStreamer:
         row = {"t": t, "wall": time.monotonic(), "bodies": [list(b) for b in bodies],
                "names": dict(self.names or {})}
         self.log.write(json.dumps(row) + "\\n")
+    def set_name(self, body, name):
+        self.names[body] = name
     def poll(self):
         self.sock.recvfrom(2048)
     def fileno(self):

@@ -322,6 +322,23 @@ class NatNetStreamer:
         """Counters since construction (docs/natnet.md lists each)."""
         return dict(self._count)
 
+    def set_name(self, body_id: int, name: str) -> None:
+        """Name (or rename) rigid body ``body_id`` in MODELDEF from now on (a robot that joined).
+
+        The next frame sets the models-changed bit (0x02), Motive's cue to a client to ask for
+        the model definitions again. ValueError, one line, on a bad id or name.
+        """
+        body = _body_id(body_id, "body id")
+        encoded = _names({body: name})[body]
+        if self._described.get(body) == encoded:
+            return
+        if body not in self._described and len(self._described) >= MAX_BODIES:
+            raise ValueError(f"NatNet stream: more than {MAX_BODIES} distinct rigid bodies")
+        self._names[body] = encoded
+        self._described[body] = encoded
+        self._modeldef = None
+        self._last_ids = None  # the next frame says the models changed
+
     def publish(self, t: float, bodies: Sequence[MocapBody]) -> None:
         """Send one frame of data now: simulated time ``t``, the bodies' true poses."""
         if self._closed:

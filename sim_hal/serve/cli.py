@@ -111,13 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     stepping = args.stepping or ("lockstep" if speed is None else "realtime")
     names = {k + 1: (ids[k] if k < len(ids) else f"slot-{k + 1}") for k in range(scenario.robots)}
     mocap = open_mocap(args, names)
-    print_event = _printer(args.json)
-
-    def emit(event: dict[str, Any]) -> None:
-        if event["event"] == "joined":  # the rigid body's name in the NatNet model: its robot id
-            names[event["slot"]] = event["id"]
-        print_event(event)
-
+    emit = _printer(args.json)  # the server names each rigid body after the robot that joins its slot
     try:
         server = WorldServer(
             scenario,

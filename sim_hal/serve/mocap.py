@@ -69,6 +69,10 @@ class MocapOutput:
         if self.next_due < now - self.period:  # fell behind (a busy loop): no burst to catch up
             self.next_due = now
 
+    def set_name(self, slot: int, name: str) -> None:
+        """Rigid body ``slot``'s name in the model definitions from now on (its robot's id)."""
+        self.streamer.set_name(slot, name)
+
     def fileno(self) -> int:
         return self.streamer.fileno()
 

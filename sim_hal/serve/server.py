@@ -433,6 +433,8 @@ class WorldServer:
         self.by_id[rid] = slot
         conn.slot = slot
         self.joins += 1
+        if self.mocap is not None:  # the rigid body's name in the NatNet model: its robot's id
+            self.mocap.set_name(slot.number, rid)
         conn.send(wire.json_message(wire.WELCOME, self._welcome(slot, rejoin)))
         self._event("joined", id=rid, slot=slot.number, kind=join_kind, rejoin=rejoin, t=self.swarm.t)
         log.info(
