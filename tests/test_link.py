@@ -23,6 +23,7 @@ from kobot_agent.link import (
     COMMANDS,
     KIND_REPLY,
     KIND_REQUEST,
+    STATE_CHANGING,
     KeyFileError,
     LinkClient,
     LinkServer,
@@ -136,6 +137,23 @@ def test_each_command_round_trips(server: LinkServer, robot: Robot, tmp_path: Pa
     assert status["state"] == "STOPPED" and status["link_rejected"] == 0
     assert replies["START"]["state"] == "RUNNING"
     assert server.accepted == len(COMMANDS) and server.rejected == 0
+
+
+def test_status_is_logged_at_debug_and_commands_that_change_state_at_info(
+    server: LinkServer, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A station polls STATUS at 1 Hz: 3600 INFO lines an hour per robot would drown the journal."""
+    client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")
+    commands = ("STATUS", "START", "STATUS", "STOP", "RESET-LEARNING", "STATUS")
+    with polling(server), caplog.at_level("DEBUG", logger="kobot_agent.link"):
+        for command in commands:
+            client.request(*server.address, command, timeout=2.0, to="kobot-01")
+    logged = [
+        (r.levelname, r.getMessage().split()[1])
+        for r in caplog.records
+        if r.getMessage().startswith("link: ") and " from op@bench " in r.getMessage()
+    ]
+    assert logged == [("INFO" if c in STATE_CHANGING else "DEBUG", c) for c in commands]
 
 
 def test_reply_is_signed_and_echoes_sender_and_counter(server: LinkServer, sock: socket.socket) -> None:

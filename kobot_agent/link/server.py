@@ -194,7 +194,8 @@ class LinkServer:
             self._reply(frame, addr, {"ok": False, "error": "cannot persist replay counters: refused"})
             return
         self.accepted += 1
-        log.info("link: %s from %s (counter %d)", command, frame.sender, frame.counter)
+        level = logging.DEBUG if command == "STATUS" else logging.INFO  # a station polls STATUS at 1 Hz
+        log.log(level, "link: %s from %s (counter %d)", command, frame.sender, frame.counter)
         self._reply(frame, addr, {"ok": True, **self._handler(command, dict(args))})
 
     def _persist(self) -> bool:
