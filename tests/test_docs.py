@@ -1,5 +1,6 @@
 """The reference docs keep up with the code they describe."""
 
+import re
 from pathlib import Path
 
 from hal.config import keys
@@ -31,3 +32,32 @@ def test_readme_quick_start_is_two_one_line_shell_commands():
     assert "kobot-agent --hal sim" in commands[0]
     ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
     assert ci == commands[1]  # CI runs exactly the README's test command
+
+
+def _slugs(text: str) -> set[str]:
+    """The anchors GitHub gives a markdown file's headings (lower case, punctuation dropped)."""
+    out: set[str] = set()
+    seen: dict[str, int] = {}
+    for m in re.finditer(r"^#{1,6} (.+)$", re.sub(r"```.*?```", "", text, flags=re.S), re.M):
+        slug = re.sub(r"[^\w\- ]", "", m.group(1).strip().lower()).replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
+def test_every_relative_link_in_the_docs_reaches_a_file_and_its_heading():
+    """A page folded into another (arena-overhead.md into arena.md) leaves no dangling link."""
+    broken = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        prose = re.sub(r"`[^`\n]*`", "", re.sub(r"```.*?```", "", page.read_text(), flags=re.S))
+        for target in re.findall(r"\]\(([^)\s]+)\)", prose):
+            if re.match(r"[a-z]+:", target):
+                continue
+            path, _, anchor = target.partition("#")
+            dest = page.parent / path if path else page
+            if not dest.exists():
+                broken.append(f"{page.name}: {target} (no such file)")
+            elif anchor and dest.suffix == ".md" and anchor not in _slugs(dest.read_text()):
+                broken.append(f"{page.name}: {target} (no such heading)")
+    assert not broken, broken

@@ -478,14 +478,15 @@ def test_a_bad_arena_config_is_one_line_exit_2(tmp_path: Path, capsys: pytest.Ca
 
 
 def test_the_documented_keys_are_the_settings() -> None:
-    """docs/arena-overhead.md's key table lists every OverheadSettings key with its default."""
+    """docs/arena.md's overhead key table lists every OverheadSettings key with its default."""
     import dataclasses as dc
 
     from hal.config import to_dict
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "arena-overhead.md").read_text()
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "arena.md").read_text()
+    section = doc.split("#### Config keys (`overhead`", 1)[1].split("\n#", 1)[0]
     rows = {}
-    for line in doc.splitlines():
+    for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 3 and cells[0].startswith("`") and cells[1].startswith("`"):
             rows[cells[0].strip("`")] = yaml.safe_load(cells[1].strip("`"))

@@ -9,7 +9,7 @@ Three sheets:
 - ``landmarks`` (the default): the robots' landmarks for the arena's walls.  Ids, size and
   dictionary default to the agent's config (``--config``): ``controller.landmark_ids`` and
   ``hal.kobot.landmarks``.
-- ``robots``: the robot-top markers of the station's overhead camera (docs/arena-overhead.md),
+- ``robots``: the robot-top markers of the station's overhead camera (docs/arena.md ("The overhead camera")),
   one per robot, each with a one-module white border cut to a card that fits a Kobot's top, an
   arrow above it for the robot's front (glue it with the arrow forward) and its id below, both
   outside the cut.  Ids (default: the first ten of ``overhead.robot_ids``; a robot's is its

@@ -1,6 +1,6 @@
 """``overhead:DEVICE|VIDEO``: a ceiling camera tracking ArUco markers on the robots' tops.
 
-For a lab without motion capture (docs/arena-overhead.md).  Each robot carries a marker on its
+For a lab without motion capture (docs/arena.md ("The overhead camera")).  Each robot carries a marker on its
 top, centred, the top edge of its print toward the robot's front; four corner markers lie flat
 on the floor at known arena points, outside the arena by default.  Per frame:
 
