@@ -204,12 +204,18 @@ class WorldServer:
                 self._send_frame(slot, k)
         deadline = self._t0 + (k + 1) * self.period if self.period else None
         waited = time.monotonic()
+        pumped = False
         while self._stop_reason is None:
             now = time.monotonic()
             if deadline is not None and now < deadline:
                 self._pump(deadline - now)
+                pumped = True
                 continue
-            if self.stepping == "realtime" or all(s.answered >= k for s in self.slots if s.conn is not None):
+            if self.stepping == "realtime":
+                if not pumped:  # a tick already due: what has arrived counts, a due camera frame goes out
+                    self._pump(0.0)
+                break
+            if all(s.answered >= k for s in self.slots if s.conn is not None):
                 break
             if now - waited > SLOW_WAIT_S:
                 waiting = [s.robot_id for s in self.slots if s.conn is not None and s.answered < k]
