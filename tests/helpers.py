@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import threading
 import time
 from collections.abc import Callable
+from datetime import datetime
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -65,3 +67,12 @@ def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
     for needle in needles:
         assert needle in lines[0], lines[0]
     return lines[0]
+
+
+def lease_expiry(log: str) -> tuple[datetime, float]:
+    """An agent log's one "lease expired" line: its time stamp (local) and how late past the lease's end."""
+    lines = [line for line in log.splitlines() if "lease expired" in line]
+    assert len(lines) == 1, log[-2000:]
+    late = re.search(r"\(([0-9.]+) s past its end\)", lines[0])
+    assert late is not None, lines[0]
+    return datetime.fromisoformat(lines[0].split()[0]), float(late.group(1))

@@ -52,6 +52,31 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+def station_vs_truth(
+    run: Path, truth: list[tuple[float, float]], interval_s: float = 10.0
+) -> list[tuple[float, float, float]]:
+    """(run t, station NAS, true NAS) per station sample; the truth's sample of the same 10 s slot.
+
+    Both sample at the first tick at or after each multiple of ``interval_s`` of simulated time
+    (the station with ``align_samples``, on the stream's timestamps); the station's frame is that
+    tick's unless the 120 Hz stream sent no frame during it (a late world steps ticks back to
+    back), and then the next tick's.
+    """
+    by_slot = {round(t / interval_s): nas for t, nas in truth}
+    return [
+        (float(r["t"]), float(r["nas"]), by_slot[round(float(r["source_t"]) / interval_s)])
+        for r in read_csv(run / "series.csv")
+        if r["nas"]
+    ]
+
+
+def exact_share(run: Path, truth: list[tuple[float, float]]) -> float:
+    """The share of the station's samples taken on a frame of the truth sample's own tick."""
+    times = {round(t, 3) for t, _ in truth}
+    rows = [r for r in read_csv(run / "series.csv") if r["nas"]]
+    return sum(round(float(r["source_t"]), 3) in times for r in rows) / len(rows)
+
+
 class Rehearsal:
     """A world of ``robots`` slots (real-4 by default) and one kobot-agent per slot, all IDLE."""
 

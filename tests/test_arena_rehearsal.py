@@ -1,136 +1,149 @@
-"""Issue 23's end-to-end acceptance, on one machine: the world server (issue 22, ``kobot-sim serve``)
-with 4 real kobot-agent processes (real-4, RLA), tracked by kobot-arena over the server's NatNet
-stream, started and stopped over the link; the station's NAS series against the server's ground
-truth (mean absolute difference <= 0.01, steady NAS within 0.005), plain and with 2 mm of pose
-jitter and 1 % dropout.
+"""Issue 23's end-to-end acceptance on one machine, against issue 22's world server.
 
-It skips, saying so, until ``kobot-sim serve`` exists (the world server lands on its own branch);
-the flags used are the ones issue 22 names.  Slow (1800 simulated s at --speed 20: about 90 s
-each): the lead runs it once both branches are in.
+``kobot-sim serve`` (real-4, RLA, real time at x20, its NatNet stream on 127.0.0.1) with 4 real
+``kobot-agent`` processes, each with its own link, key and state directory; ``kobot-arena run
+--source natnet://...`` checks, starts and stops them over the signed link and tracks them on the
+stream, whose timestamps are the simulated time (the station's clock).  Checked here:
+
+- the station's NAS series against the server's ground truth (``--out``'s series.csv): mean
+  absolute difference <= 0.01 and steady NAS within 0.005, with the plain stream and with 2 mm of
+  pose jitter and 1 % dropout;
+- ``--until steady`` ends the run at the steady state, which is the rule's reading of the run's
+  own series and of the server's truth;
+- SIGKILL to the station mid-run: every robot stops by its run lease, within the lease + one tick
+  + this machine's lateness, and the world shows it stopped in place.
+
+The NAS runs are shortened for CI (``--until 1000``, the 100 samples of one steady window;
+``KOBOT_REHEARSAL_UNTIL=1800`` runs the issue's 1800 s; benchmarks/bench_rehearsal.py measures more
+seeds, docs/arena.md has the figures).  About 3 minutes of wall time in all.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import signal
-import socket
+import os
 import subprocess
-import sys
 import time
+from datetime import datetime
 from pathlib import Path
 
 import pytest
-import yaml
-from helpers import wait_until
+from helpers import Lateness, lease_expiry, wait_until
+from rehearsal_rig import Rehearsal, last_json, read_csv, station_vs_truth
 
-from kobot_agent.link import LinkClient, Target
+from tools.arena.sources.natnet import NatNetSource
+from tools.arena.steady import online_t_steady
 
-KEY = "0123456789abcdef0123456789abcdef"
-UNTIL_S = 1800
+#: run time of the NAS comparison: 1000 s gives the 100 samples the steady NAS is the mean of
+UNTIL_S = float(os.environ.get("KOBOT_REHEARSAL_UNTIL", "1000"))
 SPEED = 20
+INTERVAL_S = 10.0
 
 
-def serve_available() -> bool:
-    p = subprocess.run(
-        [sys.executable, "-m", "sim_hal.cli", "serve", "--help"], capture_output=True, text=True, timeout=60
-    )
-    return p.returncode == 0 and "--mocap" in p.stdout
-
-
-pytestmark = pytest.mark.skipif(
-    not serve_available(), reason="kobot-sim serve (the world server, issue 22) is not in this tree yet"
-)
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def read_series(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+@pytest.fixture
+def xdg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))  # the link's counter files
+    return tmp_path
 
 
 @pytest.mark.parametrize("noise", [(0.0, 0.0), (0.002, 0.01)], ids=["plain", "2mm-jitter-1pct-dropout"])
-def test_the_stations_nas_matches_the_world_servers_ground_truth(tmp_path: Path, monkeypatch, noise) -> None:
-    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))
-    key = tmp_path / "fleet.key"
-    key.write_text(KEY)
-    key.chmod(0o600)
-    world, mocap = free_port(socket.SOCK_STREAM), free_port()
-    server = subprocess.Popen(
-        [sys.executable, "-m", "sim_hal.cli", "serve", "--scenario", "real-4", "--robots", "4",
-         "--listen", f"127.0.0.1:{world}", "--speed", str(SPEED), "--seed", "2303",
-         "--mocap", f"natnet://127.0.0.1:{mocap}", "--mocap-rate", "120",
-         "--mocap-noise-m", str(noise[0]), "--mocap-dropout", str(noise[1]),
-         "--out", str(tmp_path / "truth")],
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    agents: list[subprocess.Popen] = []
-    robots = []
+def test_the_stations_nas_matches_the_world_servers_ground_truth(xdg: Path, noise) -> None:
+    rehearsal = Rehearsal(xdg, mocap=noise)
     try:
-        for k in range(1, 5):
-            rid, port = f"kobot-{k:02d}", free_port()
-            cfg = {
-                "robot": {"id": rid},
-                "agent": {"autostart": False, "status_every_s": 60},
-                "controller": {"method": "rla"},
-                "hal": {"backend": "sim", "sim": {"world": f"tcp://127.0.0.1:{world}"}},
-                "link": {"enabled": True, "bind": "127.0.0.1", "port": port, "key_file": str(key)},
-                "state": {"dir": str(tmp_path / f"state-{rid}")},
-            }
-            path = tmp_path / f"{rid}.yaml"
-            path.write_text(yaml.safe_dump(cfg))
-            agents.append(
-                subprocess.Popen(
-                    [sys.executable, "-m", "kobot_agent.cli", "--config", str(path)],
-                    stderr=subprocess.DEVNULL,
-                )
-            )
-            robots.append({"id": rid, "host": "127.0.0.1", "link_port": port, "mocap_id": k})
-        client = LinkClient(KEY.encode(), "test@rehearsal")
-        for r in robots:
-            assert wait_until(
-                lambda r=r: isinstance(
-                    client.request_many([Target("127.0.0.1", r["link_port"], r["id"])], "STATUS", 0.3)[0],
-                    dict,
-                ),
-                timeout=30,
-            )
-        inv = tmp_path / "FLEET.yaml"
-        inv.write_text(yaml.safe_dump({"robots": robots}))
         run = subprocess.run(
-            [sys.executable, "-m", "tools.arena", "run", "--inventory", str(inv), "--key-file", str(key),
-             "--source", f"natnet://127.0.0.1:{mocap}?version=4.1", "--scenario", "real-4",
-             "--until", str(UNTIL_S), "--set", "station.align_samples=true", "--out", str(tmp_path / "run"),
-             "--quiet", "--json"],
+            rehearsal.arena_cmd("--until", f"{UNTIL_S:g}"),
             capture_output=True, text=True, timeout=UNTIL_S / SPEED * 3 + 120,
         )  # fmt: skip
         assert run.returncode == 0, run.stderr[-3000:]
+        states = rehearsal.states()
+        world = rehearsal.finish_world()
     finally:
-        for proc in [*agents, server]:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 20
-        for proc in [*agents, server]:
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-    summary = json.loads(run.stdout.strip().splitlines()[-1])
-    assert summary["ended"] == "until" and summary["robots"] == 4
-    station = read_series(tmp_path / "run" / "series.csv")
-    truth = {
-        round(float(r["t"]) / 10): float(r["nas"]) for r in read_series(tmp_path / "truth" / "series.csv")
-    }
-    pairs = [(float(r["nas"]), truth[round(float(r["source_t"]) / 10)]) for r in station if r["nas"]]
-    assert len(pairs) >= UNTIL_S / 10 - 2
-    mad = sum(abs(a - b) for a, b in pairs) / len(pairs)
-    steady_station = sum(a for a, _ in pairs[-100:]) / len(pairs[-100:])
-    steady_truth = sum(b for _, b in pairs[-100:]) / len(pairs[-100:])
-    print(f"rehearsal {noise}: MAD {mad:.4f}, steady {steady_station:.4f} vs truth {steady_truth:.4f}")
-    assert mad <= 0.01 and abs(steady_station - steady_truth) <= 0.005
+        rehearsal.close()
+    assert states == ["STOPPED"] * 4, rehearsal.logs()
+    summary = last_json(run.stdout)
+    assert summary["ended"] == "until" and summary["robots"] == 4 and summary["method"] == "rla"
+    assert all(summary["tracking"]["robots"][rid]["losses"] == 0 for rid in rehearsal.ids)
+    if noise[1]:  # the stream dropped bodies, the station held their poses
+        assert world["mocap"]["bodies_dropped"] > 0
+    pairs = station_vs_truth(xdg / "run", rehearsal.truth_series())
+    assert len(pairs) >= UNTIL_S / INTERVAL_S - 2
+    mad = sum(abs(a - b) for _, a, b in pairs) / len(pairs)
+    tail = pairs[-100:]  # the steady NAS: the mean of the last 100 samples (a share of 4 robots each)
+    steady_station = sum(a for _, a, _ in tail) / len(tail)
+    steady_diff = abs(sum(a - b for _, a, b in tail)) / len(tail)  # sums of quarters: exact
+    print(f"rehearsal {noise}: MAD {mad:.4f}, steady {steady_station:.4f}, off by {steady_diff:.4f}")
+    assert mad <= 0.01 and steady_diff <= 0.005
+    assert summary["nas_steady"] == pytest.approx(steady_station, abs=1e-4)
+
+
+def test_until_steady_ends_the_rehearsal_at_the_rules_reading_of_its_series(xdg: Path) -> None:
+    """A 20-sample window (200 s) keeps it short: steady from 400 s of run time on."""
+    window = 20
+    rehearsal = Rehearsal(xdg, seed=2311)
+    try:
+        run = subprocess.run(
+            rehearsal.arena_cmd("--until", "steady", "--set", f"station.steady.window={window}"),
+            capture_output=True, text=True, timeout=3000 / SPEED + 120,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr[-3000:]
+        states = rehearsal.states()
+        rehearsal.finish_world()
+    finally:
+        rehearsal.close()
+    assert states == ["STOPPED"] * 4
+    summary = last_json(run.stdout)
+    t_steady = summary["t_steady"]
+    assert summary["ended"] == "steady" and summary["duration_s"] == t_steady >= (2 * window - 1) * INTERVAL_S
+    series = [(float(r["t"]), float(r["nas"])) for r in read_csv(xdg / "run" / "series.csv") if r["nas"]]
+    # the rule over the run's recorded series, and over the world's truth at the same samples
+    assert online_t_steady(series, window, None, 0.05) == t_steady == series[-1][0]
+    pairs = station_vs_truth(xdg / "run", rehearsal.truth_series())
+    assert sum(abs(a - b) for _, a, b in pairs) / len(pairs) <= 0.01
+    truth = [(t, b) for t, _, b in pairs]
+    same = [a for _, a, _ in pairs] == [b for _, b in truth]
+    assert online_t_steady(truth, window, None, 0.05) == t_steady or not same  # only where NAS differed
+
+
+def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(xdg: Path) -> None:
+    lease_s, poll_s = 3.0, 1.0
+    rehearsal = Rehearsal(xdg, seed=2317)
+    station = subprocess.Popen(
+        rehearsal.arena_cmd("--until", "3000", "--set", f"station.lease_s={lease_s}"),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert wait_until(lambda: rehearsal.states() == ["RUNNING"] * 4, timeout=60), rehearsal.logs()
+        time.sleep(2.0)  # a few lease renewals
+        with Lateness() as late:
+            station.kill()
+            killed = datetime.now()
+            station.wait(10)
+            stopped = wait_until(lambda: rehearsal.states() == ["STOPPED"] * 4, timeout=lease_s + 10)
+            assert stopped, rehearsal.logs()
+        # the last renewal came at most a poll before the kill: each agent stops itself once its
+        # lease has run out, at its next tick (dt / speed of wall time) or STATUS request
+        tick_s = 0.512 / SPEED
+        for rid in rehearsal.ids:
+            when, past_end = lease_expiry((rehearsal.state_dir(rid) / "agent.log").read_text())
+            after_kill = (when - killed).total_seconds()
+            assert past_end <= tick_s + late.worst + 0.01, (rid, past_end, late.worst)
+            assert lease_s - poll_s - 0.5 <= after_kill <= lease_s + tick_s + late.worst + 0.01, (
+                rid, after_kill, late.worst,
+            )  # fmt: skip
+        # and the world shows them stopped where they were: the stream, read after they stopped
+        source = NatNetSource(rehearsal.source(), bodies=range(1, 5))
+        try:
+            poses, deadline = [], time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                frame = source.read(0.5)
+                if frame is not None:
+                    poses.append((frame.t, [(b.x, b.y, b.theta) for b in frame.bodies]))
+        finally:
+            source.close()
+        assert len(poses) > 10 and poses[-1][0] - poses[0][0] >= 5.0  # seconds of simulated time
+        assert all(p == poses[0][1] for _, p in poses)
+        world = rehearsal.finish_world()
+    finally:
+        if station.poll() is None:
+            station.kill()
+        rehearsal.close()
+    assert world["leaves"] == 0  # the agents stayed joined: stopped, not gone

@@ -17,12 +17,13 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
-from helpers import wait_until
+from helpers import Lateness, lease_expiry, wait_until
 
 from kobot_agent.link import LinkClient, LinkServer, Target
 
@@ -218,24 +219,29 @@ def test_sigterm_to_the_station_stops_every_robot(lab, agents) -> None:
 
 def test_sigkill_leaves_it_to_the_lease_to_stop_the_robots(lab, agents) -> None:
     """docs/arena.md "If the station dies": nothing is sent after SIGKILL; the robots' lease stops them."""
-    agents[0].start()
-    has_lease = "lease_remaining_s" in (agents[0].status() or {})
-    agents[0]._client.request("127.0.0.1", agents[0].port, "STOP", 2.0, to=agents[0].id)
-    if not has_lease:
-        pytest.skip("this kobot-agent does not enforce run leases yet (the robot side of issue 23)")
+    lease_s, poll_s, tick_s = 3.0, 1.0, 0.512 / 10  # the agents run at --speed 10
     inv = inventory(lab, [(a.id, a.port) for a in agents])
-    station = subprocess.Popen(arena_cmd(lab, inv, "--until", "600", "--set", "station.lease_s=3"))
+    station = subprocess.Popen(arena_cmd(lab, inv, "--until", "600", "--set", f"station.lease_s={lease_s}"))
     try:
         assert wait_until(lambda: all(a.state() == "RUNNING" for a in agents), timeout=30)
-        station.kill()
-        station.wait(10)
-        killed = time.monotonic()
-        assert wait_until(lambda: all(a.state() == "STOPPED" for a in agents), timeout=3 + 5)
-        assert time.monotonic() - killed <= 3 + 5
+        time.sleep(1.5)  # a renewal or two
+        assert all(0 < (a.status() or {}).get("lease_remaining_s", 0) <= lease_s for a in agents)
+        with Lateness() as late:
+            station.kill()
+            killed = datetime.now()
+            station.wait(10)
+            assert wait_until(lambda: all(a.state() == "STOPPED" for a in agents), timeout=lease_s + 10)
     finally:
         if station.poll() is None:
             station.kill()
             station.wait()
+    # the last renewal came at most a poll before the kill; the agent stops at its next tick after
+    for a in agents:
+        when, past_end = lease_expiry(a.text())
+        after_kill = (when - killed).total_seconds()
+        assert past_end <= tick_s + late.worst + 0.01, (a.id, past_end, late.worst)
+        bound = lease_s + tick_s + late.worst + 0.01
+        assert lease_s - poll_s - 0.5 <= after_kill <= bound, (a.id, after_kill, late.worst)
 
 
 # -- what goes over the link ------------------------------------------------------------------------
