@@ -91,14 +91,18 @@ class Rehearsal:
         speed: float = 20,
         duration: float = 100_000,
         mocap: tuple[float, float] = (0.0, 0.0),
+        group: str | None = None,
         world_args: tuple[str, ...] = (),
     ) -> None:
+        """``mocap``: the stream's jitter (m) and dropout; ``group``: stream to that multicast group
+        (on the loopback interface) instead of unicast to 127.0.0.1."""
         self.tmp = tmp
         self.key = tmp / "fleet.key"
         self.key.write_text(KEY)
         self.key.chmod(0o600)
         self.ids = [f"kobot-{k:02d}" for k in range(1, robots + 1)]
         self.mocap_port = free_data_port()
+        self.group = group
         self.truth = tmp / "truth"
         config = tmp / "agent.yaml"
         printed = subprocess.run(
@@ -110,11 +114,13 @@ class Rehearsal:
         self.server = ServerProcess(
             "--scenario", scenario, "--method", method, "--robots", str(robots), "--ids", ",".join(self.ids),
             "--speed", str(speed), "--seed", str(seed), "--duration", str(duration),
-            "--mocap", f"natnet://127.0.0.1:{self.mocap_port}",
+            "--mocap", f"natnet://{group or '127.0.0.1'}:{self.mocap_port}",
             "--mocap-noise-m", str(mocap[0]), "--mocap-dropout", str(mocap[1]),
             "--out", str(self.truth), *world_args,
         )  # fmt: skip
         self.robots: list[dict[str, Any]] = []
+        #: the NatNet command port the server says it answers on (the data port - 1 here)
+        self.command_port = self.server.events[0]["mocap"]["command_port"]
         try:
             for k, rid in enumerate(self.ids, 1):
                 port = free_port()
@@ -144,13 +150,19 @@ class Rehearsal:
         """Every robot's state from its STATUS (None: no good reply)."""
         return [(self.status(rid) or {}).get("state") for rid in self.ids]
 
-    def source(self, version: str = "4.1") -> str:
-        return f"natnet://127.0.0.1:{self.mocap_port}?version={version}"
+    def source(self, version: str | None = None) -> str:
+        """The station's URL for the stream; without ``version`` it asks the command port."""
+        query = [f"version={version}"] if version else []
+        if self.group is None:
+            return f"natnet://127.0.0.1:{self.mocap_port}" + ("?" + "&".join(query) if query else "")
+        query += ["server=127.0.0.1", "interface=127.0.0.1"]
+        return f"natnet://{self.group}:{self.mocap_port}?" + "&".join(query)
 
-    def arena_cmd(self, *args: str, out: str = "run") -> list[str]:
+    def arena_cmd(self, *args: str, out: str = "run", source: str | None = None) -> list[str]:
+        """``kobot-arena run`` of this fleet on the stream (``source``: its URL, else negotiated)."""
         return [
             *tool_arena(), "run", "--inventory", str(self.inventory), "--key-file", str(self.key),
-            "--counter-file", str(self.tmp / "counter.json"), "--source", self.source(),
+            "--counter-file", str(self.tmp / "counter.json"), "--source", source or self.source(),
             "--scenario", "real-4", "--set", "station.align_samples=true",
             "--out", str(self.tmp / out), "--quiet", "--json", *args,
         ]  # fmt: skip

@@ -13,6 +13,10 @@ stream, whose timestamps are the simulated time (the station's clock).  Checked 
 - SIGKILL to the station mid-run: every robot stops by its run lease, within the lease + one tick
   + this machine's lateness, and the world shows it stopped in place.
 
+The stream is unicast to the station's port, its NatNet version read from the server's command
+port (NAT_CONNECT, PORT - 1) or given in the URL, and in the SIGKILL test a multicast group on
+the loopback interface.
+
 The NAS runs are shortened for CI (``--until 1000``, the 100 samples of one steady window;
 ``KOBOT_REHEARSAL_UNTIL=1800`` runs the issue's 1800 s; benchmarks/bench_rehearsal.py measures more
 seeds, docs/arena.md has the figures).  About 3 minutes of wall time in all.
@@ -48,9 +52,10 @@ def xdg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 @pytest.mark.parametrize("noise", [(0.0, 0.0), (0.002, 0.01)], ids=["plain", "2mm-jitter-1pct-dropout"])
 def test_the_stations_nas_matches_the_world_servers_ground_truth(xdg: Path, noise) -> None:
     rehearsal = Rehearsal(xdg, mocap=noise)
+    version = "4.1" if noise[0] else None  # the URL's version, or the command port's answer
     try:
         run = subprocess.run(
-            rehearsal.arena_cmd("--until", f"{UNTIL_S:g}"),
+            rehearsal.arena_cmd("--until", f"{UNTIL_S:g}", source=rehearsal.source(version)),
             capture_output=True, text=True, timeout=UNTIL_S / SPEED * 3 + 120,
         )  # fmt: skip
         assert run.returncode == 0, run.stderr[-3000:]
@@ -61,6 +66,9 @@ def test_the_stations_nas_matches_the_world_servers_ground_truth(xdg: Path, nois
     assert states == ["STOPPED"] * 4, rehearsal.logs()
     summary = last_json(run.stdout)
     assert summary["ended"] == "until" and summary["robots"] == 4 and summary["method"] == "rla"
+    info = summary["source_info"]  # NAT_CONNECT to the data port - 1 answered with SERVERINFO
+    assert rehearsal.command_port == rehearsal.mocap_port - 1
+    assert info["server"]["app"] == "kobot-sim" and info["natnet_version"] == "4.1" and "warning" not in info
     assert all(summary["tracking"]["robots"][rid]["losses"] == 0 for rid in rehearsal.ids)
     if noise[1]:  # the stream dropped bodies, the station held their poses
         assert world["mocap"]["bodies_dropped"] > 0
@@ -105,7 +113,7 @@ def test_until_steady_ends_the_rehearsal_at_the_rules_reading_of_its_series(xdg:
 
 def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(xdg: Path) -> None:
     lease_s, poll_s = 3.0, 1.0
-    rehearsal = Rehearsal(xdg, seed=2317)
+    rehearsal = Rehearsal(xdg, seed=2317, group="239.255.42.99")  # multicast: the test listens too
     station = subprocess.Popen(
         rehearsal.arena_cmd("--until", "3000", "--set", f"station.lease_s={lease_s}"),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -129,7 +137,7 @@ def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(xdg: Pat
             assert lease_s - poll_s - 0.5 <= after_kill <= lease_s + tick_s + late.worst + 0.01, (
                 rid, after_kill, late.worst,
             )  # fmt: skip
-        # and the world shows them stopped where they were: the stream, read after they stopped
+        # and the world shows them stopped where they were: the stream (the group), read after
         source = NatNetSource(rehearsal.source(), bodies=range(1, 5))
         try:
             poses, deadline = [], time.monotonic() + 1.0

@@ -133,7 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             mocap.close()
         fail(str(exc), PROG)
     _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {args.speed})", args)
-    emit({"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping})
+    listening = {"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping}
+    if mocap is not None:  # where a NatNet client sends NAT_CONNECT (data port - 1 unless that was taken)
+        listening["mocap"] = {"url": args.mocap, "command_port": mocap.command_port}
+        _note(f"NatNet frames to {args.mocap}, command port {mocap.command_port}", args)
+    emit(listening)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(
             sig, lambda number, _f: server.request_stop(f"stopped by {signal.Signals(number).name}")

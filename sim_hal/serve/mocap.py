@@ -69,6 +69,11 @@ class MocapOutput:
         if self.next_due < now - self.period:  # fell behind (a busy loop): no burst to catch up
             self.next_due = now
 
+    @property
+    def command_port(self) -> int:
+        """The UDP port the encoder answers NAT_CONNECT and NAT_REQUEST_MODELDEF on."""
+        return int(self.streamer.command_port)
+
     def set_name(self, slot: int, name: str) -> None:
         """Rigid body ``slot``'s name in the model definitions from now on (its robot's id)."""
         self.streamer.set_name(slot, name)
