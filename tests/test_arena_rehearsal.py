@@ -133,6 +133,7 @@ def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(xdg: Pat
         for rid in rehearsal.ids:
             when, past_end = lease_expiry((rehearsal.state_dir(rid) / "agent.log").read_text())
             after_kill = (when - killed).total_seconds()
+            print(f"{rid}: stopped {after_kill:.3f} s after the kill, {past_end:.3f} s past its lease")
             assert past_end <= tick_s + late.worst + 0.01, (rid, past_end, late.worst)
             assert lease_s - poll_s - 0.5 <= after_kill <= lease_s + tick_s + late.worst + 0.01, (
                 rid, after_kill, late.worst,

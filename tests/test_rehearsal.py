@@ -29,13 +29,28 @@ def free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
+def free_data_port() -> int:
+    """A free UDP port whose neighbour below (the NatNet command port) is free too."""
+    for _ in range(50):
+        port = free_port(socket.SOCK_DGRAM)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port - 1))
+            except OSError:
+                continue
+        return port
+    raise AssertionError("no free pair of UDP ports")
+
+
 def test_the_rehearsal_page_runs_as_written(tmp_path: Path) -> None:
     text = DOC.read_text()
     one_machine = text.split("## Deploying to the same robots")[0]
     blocks = shell_blocks(one_machine)
-    assert blocks[0].startswith("WORLD_PORT=") and "LINK_PORTS=" in blocks[0]
+    assert blocks[0].startswith("WORLD_PORT=") and "LINK_PORTS=" in blocks[0] and "MOCAP_PORT=" in blocks[0]
     links = " ".join(str(free_port(socket.SOCK_DGRAM)) for _ in range(3))
-    ports = f'WORLD_PORT={free_port(socket.SOCK_STREAM)}\nLINK_PORTS="{links}"\n'
+    ports = (
+        f'WORLD_PORT={free_port(socket.SOCK_STREAM)}\nLINK_PORTS="{links}"\nMOCAP_PORT={free_data_port()}\n'
+    )
     script = "set -euo pipefail\n" + ports + "".join(blocks[1:])
     env = {
         **os.environ,
@@ -55,6 +70,14 @@ def test_the_rehearsal_page_runs_as_written(tmp_path: Path) -> None:
         (f"kobot-0{i}", "RUNNING", True) for i in (1, 2, 3)
     ]
     assert {r["hal"]["slot"] for r in running} == {1, 2, 3}
+    # the station ran the stopped robots again for 60 s of the world's time, tracked on its stream
+    run = json.loads((here / "run.json").read_text().strip().splitlines()[-1])
+    assert (
+        run["ended"] == "until" and run["robots"] == 3 and run["source_info"]["server"]["app"] == "kobot-sim"
+    )
+    assert all(run["tracking"]["robots"][f"kobot-0{i}"]["frames_tracked"] > 0 for i in (1, 2, 3))
+    after = json.loads((here / "after.json").read_text().strip().splitlines()[-1])
+    assert sorted(r["state"] for r in after) == ["STOPPED"] * 3
     # the truth: kobot-sim's files plus series.csv, the id map, a clean stop
     truth = here / "truth"
     summary = json.loads((truth / "summary.json").read_text())

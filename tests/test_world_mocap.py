@@ -68,7 +68,7 @@ def test_twenty_bodies_at_120_hz_decode_to_the_servers_true_poses_within_float32
     gaps = np.diff(received)
     assert len(frames) <= RATE_HZ * (received[-1] - received[0]) + 2
     assert abs(float(np.median(gaps)) - 1 / RATE_HZ) < 0.25 / RATE_HZ, np.median(gaps)
-    compared = 0
+    compared, worst = 0, [0.0, 0.0]
     for frame in frames:
         poses = truth.get(frame.t)
         assert poses is not None, f"a frame at t = {frame.t}, which is no tick's time"
@@ -77,7 +77,10 @@ def test_twenty_bodies_at_120_hz_decode_to_the_servers_true_poses_within_float32
             assert _f32_close(body.x, pose.x) and _f32_close(body.y, pose.y), (body, pose)
             error = (body.theta - pose.theta + np.pi) % (2 * np.pi) - np.pi
             assert abs(error) <= 8 * F32, (body, pose)
+            worst = [max(worst[0], abs(body.x - pose.x), abs(body.y - pose.y)), max(worst[1], abs(error))]
             compared += 1
+    print(f"{len(frames)} frames, {compared} poses, median gap {np.median(gaps) * 1000:.2f} ms, worst error "
+          f"{worst[0]:.2e} m, {worst[1]:.2e} rad")  # fmt: skip
     assert compared >= 20 * 0.9 * RATE_HZ * 3.0
     # more frames than ticks: a tick's poses go out in every frame until the next step
     assert len({f.t for f in frames}) < len(frames)
