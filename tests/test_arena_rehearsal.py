@@ -19,7 +19,8 @@ the loopback interface.
 
 The NAS runs are shortened for CI (``--until 1000``, the 100 samples of one steady window;
 ``KOBOT_REHEARSAL_UNTIL=1800`` runs the issue's 1800 s; benchmarks/bench_rehearsal.py measures more
-seeds, docs/arena.md has the figures).  About 3 minutes of wall time in all.
+seeds, docs/arena.md has the figures).  The three runs go at once (each is paced by the wall
+clock, its processes mostly wait): about 80 s for them, 15 s for the SIGKILL test.
 """
 
 from __future__ import annotations
@@ -27,8 +28,12 @@ from __future__ import annotations
 import os
 import subprocess
 import time
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
 from helpers import Lateness, lease_expiry, wait_until
@@ -41,29 +46,56 @@ from tools.arena.steady import online_t_steady
 UNTIL_S = float(os.environ.get("KOBOT_REHEARSAL_UNTIL", "1000"))
 SPEED = 20
 INTERVAL_S = 10.0
+WINDOW = 20  # the --until steady run's rule window (samples): 200 s, not the paper's 1000 s
 
 
-@pytest.fixture
-def xdg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))  # the link's counter files
-    return tmp_path
+@dataclass
+class Outcome:
+    """One rehearsal run to its end: the station's exit, the robots' states after, the world's summary."""
+
+    rehearsal: Rehearsal
+    run: subprocess.CompletedProcess[str]
+    states: list[str | None]
+    world: dict[str, Any]
+    version: str | None
 
 
-@pytest.mark.parametrize("noise", [(0.0, 0.0), (0.002, 0.01)], ids=["plain", "2mm-jitter-1pct-dropout"])
-def test_the_stations_nas_matches_the_world_servers_ground_truth(xdg: Path, noise) -> None:
-    rehearsal = Rehearsal(xdg, mocap=noise)
-    version = "4.1" if noise[0] else None  # the URL's version, or the command port's answer
+#: name -> (seed, jitter and dropout, the station's URL version (None: ask the command port), args)
+RUNS: dict[str, tuple[int, tuple[float, float], str | None, tuple[str, ...]]] = {
+    "plain": (2303, (0.0, 0.0), None, ("--until", f"{UNTIL_S:g}")),
+    "2mm-jitter-1pct-dropout": (2303, (0.002, 0.01), "4.1", ("--until", f"{UNTIL_S:g}")),
+    "steady": (2311, (0.0, 0.0), None, ("--until", "steady", "--set", f"station.steady.window={WINDOW}")),
+}
+
+
+def _rehearse(tmp: Path, name: str) -> Outcome:
+    seed, noise, version, args = RUNS[name]
+    rehearsal = Rehearsal(tmp, seed=seed, mocap=noise)
     try:
         run = subprocess.run(
-            rehearsal.arena_cmd("--until", f"{UNTIL_S:g}", source=rehearsal.source(version)),
-            capture_output=True, text=True, timeout=UNTIL_S / SPEED * 3 + 120,
+            rehearsal.arena_cmd(*args, source=rehearsal.source(version)),
+            capture_output=True, text=True, timeout=3000 / SPEED + 120,
         )  # fmt: skip
-        assert run.returncode == 0, run.stderr[-3000:]
         states = rehearsal.states()
         world = rehearsal.finish_world()
     finally:
         rehearsal.close()
-    assert states == ["STOPPED"] * 4, rehearsal.logs()
+    return Outcome(rehearsal, run, states, world, version)
+
+
+@pytest.fixture(scope="module")
+def rehearsals(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Future[Outcome]]]:
+    """The three runs at once: each is paced by the wall clock, not by the CPU (a minute, not three)."""
+    with ThreadPoolExecutor(len(RUNS)) as pool:
+        yield {name: pool.submit(_rehearse, tmp_path_factory.mktemp(name), name) for name in RUNS}
+
+
+@pytest.mark.parametrize("name", ["plain", "2mm-jitter-1pct-dropout"])
+def test_the_stations_nas_matches_the_world_servers_ground_truth(rehearsals, name: str) -> None:
+    out = rehearsals[name].result()
+    rehearsal, run, noise = out.rehearsal, out.run, RUNS[name][1]
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert out.states == ["STOPPED"] * 4, rehearsal.logs()
     summary = last_json(run.stdout)
     assert summary["ended"] == "until" and summary["robots"] == 4 and summary["method"] == "rla"
     info = summary["source_info"]  # NAT_CONNECT to the data port - 1 answered with SERVERINFO
@@ -71,49 +103,41 @@ def test_the_stations_nas_matches_the_world_servers_ground_truth(xdg: Path, nois
     assert info["server"]["app"] == "kobot-sim" and info["natnet_version"] == "4.1" and "warning" not in info
     assert all(summary["tracking"]["robots"][rid]["losses"] == 0 for rid in rehearsal.ids)
     if noise[1]:  # the stream dropped bodies, the station held their poses
-        assert world["mocap"]["bodies_dropped"] > 0
-    pairs = station_vs_truth(xdg / "run", rehearsal.truth_series())
+        assert out.world["mocap"]["bodies_dropped"] > 0
+    pairs = station_vs_truth(rehearsal.tmp / "run", rehearsal.truth_series())
     assert len(pairs) >= UNTIL_S / INTERVAL_S - 2
     mad = sum(abs(a - b) for _, a, b in pairs) / len(pairs)
     tail = pairs[-100:]  # the steady NAS: the mean of the last 100 samples (a share of 4 robots each)
     steady_station = sum(a for _, a, _ in tail) / len(tail)
     steady_diff = abs(sum(a - b for _, a, b in tail)) / len(tail)  # sums of quarters: exact
-    print(f"rehearsal {noise}: MAD {mad:.4f}, steady {steady_station:.4f}, off by {steady_diff:.4f}")
+    print(f"rehearsal {name}: MAD {mad:.4f}, steady {steady_station:.4f}, off by {steady_diff:.4f}")
     assert mad <= 0.01 and steady_diff <= 0.005
     assert summary["nas_steady"] == pytest.approx(steady_station, abs=1e-4)
 
 
-def test_until_steady_ends_the_rehearsal_at_the_rules_reading_of_its_series(xdg: Path) -> None:
-    """A 20-sample window (200 s) keeps it short: steady from 400 s of run time on."""
-    window = 20
-    rehearsal = Rehearsal(xdg, seed=2311)
-    try:
-        run = subprocess.run(
-            rehearsal.arena_cmd("--until", "steady", "--set", f"station.steady.window={window}"),
-            capture_output=True, text=True, timeout=3000 / SPEED + 120,
-        )  # fmt: skip
-        assert run.returncode == 0, run.stderr[-3000:]
-        states = rehearsal.states()
-        rehearsal.finish_world()
-    finally:
-        rehearsal.close()
-    assert states == ["STOPPED"] * 4
+def test_until_steady_ends_the_rehearsal_at_the_rules_reading_of_its_series(rehearsals) -> None:
+    """A 20-sample window (200 s) keeps it short: steady from 390 s of run time on."""
+    out = rehearsals["steady"].result()
+    run = out.run
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert out.states == ["STOPPED"] * 4
     summary = last_json(run.stdout)
     t_steady = summary["t_steady"]
-    assert summary["ended"] == "steady" and summary["duration_s"] == t_steady >= (2 * window - 1) * INTERVAL_S
-    series = [(float(r["t"]), float(r["nas"])) for r in read_csv(xdg / "run" / "series.csv") if r["nas"]]
+    assert summary["ended"] == "steady" and summary["duration_s"] == t_steady >= (2 * WINDOW - 1) * INTERVAL_S
+    folder = out.rehearsal.tmp / "run"
+    series = [(float(r["t"]), float(r["nas"])) for r in read_csv(folder / "series.csv") if r["nas"]]
     # the rule over the run's recorded series, and over the world's truth at the same samples
-    assert online_t_steady(series, window, None, 0.05) == t_steady == series[-1][0]
-    pairs = station_vs_truth(xdg / "run", rehearsal.truth_series())
+    assert online_t_steady(series, WINDOW, None, 0.05) == t_steady == series[-1][0]
+    pairs = station_vs_truth(folder, out.rehearsal.truth_series())
     assert sum(abs(a - b) for _, a, b in pairs) / len(pairs) <= 0.01
     truth = [(t, b) for t, _, b in pairs]
     same = [a for _, a, _ in pairs] == [b for _, b in truth]
-    assert online_t_steady(truth, window, None, 0.05) == t_steady or not same  # only where NAS differed
+    assert online_t_steady(truth, WINDOW, None, 0.05) == t_steady or not same  # only where NAS differed
 
 
-def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(xdg: Path) -> None:
+def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(tmp_path: Path) -> None:
     lease_s, poll_s = 3.0, 1.0
-    rehearsal = Rehearsal(xdg, seed=2317, group="239.255.42.99")  # multicast: the test listens too
+    rehearsal = Rehearsal(tmp_path, seed=2317, group="239.255.42.99")  # multicast: the test listens too
     station = subprocess.Popen(
         rehearsal.arena_cmd("--until", "3000", "--set", f"station.lease_s={lease_s}"),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
