@@ -111,13 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     stepping = args.stepping or ("lockstep" if speed is None else "realtime")
     names = {k + 1: (ids[k] if k < len(ids) else f"slot-{k + 1}") for k in range(scenario.robots)}
     mocap = open_mocap(args, names)
-    print_event = _printer(args.json)
-
-    def emit(event: dict[str, Any]) -> None:
-        if event["event"] == "joined":  # the rigid body's name in the NatNet model: its robot id
-            names[event["slot"]] = event["id"]
-        print_event(event)
-
+    emit = _printer(args.json)  # the server names each rigid body after the robot that joins its slot
     try:
         server = WorldServer(
             scenario,
@@ -139,7 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             mocap.close()
         fail(str(exc), PROG)
     _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {args.speed})", args)
-    emit({"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping})
+    listening = {"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping}
+    if mocap is not None:  # where a NatNet client sends NAT_CONNECT (data port - 1 unless that was taken)
+        listening["mocap"] = {"url": args.mocap, "command_port": mocap.command_port}
+        _note(f"NatNet frames to {args.mocap}, command port {mocap.command_port}", args)
+    emit(listening)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(
             sig, lambda number, _f: server.request_stop(f"stopped by {signal.Signals(number).name}")
