@@ -2,6 +2,7 @@
 
 kobot-sim serve --scenario paper-static --robots 10 [--listen HOST:PORT] [--speed F|max]
                 [--seed S] [--duration S] [--peers] [--out DIR] [--json] [--mocap URL] ...
+                [--web HOST:PORT] [--tui]
 """
 
 from __future__ import annotations
@@ -57,7 +58,9 @@ def build_parser() -> Parser:
     p.add_argument(
         "--listen", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT", help="TCP address (port 0: any)"
     )
-    p.add_argument("--allow-remote", action="store_true", help="allow a --listen address beyond loopback")
+    p.add_argument(
+        "--allow-remote", action="store_true", help="allow a --listen or --web address beyond loopback"
+    )
     p.add_argument("--speed", default="max", help="times real time, or 'max' (as fast as the robots answer)")
     p.add_argument(
         "--stepping",
@@ -90,6 +93,9 @@ def build_parser() -> Parser:
         action="store_true",
         help="print a kobot-agent config (YAML) for a robot of this world and exit",
     )
+    from tools.arena.web.cli import add_view_options  # stdlib only; the views load with --web/--tui
+
+    add_view_options(p, remote=False)
     return p
 
 
@@ -140,14 +146,21 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc), PROG)
     _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {args.speed})", args)
     emit({"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping})
+    feed = _views(args, server, emit)
+    if feed is not None:  # the page's event log too
+        server.events = lambda event: (emit(event), feed.on_event(event))
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(
             sig, lambda number, _f: server.request_stop(f"stopped by {signal.Signals(number).name}")
         )
-    if not args.quiet:
+    if not (args.quiet or args.tui):
         server.observers.append(_progress(server, scenario))
     start = time.perf_counter()
-    summary = server.serve()
+    try:
+        summary = server.serve()
+    finally:
+        if feed is not None:
+            feed.close()
     summary["wall_seconds"] = round(time.perf_counter() - start, 3)
     if args.out is not None:
         write_outputs(args.out, server, summary)
@@ -156,6 +169,23 @@ def main(argv: list[str] | None = None) -> int:
         _note(f"{summary['ended']} at t = {summary['sim_seconds']:.1f} s{where}", args, force=True)
     print_summary(summary, args.json)
     return 0
+
+
+def _views(args: Any, server: WorldServer, emit: Any) -> Any:
+    """``--web`` / ``--tui``: the world's truth in the live views (read-only), or None."""
+    if not (args.web or args.tui):
+        return None
+    from tools.arena.web.cli import open_views
+    from tools.arena.web.world import WorldFeed
+
+    # with --json, stdout is JSON lines: the page's address goes to stderr and into a "web" event
+    views = open_views(args, PROG, out=sys.stderr if args.json else None)
+    for view in views:
+        if hasattr(view, "viewer_url"):
+            emit({"event": "web", "url": view.viewer_url})
+    feed = WorldFeed(server, views)
+    server.observers.append(feed)
+    return feed
 
 
 def parse_listen(text: str) -> tuple[str, int]:

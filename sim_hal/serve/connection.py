@@ -30,6 +30,8 @@ class Connection:
         self.reader = wire.Reader()
         self.out = bytearray()
         self.slot: Any = None
+        #: the name of an observer (a join of kind observer: no slot, WORLD messages), else None
+        self.observer: str | None = None
         self.opened = time.monotonic()
         self.last_sent = self.opened
         #: when set, the connection is closing: read and discarded until then, then closed

@@ -41,7 +41,7 @@ from sim_hal.scenario import Scenario
 from sim_hal.serve import wire
 from sim_hal.serve.client import HEARTBEAT_S
 from sim_hal.serve.connection import Connection
-from sim_hal.serve.slots import Slot, TickView, check_join
+from sim_hal.serve.slots import OBSERVER, Slot, TickView, check_join
 from sim_hal.swarm import Swarm
 
 log = logging.getLogger("kobot_sim.serve")
@@ -53,6 +53,8 @@ JOIN_TIMEOUT_S = 5.0
 SPARE_CONNECTIONS = 16
 #: in lock-step, a wait for robots longer than this is logged (once per tick)
 SLOW_WAIT_S = 10.0
+#: at most this many observers (joins of kind observer: the truth stream) at once
+MAX_OBSERVERS = 8
 
 
 class WorldServer:
@@ -109,6 +111,9 @@ class WorldServer:
         self.mocap = mocap
         self.events = events
         self.observers: list[Callable[[TickView], None]] = []
+        #: the connections that joined as observers (WORLD messages every tick, through the hook)
+        self.watchers: list[Connection] = []
+        self.observer_joins = 0
         #: one row per NAS sample: (t, nas, in_world, connected, late_commands, overruns, wall_s)
         self.series: list[tuple[float, float, int, int, int, int, float]] = []
         self.started = False
@@ -254,11 +259,13 @@ class WorldServer:
                 if slot.conn is not None:
                     self._send_frame(slot, self.swarm.ticks)
         bye = wire.json_message(wire.BYE, {"reason": self.end_reason, "t": t})
-        joined = [s.conn for s in self.slots if s.conn is not None]
+        joined = [s.conn for s in self.slots if s.conn is not None] + self.watchers
         self.connected_at_end = [s.number for s in self.slots if s.conn is not None]
         for conn in joined:  # the run is over: closing now is no leaving
-            conn.slot.conn = None
-            conn.slot = None
+            if conn.slot is not None:
+                conn.slot.conn = None
+                conn.slot = None
+        self.watchers.clear()
         for conn in list(self.conns):
             if conn.linger_until is None:
                 conn.start_close(bye if conn in joined else b"")
@@ -277,7 +284,7 @@ class WorldServer:
             self._drop(conn, "it does not read its frames")
 
     def _observe(self, k: int) -> None:
-        if not self.observers:
+        if not self.observers:  # (observer connections are one of them: _stream_world)
             return
         world = self.swarm.world
         poses = tuple(None if i in world.absent else world.pose(i) for i in range(len(self.slots)))
@@ -330,15 +337,16 @@ class WorldServer:
 
     def _housekeeping(self, now: float) -> None:
         for conn in list(self.conns):
+            joined = conn.slot is not None or conn.observer is not None
             if conn.linger_done(now):
                 self._forget(conn)
             elif conn.linger_until is not None:
                 continue
             elif conn.broken:
                 self._drop(conn, "its connection broke")
-            elif conn.slot is None and now - conn.opened > JOIN_TIMEOUT_S:
+            elif not joined and now - conn.opened > JOIN_TIMEOUT_S:
                 self._refuse(conn, "timeout", f"no JOIN within {JOIN_TIMEOUT_S:g} s")
-            elif conn.slot is not None and now - conn.last_sent >= HEARTBEAT_S:
+            elif joined and now - conn.last_sent >= HEARTBEAT_S:
                 conn.send(wire.message(wire.HEARTBEAT))
 
     def _accept(self) -> None:
@@ -362,7 +370,10 @@ class WorldServer:
             return
         try:
             for kind, payload in conn.reader.messages():
-                if conn.slot is None:
+                if conn.observer is not None:
+                    if kind != wire.HEARTBEAT:
+                        raise wire.WireError("unexpected", f"a {wire.NAMES[kind]} from an observer")
+                elif conn.slot is None:
                     self._join_message(conn, kind, payload)
                 else:
                     self._robot_message(conn, kind, payload)
@@ -407,6 +418,9 @@ class WorldServer:
             self._refuse(conn, *problem)
             return
         rid, join_kind = body["id"], body["kind"]
+        if join_kind == OBSERVER:
+            self._observer_join(conn, rid)
+            return
         slot = self.by_id.get(rid)
         if slot is not None and slot.conn is not None:
             self._refuse(
@@ -446,6 +460,54 @@ class WorldServer:
         )
         if self.started:
             self._send_frame(slot, self.swarm.ticks)
+
+    # -- observers: the world's truth, every tick (docs/world-protocol.md#observers) ------------
+
+    def _observer_join(self, conn: Connection, name: str) -> None:
+        if len(self.watchers) >= MAX_OBSERVERS:
+            self._refuse(conn, "busy", f"{MAX_OBSERVERS} observers are watching already")
+            return
+        if len(self.slots) > wire.MAX_WORLD_SLOTS:
+            self._refuse(conn, "bad_join", f"{len(self.slots)} slots: more than a WORLD message carries")
+            return
+        conn.observer = name
+        self.watchers.append(conn)
+        self.observer_joins += 1
+        if self._stream_world not in self.observers:
+            self.observers.append(self._stream_world)
+        cue = self.swarm.world.cue
+        conn.send(
+            wire.json_message(
+                wire.WELCOME,
+                {
+                    "server": f"kobot-sim {__version__}",
+                    "observer": True,
+                    "robots": len(self.slots),
+                    "dt": self.scenario.dt,
+                    "t": self.swarm.t,
+                    "tick": self.swarm.ticks,
+                    "started": self.started,
+                    "stepping": self.stepping,
+                    "speed": self.speed,
+                    "scenario": self.scenario.name,
+                    "cue": {"x": cue.x, "y": cue.y, "radius": cue.radius},
+                    "id_map": self.id_map(),
+                },
+            )
+        )
+        self._event("observer_joined", id=name, t=self.swarm.t)
+        log.info("observer %s joined from %s at t = %.1f s", name, conn.peer, self.swarm.t)
+
+    def _stream_world(self, view: TickView) -> None:
+        """The observer hook that sends the truth of every tick to the observer connections."""
+        slots = [
+            wire.WorldSlot(pose, s.conn is not None, s.kind == "peer")
+            for pose, s in zip(view.poses, self.slots, strict=True)
+        ]
+        data = wire.encode_world(view.tick, view.t, view.nas, slots)
+        for conn in list(self.watchers):
+            if not conn.send(data):
+                self._drop(conn, "it does not read the truth stream")
 
     def _free_slot(self, rid: str, conn: Connection) -> Slot | None:
         """A slot for a robot id that has none yet (its --ids place, else the lowest free one)."""
@@ -493,6 +555,8 @@ class WorldServer:
         self.refused[code] = self.refused.get(code, 0) + 1
         if conn.slot is not None:
             self._leave(conn, f"{text} ({code})")
+        elif conn.observer is not None:
+            self._unwatch(conn, f"{text} ({code})")
         else:
             log.warning("refused %s: %s (%s)", conn.peer, text, code)
         conn.start_close(wire.error_message(code, text))
@@ -500,6 +564,7 @@ class WorldServer:
     def _drop(self, conn: Connection, reason: str) -> None:
         if conn.slot is not None:
             self._leave(conn, reason)
+        self._unwatch(conn, reason)
         conn.start_close()
         conn.linger_until = 0.0  # nothing to say: close at once
 
@@ -519,9 +584,19 @@ class WorldServer:
             reason,
         )
 
+    def _unwatch(self, conn: Connection, reason: str) -> None:
+        if conn not in self.watchers:
+            return
+        self.watchers.remove(conn)
+        if not self.watchers and self._stream_world in self.observers:
+            self.observers.remove(self._stream_world)
+        self._event("observer_left", id=conn.observer, reason=reason, t=self.swarm.t)
+        log.info("observer %s left at t = %.1f s: %s", conn.observer, self.swarm.t, reason)
+
     def _forget(self, conn: Connection) -> None:
         if conn.slot is not None:
             self._leave(conn, "its connection closed")
+        self._unwatch(conn, "its connection closed")
         conn.close()
         with contextlib.suppress(ValueError):
             self.conns.remove(conn)
@@ -563,6 +638,7 @@ class WorldServer:
             leaves=self.leaves,
             refused=dict(sorted(self.refused.items())),
             nonfinite_commands=self.nonfinite_commands,
+            observers=self.observer_joins,
             id_map=self.id_map(),
             slots=[
                 {

@@ -19,8 +19,10 @@ if TYPE_CHECKING:
     from sim_hal.serve.connection import Connection
 
 #: join kinds: an agent gets sensor frames only; a HIL rig (part of the simulator) also its
-#: robot's true pose and the scenario it needs to emulate sensors
-KINDS = ("agent", "hil")
+#: robot's true pose and the scenario it needs to emulate sensors; an observer holds no slot and
+#: gets the world's truth every tick (WORLD messages: a rehearsal's ground truth for the station)
+KINDS = ("agent", "hil", "observer")
+OBSERVER = "observer"
 
 
 class Slot:
@@ -68,6 +70,8 @@ def check_join(body: dict[str, Any], scenario: Scenario, ended: bool) -> tuple[s
         return "bad_join", f"join kind {kind!r}: expected one of {', '.join(KINDS)}"
     if not isinstance(rid, str) or not ROBOT_ID.fullmatch(rid):
         return "bad_join", f"robot id {str(rid)[:70]!r} is not a robot id"
+    if kind == OBSERVER:  # no robot: no tick, no body to agree on (``id`` names it in the logs)
+        return ("ended", "the run is over") if ended else None
     dt = scenario.dt
     adopts = kind == "hil"  # a HIL rig may leave both out: it takes the world's
     number = isinstance(tick_s, int | float) and not isinstance(tick_s, bool)

@@ -9,10 +9,12 @@ A TCP stream of messages.  Every message is a 6-byte header and a payload::
     4       2     payload length, uint16 little-endian (at most MAX_PAYLOAD[type])
     6       n     payload
 
-JOIN, WELCOME, ERROR and BYE carry one UTF-8 JSON object; FRAME and COMMAND are packed
-little-endian binary (:data:`FRAME_HEAD`, :data:`SIGHTING`, :data:`TRUTH`, :data:`COMMAND_BODY`);
-HEARTBEAT is empty.  The header and the ERROR message keep their layout in every version, so
-either end can always say in words why it hangs up.  Numbers are carried as float64: a frame
+JOIN, WELCOME, ERROR and BYE carry one UTF-8 JSON object; FRAME, COMMAND and WORLD are packed
+little-endian binary (:data:`FRAME_HEAD`, :data:`SIGHTING`, :data:`TRUTH`, :data:`COMMAND_BODY`,
+:data:`WORLD_HEAD`, :data:`WORLD_SLOT`); HEARTBEAT is empty.  WORLD goes only to an observer
+(a join of kind ``observer``: a rehearsal's ground truth, never a robot's).  The header and
+the ERROR message keep their layout in every version, so either end can always say in words
+why it hangs up.  Numbers are carried as float64: a frame
 decodes to exactly the :class:`~hal.frames.SensorFrame` the server sensed (non-finite numbers
 included: they are the HAL's finite check's to drop, hal/finite.py).
 """
@@ -48,7 +50,7 @@ MAGIC = b"KW"
 VERSION = 1
 HEADER = struct.Struct("<2sBBH")
 
-JOIN, WELCOME, ERROR, FRAME, COMMAND, BYE, HEARTBEAT = range(1, 8)
+JOIN, WELCOME, ERROR, FRAME, COMMAND, BYE, HEARTBEAT, WORLD = range(1, 9)
 NAMES = {
     JOIN: "JOIN",
     WELCOME: "WELCOME",
@@ -57,6 +59,7 @@ NAMES = {
     COMMAND: "COMMAND",
     BYE: "BYE",
     HEARTBEAT: "HEARTBEAT",
+    WORLD: "WORLD",
 }
 
 #: tick (u64), t, floor x4, intensity, proximity kinds x8 (u8), ranges x8, odometry x, y, theta,
@@ -68,6 +71,13 @@ SIGHTING = struct.Struct("<iddd")
 TRUTH = struct.Struct("<3d")
 #: tick (u64) of the frame this answers, v (m/s), omega (rad/s)
 COMMAND_BODY = struct.Struct("<Qdd")
+#: WORLD (to an observer): tick (u64), t, NAS, number of slots n (u16) ...
+WORLD_HEAD = struct.Struct("<QddH")
+#: ... then per slot: flags (u8, WORLD_* below), true x, y (m), theta (rad); zeros without a body
+WORLD_SLOT = struct.Struct("<Bddd")
+WORLD_IN_WORLD, WORLD_CONNECTED, WORLD_PEER = 1, 2, 4
+#: the most slots a WORLD message can carry (its payload bound)
+MAX_WORLD_SLOTS = (65535 - WORLD_HEAD.size) // WORLD_SLOT.size
 MAX_SIGHTINGS = 255
 FLAG_TRUTH = 1
 _SENSORS = len(PROXIMITY_BEARINGS_DEG)
@@ -82,6 +92,7 @@ MAX_PAYLOAD = {
     COMMAND: COMMAND_BODY.size,
     BYE: 4096,
     HEARTBEAT: 0,
+    WORLD: 65535,
 }
 
 #: ERROR codes: the join refusals (the client's configuration is at fault) ...
@@ -163,6 +174,53 @@ def encode_frame(tick: int, frame: SensorFrame, truth: Pose | None = None) -> by
     if truth is not None:
         parts.append(TRUTH.pack(*truth))
     return message(FRAME, b"".join(parts))
+
+
+class WorldSlot(NamedTuple):
+    """One slot in a WORLD message: its true pose (None without a body) and what holds it."""
+
+    pose: Pose | None
+    connected: bool
+    peer: bool
+
+
+class WorldState(NamedTuple):
+    """One decoded WORLD message: the ground truth of world tick ``tick`` (an observer's)."""
+
+    tick: int
+    t: float
+    nas: float
+    slots: tuple[WorldSlot, ...]
+
+
+def encode_world(tick: int, t: float, nas: float, slots: list[WorldSlot] | tuple[WorldSlot, ...]) -> bytes:
+    """A WORLD message: the world's truth at tick ``tick`` (slot number k + 1 is ``slots[k]``)."""
+    if len(slots) > MAX_WORLD_SLOTS:
+        raise WireError("too_long", f"WORLD of {len(slots)} slots (at most {MAX_WORLD_SLOTS})")
+    parts = [WORLD_HEAD.pack(tick, t, nas, len(slots))]
+    for s in slots:
+        flags = (WORLD_IN_WORLD if s.pose is not None else 0) | (WORLD_CONNECTED if s.connected else 0)
+        flags |= WORLD_PEER if s.peer else 0
+        x, y, theta = s.pose if s.pose is not None else (0.0, 0.0, 0.0)
+        parts.append(WORLD_SLOT.pack(flags, x, y, theta))
+    return message(WORLD, b"".join(parts))
+
+
+def decode_world(payload: bytes) -> WorldState:
+    """The WORLD ``payload``; WireError("malformed") when its layout is wrong."""
+    if len(payload) < WORLD_HEAD.size:
+        raise WireError("malformed", f"WORLD of {len(payload)} bytes (at least {WORLD_HEAD.size})")
+    tick, t, nas, n = WORLD_HEAD.unpack_from(payload)
+    if len(payload) != WORLD_HEAD.size + n * WORLD_SLOT.size:
+        raise WireError("malformed", f"WORLD of {len(payload)} bytes for {n} slots")
+    slots = []
+    for k in range(n):
+        flags, x, y, theta = WORLD_SLOT.unpack_from(payload, WORLD_HEAD.size + k * WORLD_SLOT.size)
+        if flags & ~(WORLD_IN_WORLD | WORLD_CONNECTED | WORLD_PEER):
+            raise WireError("malformed", f"WORLD slot {k + 1} with unknown flags {flags}")
+        pose = Pose(x, y, theta) if flags & WORLD_IN_WORLD else None
+        slots.append(WorldSlot(pose, bool(flags & WORLD_CONNECTED), bool(flags & WORLD_PEER)))
+    return WorldState(tick, t, nas, tuple(slots))
 
 
 def encode_command(tick: int, command: MotionCommand) -> bytes:

@@ -3,9 +3,10 @@
     kobot-arena run --inventory FLEET.yaml --key-file K --source URL --scenario real-4|real-6|FILE.yaml
                     [--until steady|SECONDS] [--out DIR [--force]] [--allow-missing] [--hold-s S]
                     [--up y|z] [--config FILE] [--set KEY=VALUE ...] [--collect DIR] [--json]
+                    [--web HOST:PORT [--allow-remote]] [--tui] [--truth tcp://HOST:PORT]
     kobot-arena watch --inventory FLEET.yaml [--key-file K] --source URL ... (STATUS only, no lease)
     kobot-arena calibrate --source URL --point BODY=X,Y --point BODY=X,Y [...] [--seconds S]
-    kobot-arena replay RUN_DIR|POSES.csv [--out DIR] [--json]
+    kobot-arena replay RUN_DIR|POSES.csv [--out DIR] [--json] [--web HOST:PORT]
     kobot-arena validate-steady [--seeds A..B] [--scenarios ...] [--methods ...] [--workers N]
 
 ``python -m tools.arena`` is the same.  Bad usage and bad input (an unknown scenario, a bad URL,
@@ -81,6 +82,7 @@ def build_parser() -> Parser:
     rep.add_argument("--out", type=Path, metavar="DIR", help="write series.csv and summary.json here")
     rep.add_argument("--force", action="store_true", help="write into a non-empty --out")
     rep.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
+    _view_options(rep, tui=False)
     val = sub.add_parser(
         "validate-steady", help="the steady-state rule against the offline reading, simulated"
     )
@@ -153,6 +155,19 @@ def _experiment_options(q: argparse.ArgumentParser, control: bool) -> None:
     q.add_argument("--counter-file", metavar="FILE", help="link counter file (default: kobot-fleet's)")
     q.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
     q.add_argument("--quiet", action="store_true", help="events only, no status line")
+    q.add_argument(
+        "--truth",
+        metavar="tcp://HOST:PORT",
+        help="a rehearsal's world server (kobot-sim serve): its true NAS shown and recorded beside the "
+        "tracked one (series.csv nas_truth), never used for it",
+    )
+    _view_options(q, tui=True)
+
+
+def _view_options(q: argparse.ArgumentParser, tui: bool) -> None:
+    from tools.arena.web.cli import add_view_options
+
+    add_view_options(q, tui=tui)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -269,6 +284,11 @@ def _experiment(args: argparse.Namespace) -> int:
     station.until = until
     source = _open(url, settings, [r.body for r in robots])
     say_source(source)
+    truth = _truth(args.truth)
+    mode = "rehearsal" if truth is not None else args.command
+    if truth is not None:
+        station.info["truth"] = args.truth
+    live, desk = _live(args, scenario, robots, mode, until, url, control, truth)
     exp = Experiment(
         robots=robots,
         station=station,
@@ -281,8 +301,62 @@ def _experiment(args: argparse.Namespace) -> int:
         collect=collect_dir,
         inventory=args.inventory,
         quiet=args.quiet,
+        live=live,
+        desk=desk,
+        truth=truth,
+        console=not args.tui,
     )
     return run_experiment(exp, settings, json_out=args.json)
+
+
+def _truth(url: str | None) -> Any:
+    """``--truth``: the world server's observer stream (None without it); exit 2 when it cannot be had."""
+    if url is None:
+        return None
+    from tools.arena.truth import TruthError, TruthStream
+
+    try:
+        stream = TruthStream(url)
+    except TruthError as exc:
+        fail(str(exc), PROG)
+    print(
+        f"{PROG}: truth {url}: {stream.welcome.get('scenario')}, {stream.welcome.get('robots')} slots "
+        "(rehearsal: shown and recorded beside the tracked NAS, never used for it)",
+        file=sys.stderr,
+        flush=True,
+    )
+    return stream
+
+
+def _live(
+    args: argparse.Namespace,
+    scenario: Any,
+    robots: Sequence[Any],
+    mode: str,
+    until: float | None,
+    url: str,
+    control: bool,
+    truth: Any,
+) -> tuple[Any, Any]:
+    """``--web`` / ``--tui``: the live feed and (run with --web) the operator's desk; (None, None) without."""
+    if not (args.web or args.tui):
+        return None, None
+    from tools.arena.live import LiveFeed, OperatorDesk
+    from tools.arena.web import messages
+    from tools.arena.web.cli import open_views
+
+    desk = OperatorDesk() if control and args.web else None
+    views = open_views(args, PROG, control=desk)
+    scene = messages.scene_from_scenario(
+        scenario,
+        [r.id for r in robots],
+        mode,
+        duration=until,
+        control=desk is not None,
+        robot_radius=scenario.robot.radius,
+        title=f"{scenario.name} · {len(robots)} robots · {url}",
+    )
+    return LiveFeed(views, scene, truth=truth.at if truth is not None else None), desk
 
 
 def say_source(source: Any) -> None:
@@ -487,6 +561,12 @@ def _replay(args: argparse.Namespace) -> int:
             fail(problem, PROG)
         folder = RunFolder(args.out, poses=False)
         station.observers.append(folder)
+    index = None
+    if args.web:
+        from tools.arena.replayview import ReplayIndex
+
+        index = ReplayIndex(station)
+        station.observers.append(index)
     replay_folder(station, source, duration if args.scenario is None and args.until is None else None)
     summary = station.summary()
     summary["source_stats"] = source.stats()
@@ -495,6 +575,10 @@ def _replay(args: argparse.Namespace) -> int:
         folder.write_summary(summary)
         folder.close()
     print_summary(summary, args.json)
+    if index is not None:
+        from tools.arena.replayview import serve_replay
+
+        return serve_replay(args, PROG, index, scenario, path, recorded)
     return 0
 
 

@@ -25,12 +25,19 @@ STOP_TRIES = 3
 
 
 class FleetLink:
-    """Signed requests to a set of robots, by inventory id."""
+    """Signed requests to a set of robots, by inventory id.
+
+    One request at a time, whichever thread asks (the STATUS poller, the operator's commands
+    from the live page, the run's own START and STOP): a robot refuses a counter lower than the
+    last it accepted from this sender, so two requests of one sender must not overtake each
+    other on the way to a robot.
+    """
 
     def __init__(self, robots: Sequence[ArenaRobot], client: LinkClient, timeout: float) -> None:
         self.client = client
         self.timeout = timeout
         self.targets = {r.id: Target(r.host, r.port, r.id) for r in robots}
+        self._lock = threading.Lock()
 
     def request(
         self, command: str, ids: Sequence[str], args: Mapping[str, Any] | None = None
@@ -39,9 +46,10 @@ class FleetLink:
         if not ids:
             return []
         try:
-            results = self.client.request_many(
-                [self.targets[i] for i in ids], command, self.timeout, args=args
-            )
+            with self._lock:
+                results = self.client.request_many(
+                    [self.targets[i] for i in ids], command, self.timeout, args=args
+                )
         except (LinkError, OSError) as exc:  # the counter file, a sender whose counters are used up
             return [(i, LinkError(str(exc))) for i in ids]
         return list(zip(ids, results, strict=True))

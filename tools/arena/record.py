@@ -4,8 +4,8 @@
   ``poses_every_s`` of run time and at every NAS sample; x, y, theta are the pose last tracked
   (held while tracking is lost; empty before the first), ``seen_t`` when it was tracked;
 - ``series.csv``: ``t, nas`` as kobot-sim's, then ``nas_self, tracked, counted, robots,
-  nas_window, source_t``; an empty cell is a value that does not exist (no robot counted, no
-  robot reporting its cue intensity, the window not yet full);
+  nas_window, source_t, nas_truth``; an empty cell is a value that does not exist (no robot
+  counted, no robot reporting its cue intensity, the window not yet full, no ``--truth``);
 - ``events.jsonl``: one JSON object per event (start, stop, steady, tracking loss, robot faults,
   link errors, ...);
 - ``summary.json``: at the end, kobot-sim's summary keys first, then the station's
@@ -26,7 +26,17 @@ from hal.cliutil import csv_number, strict_json
 from tools.arena.station import Event, NasSample, Station, StationObserver
 
 POSES_COLUMNS = ("t", "robot", "x", "y", "theta", "tracked", "body", "seen_t")
-SERIES_COLUMNS = ("t", "nas", "nas_self", "tracked", "counted", "robots", "nas_window", "source_t")
+SERIES_COLUMNS = (
+    "t",
+    "nas",
+    "nas_self",
+    "tracked",
+    "counted",
+    "robots",
+    "nas_window",
+    "source_t",
+    "nas_truth",
+)
 FILES = ("poses.csv", "series.csv", "events.jsonl", "summary.json")
 
 
@@ -93,6 +103,7 @@ class RunFolder(StationObserver):
             sample.robots,
             sample.nas_window,
             sample.t_source,
+            sample.nas_truth,
         )
         self._series.write(csv_row(SERIES_COLUMNS, values))
 

@@ -30,6 +30,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,9 +39,11 @@ from hal.cliutil import rounded, strict_json
 from kobot_agent import __version__
 from tools.arena.console import ConsoleView
 from tools.arena.fleetlink import READY_STATES, FleetLink, StatusPoller, describe, ok, stopped
+from tools.arena.live import LiveFeed, OperatorDesk, Request
 from tools.arena.record import RunFolder
 from tools.arena.sources import PoseSource
 from tools.arena.station import ArenaRobot, Station
+from tools.arena.truth import TruthStream
 
 PROG = "kobot-arena"
 #: the source's problem counters worth an event when they grow (at most one event per REPORT_S)
@@ -70,6 +73,13 @@ class Experiment:
     inventory: Path | None = None
     quiet: bool = False
     info: dict[str, Any] = field(default_factory=dict)
+    #: the live views (--web, --tui), the operator's requests from the page (run only) and a
+    #: rehearsal's ground truth (--truth)
+    live: LiveFeed | None = None
+    desk: OperatorDesk | None = None
+    truth: TruthStream | None = None
+    #: the status and event lines on stderr (off under --tui, which shows them itself)
+    console: bool = True
 
 
 class Signals:
@@ -141,7 +151,7 @@ def check_stream(exp: Experiment, wait_s: float, ids: Sequence[str], stop: Calla
                 break
             continue
         frames += 1
-        exp.station.on_frame(frame)
+        _take_frame(exp, frame)
         if all(exp.station.tracks[_body(exp, rid)].frames for rid in ids):
             break
     if frames == 0:
@@ -161,14 +171,30 @@ def _body(exp: Experiment, rid: str) -> int:
     return next(r.body for r in exp.robots if r.id == rid)
 
 
+def _take_frame(exp: Experiment, frame: Any) -> None:
+    """A pose frame into the station: the truth that came before it first, the views after."""
+    if exp.truth is not None:
+        exp.truth.poll()
+    exp.station.on_frame(frame)
+    if exp.live is not None:
+        exp.live.poll(exp.station)
+
+
 def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> int:
     """``kobot-arena run`` (control) or ``watch``; the exit status (module docstring)."""
     station = exp.station
     folder = RunFolder(exp.out) if exp.out is not None else None
     if folder is not None:
         station.observers.append(folder)
-    station.observers.append(ConsoleView(PROG, quiet=exp.quiet))
+    if exp.console:
+        station.observers.append(ConsoleView(PROG, quiet=exp.quiet))
+    if exp.live is not None:
+        station.observers.append(exp.live)
+    if exp.truth is not None:
+        station.truth = exp.truth.at
+        _check_truth(exp)
     code = 0
+    operating = _Operating(exp.desk, settings.lease_s) if exp.desk is not None and exp.control else None
     with Signals() as signals:
         try:
             ids = check_fleet(exp) if exp.link is not None else []
@@ -176,17 +202,17 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
                 check_stream(exp, settings.wait_s, ids, lambda: signals.caught is not None)
         except Refused as exc:
             say(f"error: {' '.join(str(exc).split())}")
-            _close(exp, folder)
+            _close(exp, folder, f"the run did not start: {exc}")
             return 1
         if signals.caught is not None:
-            _close(exp, folder)
+            _close(exp, folder, "the run did not start: interrupted")
             return 130
         started: list[str] = []
         if exp.control:
             assert exp.link is not None
             started, code = _start(exp, ids, settings.lease_s)
             if not started:
-                _close(exp, folder)
+                _close(exp, folder, "the run did not start: the robots did not")
                 return 1
         station.begin()
         poller = None
@@ -195,8 +221,10 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
             poller = StatusPoller(exp.link, started if exp.control else ids, settings.poll_s, args)
             poller.start()
         try:
-            why = _loop(exp, poller, signals, settings.max_silence_s, started)
+            why = _loop(exp, poller, signals, settings.max_silence_s, started, operating)
         finally:
+            if operating is not None:  # no operator request runs beside the run's last STOP
+                operating.close(exp, "the run is over")
             if poller is not None:
                 poller.stop()
                 for wall, results in poller.drain():
@@ -204,7 +232,10 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
         station.end(why)
         station.log("end", f"the run ends: {why}", why=why)
         if exp.control and started:
-            code = max(code, _stop(exp, started))
+            stop_code, results = _stop(exp, started)
+            code = max(code, stop_code)
+            if operating is not None and operating.ending is not None:  # Stop all: answered now
+                operating.ending.finish(_answer("stop-all", None, results))
         if why in ("silence", "error", "robots"):
             code = max(code, 1)
         if signals.caught is not None:  # stopped cleanly, but not as asked: 128 + the signal, as a shell says
@@ -217,6 +248,10 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
         folder.write_summary(summary)
         folder.close()
     exp.source.close()
+    if exp.truth is not None:
+        exp.truth.close()
+    if exp.live is not None:
+        exp.live.close()
     if exp.collect is not None:
         code = max(code, collect(exp))
     print_summary(summary, json_out)
@@ -253,7 +288,12 @@ def _start(exp: Experiment, ids: list[str], lease_s: float) -> tuple[list[str], 
 
 
 def _loop(
-    exp: Experiment, poller: StatusPoller | None, signals: Signals, max_silence_s: float, started: list[str]
+    exp: Experiment,
+    poller: StatusPoller | None,
+    signals: Signals,
+    max_silence_s: float,
+    started: list[str],
+    operating: _Operating | None = None,
 ) -> str:
     """Step 5: frames and STATUS rounds into the station until the run should end; why it ended."""
     station, source = exp.station, exp.source
@@ -261,17 +301,28 @@ def _loop(
     next_report = time.monotonic() + REPORT_S
     silent = False
     idle_polls = 0
+    truth_ended = False
     while True:
         if signals.caught is not None:
             return f"signal {signal.Signals(signals.caught).name}"
         frame = source.read(0.05)
         if frame is not None:
-            station.on_frame(frame)
+            _take_frame(exp, frame)
             if silent:
                 silent = False
                 station.log("source_back", "pose frames again")
-        elif getattr(source, "ended", False):
-            return "source-ended"
+        else:
+            if exp.truth is not None:
+                exp.truth.poll()
+            if exp.live is not None:
+                exp.live.poll(station)
+            if getattr(source, "ended", False):
+                return "source-ended"
+        if exp.truth is not None and exp.truth.ended is not None and not truth_ended:
+            truth_ended = True
+            station.log("truth_ended", f"no more ground truth: {exp.truth.ended}")
+        if operating is not None and operating.serve(exp, started):
+            return "operator"
         if station.ended is not None:
             return station.ended
         if exp.until_steady and station.steady_reached:
@@ -288,10 +339,14 @@ def _loop(
                 station.on_statuses(results, wall)
                 if exp.control and started:
                     running = [rid for rid, res in results if ok(res) and res.get("state") == "RUNNING"]
-                    idle_polls = 0 if running else idle_polls + 1
+                    # robots the operator stopped are paused, not gone: only the others count here
+                    paused = all(rid in station.held for rid in started)
+                    idle_polls = 0 if running or paused else idle_polls + 1
                     if idle_polls >= IDLE_POLLS:
                         station.log("error", "no robot is RUNNING any more: ending the run")
                         return "robots"
+                    if operating is not None:
+                        operating.recheck(exp, results)
         if time.monotonic() >= next_report:
             next_report = time.monotonic() + REPORT_S
             now = _problems(source)
@@ -307,8 +362,8 @@ def _problems(source: PoseSource) -> dict[str, int]:
     return {k: stats[k] for k in PROBLEMS if k in stats}
 
 
-def _stop(exp: Experiment, ids: list[str]) -> int:
-    """Step 6: STOP every robot (retried); 1 when one did not confirm, named in an event."""
+def _stop(exp: Experiment, ids: list[str]) -> tuple[int, dict[str, Any]]:
+    """Step 6: STOP every robot (retried); 1 when one did not confirm, named in an event; the replies."""
     assert exp.link is not None
     results = exp.link.stop(ids)
     exp.station.on_statuses(list(results.items()), time.time(), expected=True)
@@ -325,7 +380,131 @@ def _stop(exp: Experiment, ids: list[str]) -> int:
                 f"{exp.station.settings.lease_s:g} s after the last poll",
                 robot=rid,
             )
-    return code
+    return code, results
+
+
+# -- the operator's Start and Stop from the live page --------------------------------------------
+
+
+class _Operating:
+    """The run loop's side of the operator's requests (docs/arena.md "Steering from the page").
+
+    - **Start** (``start``, no robot): START with the run's lease to every robot of the run that
+      is not RUNNING (by its last STATUS); a robot's own Start, to that robot;
+    - **Stop** (``stop``): STOP to one robot (its row's button) or, without one, to every robot
+      of the run; the run goes on (tracking, NAS, the record) and Start resumes them; a robot the
+      operator stopped is *held*: its leaving RUNNING is no fault, the run does not end because
+      it is not running, and if a STATUS round finds it RUNNING again it is sent STOP again;
+    - **Stop all** (``stop-all``): the run ends now, as ``--until`` would end it (``ended:
+      operator``, exit 0): every robot is stopped by the run's own end (STOP, retried) and the
+      request is answered with those replies.
+
+    The link calls run in a worker thread (one at a time, in the order asked), never in the pose
+    loop and never in the web server's thread; their replies come back to the loop, which feeds
+    them to the station.
+    """
+
+    def __init__(self, desk: OperatorDesk, lease_s: float) -> None:
+        self.desk = desk
+        self.lease_s = lease_s
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kobot-arena-operator")
+        self.busy: tuple[Request, list[str], Future[Any]] | None = None
+        #: the Stop all that ends the run (answered after the run's last STOP)
+        self.ending: Request | None = None
+
+    def serve(self, exp: Experiment, started: list[str]) -> bool:
+        """One turn of the loop: finish the request in flight, take the next; True: end the run."""
+        if self.busy is not None and self.busy[2].done():
+            self._finish(exp)
+        if self.busy is not None:
+            return False
+        req = self.desk.take()
+        if req is None:
+            return False
+        if req.action == "stop-all":
+            self.ending = req
+            exp.station.log("operator", "Stop all from the live page: the run ends")
+            return True
+        station, link = exp.station, exp.link
+        assert link is not None
+        if req.robot is not None and req.robot not in started:
+            req.finish({"message": f"{req.robot} is not in this run (left out at its start)"})
+            return False
+        wanted = [req.robot] if req.robot is not None else list(started)
+        if req.action == "stop":
+            station.held.update(wanted)
+            self.busy = (req, wanted, self.pool.submit(link.stop, wanted))
+            return False
+        targets = [r for r in wanted if station.status[r].fields.get("state") != "RUNNING"]
+        if not targets:
+            req.finish({"message": f"{req.robot or 'every robot'}: RUNNING already"})
+            return False
+        station.held.difference_update(targets)  # from now on a RUNNING reply is what was asked for
+        self.busy = (req, targets, self.pool.submit(link.start, targets, self.lease_s))
+        return False
+
+    def _finish(self, exp: Experiment) -> None:
+        assert self.busy is not None
+        req, targets, future = self.busy
+        self.busy = None
+        station = exp.station
+        try:
+            replies = future.result()
+        except Exception as exc:  # the link's own errors come back as replies; anything else is a bug
+            req.refuse(f"the link failed: {exc}")
+            return
+        results = dict(replies) if isinstance(replies, list) else replies
+        station.on_statuses(list(results.items()), time.time(), expected=True)
+        for rid in targets:
+            res = results[rid]
+            if req.action == "stop":
+                if stopped(res):
+                    station.log("stop", f"STOP from the live page: {describe(res)}", robot=rid, by="operator")
+                else:
+                    station.log("error", f"did not confirm the live page's STOP ({describe(res)})", robot=rid)
+            elif ok(res) and res.get("state") == "RUNNING":  # type: ignore[union-attr]
+                station.log(
+                    "start",
+                    f"START from the live page with a {self.lease_s:g} s lease: RUNNING",
+                    robot=rid,
+                    by="operator",
+                )
+            else:
+                station.held.add(rid)  # not running: paused as before
+                station.log("robot_fault", f"the live page's START failed: {describe(res)}", robot=rid)
+        req.finish(_answer(req.action, req.robot, results))
+
+    def recheck(self, exp: Experiment, results: Sequence[tuple[str, Any]]) -> None:
+        """A STATUS round found a robot the operator stopped RUNNING: STOP it again (once per round)."""
+        if self.busy is not None:
+            return
+        again = [
+            rid
+            for rid, res in results
+            if rid in exp.station.held and ok(res) and res.get("state") == "RUNNING"
+        ]
+        if again and exp.link is not None:
+            exp.station.log(
+                "warning", f"stopped from the live page but RUNNING: STOP again to {', '.join(again)}"
+            )
+            self.busy = (Request("stop", None), again, self.pool.submit(exp.link.stop, again))
+
+    def close(self, exp: Experiment, why: str) -> None:
+        """The run is over: later requests are refused, the one in flight is finished first."""
+        self.desk.close(why)
+        if self.busy is not None:
+            self.busy[2].result()  # bounded: the link's timeouts
+            self._finish(exp)
+        self.pool.shutdown(wait=True)
+
+
+def _answer(action: str, robot: str | None, results: dict[str, Any]) -> dict[str, Any]:
+    """What the page shows for a carried-out request: one line and each robot's reply."""
+    replies = {rid: describe(res) for rid, res in results.items()}
+    who = robot or "all"
+    states = ", ".join(f"{rid} {text}" for rid, text in replies.items())
+    ending = "; the run ends" if action == "stop-all" else ""
+    return {"message": f"{action} {who}: {states or 'nothing to do'}{ending}", "robots": replies}
 
 
 def _extras(exp: Experiment) -> dict[str, Any]:
@@ -376,10 +555,37 @@ def fleet_tool() -> Path | None:
     return path if path.is_file() else None
 
 
-def _close(exp: Experiment, folder: RunFolder | None) -> None:
+def _close(exp: Experiment, folder: RunFolder | None, why: str = "the run is over") -> None:
     exp.source.close()
     if folder is not None:
         folder.close()
+    if exp.desk is not None:
+        exp.desk.close(why)
+    if exp.truth is not None:
+        exp.truth.close()
+    if exp.live is not None:
+        exp.live.close()
+
+
+def _check_truth(exp: Experiment) -> None:
+    """A rehearsal's world should be the station's scenario: say so once when it is not."""
+    assert exp.truth is not None
+    world = exp.truth.welcome
+    cue = world.get("cue") or {}
+    x, y, r = exp.station.cue
+    if any(
+        not math.isclose(cue.get(k, math.nan), v, abs_tol=1e-9)
+        for k, v in (("x", x), ("y", y), ("radius", r))
+    ):
+        exp.station.log(
+            "warning",
+            f"the world's cue {cue} is not the station's ({x:g}, {y:g}, radius {r:g}): its truth "
+            "is another arena's",
+        )
+    if world.get("robots") != len(exp.robots):
+        exp.station.log(
+            "warning", f"the world has {world.get('robots')} slots, the inventory {len(exp.robots)} robots"
+        )
 
 
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:

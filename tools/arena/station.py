@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -55,6 +55,7 @@ STATUS_FIELDS = (
     "last_save_ok",
     "save_failures",
     "uptime_s",
+    "hal",
 )
 
 
@@ -113,6 +114,9 @@ class NasSample:
     nas_window: float | None  #: the steady-state rule's moving mean (None before a full window)
     t_source: float  #: the source's own time of the sample's frame
     latency_s: float  #: from the frame's arrival to the sample (s)
+    #: a rehearsal's ground truth at the sample's source time (``Station.truth``), else None;
+    #: recorded beside the tracked NAS, never used for it
+    nas_truth: float | None = None
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,12 @@ class Station:
         self.tracks: dict[int, Track] = {r.body: Track(r) for r in self.robots}
         self.status: dict[str, RobotStatus] = {r.id: RobotStatus(r.id) for r in self.robots}
         self.observers: list[StationObserver] = []
+        #: robots the operator stopped during the run (the live page's Stop): their leaving RUNNING
+        #: is no fault, and the run does not end because they are not running
+        self.held: set[str] = set()
+        #: a rehearsal's ground truth, ``truth(source_t) -> NAS or None`` (tools/arena/truth.py): only
+        #: recorded beside the samples (``NasSample.nas_truth``), never part of the station's NAS
+        self.truth: Callable[[float], float | None] | None = None
         window = settings.steady.window or steady_samples
         self.steady = SteadyDetector(window, settings.steady.lag, settings.steady.tol)
         self.steady_after: SteadyDetector | None = None
@@ -193,6 +203,7 @@ class Station:
         self.event_counts: dict[str, int] = {}
         self.t0: float | None = None  #: source time the run began at
         self.t = 0.0  #: run time of the latest frame
+        self.t_source: float | None = None  #: the source's own time of the latest frame
         self.frames = 0
         self.unknown_bodies: set[int] = set()
         self.nas_self: float | None = None
@@ -277,6 +288,7 @@ class Station:
         self.frames += 1
         k = self.frames
         self._last_frame_wall = self._clock()
+        self.t_source = frame.t
         if self._begin:
             self._begin = False
             self.t0 = frame.t
@@ -398,6 +410,7 @@ class Station:
             nas_window=detector.moving_mean,
             t_source=frame.t,
             latency_s=max(0.0, time.monotonic() - frame.received) if frame.received else 0.0,
+            nas_truth=self.truth(frame.t) if self.truth is not None else None,
         )
         self.samples.append(sample)
         for obs in self.observers:
@@ -471,7 +484,8 @@ class Station:
     def _status_events(self, rid: str, before: dict[str, Any], now: dict[str, Any]) -> None:
         state = now.get("state")
         if before and before.get("state") != state:
-            kind = "robot_fault" if self.running and state != "RUNNING" else "robot_state"
+            fault = self.running and state != "RUNNING" and rid not in self.held
+            kind = "robot_fault" if fault else "robot_state"
             self._event(kind, f"state {before.get('state')} -> {state}", robot=rid, data={"state": state})
         if now.get("last_save_ok") is False and before.get("last_save_ok") is not False:
             self._event("robot_fault", "its last learning-state save failed", robot=rid)
@@ -568,6 +582,12 @@ class Station:
         out["nas_self_mean"] = sum(selfs) / len(selfs) if selfs else None
         pairs = [(s.nas, s.nas_self) for s in self.samples if s.nas is not None and s.nas_self is not None]
         out["nas_self_mean_abs_diff"] = sum(abs(a - b) for a, b in pairs) / len(pairs) if pairs else None
+        if self.truth is not None:  # a rehearsal: how far the tracked NAS is from the world's truth
+            truth = [
+                (s.nas, s.nas_truth) for s in self.samples if s.nas is not None and s.nas_truth is not None
+            ]
+            out["nas_truth_samples"] = len(truth)
+            out["nas_truth_mean_abs_diff"] = sum(abs(a - b) for a, b in truth) / len(truth) if truth else None
         out["ended"] = self.ended
         out["tracking"] = self.tracking_stats()
         out["robots_status"] = {
@@ -619,6 +639,7 @@ class Station:
                     "counted": tr.counted,
                     "flagged": tr.flagged,
                     "link_ok": self.status[tr.robot.id].ok,
+                    "last_seen": self.status[tr.robot.id].last_seen,
                     **self.status[tr.robot.id].fields,
                 }
                 for tr in self.tracks.values()

@@ -24,19 +24,23 @@ from hal.cliutil import fail, missing_module
 from tools.arena.web.guard import is_loopback, parse_web_address
 
 
-def add_view_options(parser: argparse.ArgumentParser, *, tui: bool = True) -> None:
-    """``--web HOST:PORT``, ``--allow-remote`` and (unless ``tui`` is False) ``--tui``."""
+def add_view_options(parser: argparse.ArgumentParser, *, tui: bool = True, remote: bool = True) -> None:
+    """``--web HOST:PORT``, ``--allow-remote`` and (unless ``tui`` is False) ``--tui``.
+
+    ``remote`` False: the parser has an ``--allow-remote`` of its own, which covers ``--web`` too.
+    """
     g = parser.add_argument_group("live views (the arena extra: pip install 'kobot-agent[arena]')")
     g.add_argument(
         "--web",
         metavar="HOST:PORT",
         help="serve the live page there (loopback only unless --allow-remote; PORT 0: any free port)",
     )
-    g.add_argument(
-        "--allow-remote",
-        action="store_true",
-        help="let --web listen on an address other machines can reach (prints a warning)",
-    )
+    if remote:
+        g.add_argument(
+            "--allow-remote",
+            action="store_true",
+            help="let --web listen on an address other machines can reach (prints a warning)",
+        )
     if tui:
         g.add_argument(
             "--tui", action="store_true", help="show NAS, the robots and the events in this terminal"

@@ -153,7 +153,7 @@ def row_from_status(
 
 
 def update(
-    t: float,
+    t: float | None,
     poses: Iterable[Mapping[str, Any]],
     *,
     nas: float | None = None,
@@ -164,7 +164,10 @@ def update(
     robots: Iterable[Mapping[str, Any]] = (),
     sent: float | None = None,
 ) -> dict[str, Any]:
-    """An update message; ``sent`` (ms since the epoch) is stamped by ``WebView.publish`` if None."""
+    """An update message; ``sent`` (ms since the epoch) is stamped by ``WebView.publish`` if None.
+
+    ``t`` is None before the experiment's time begins (the station before its run's first frame).
+    """
     msg: dict[str, Any] = {
         "type": "update",
         "t": t,
@@ -181,7 +184,7 @@ def update(
     return msg
 
 
-def event(t: float, kind: str, message: str, robot: str | None = None) -> dict[str, Any]:
+def event(t: float | None, kind: str, message: str, robot: str | None = None) -> dict[str, Any]:
     """An event-log line: ``kind`` is a short word (start, stop, fault, tracking, link, operator...)."""
     return {"type": "event", "t": t, "kind": kind, "robot": robot, "message": message}
 

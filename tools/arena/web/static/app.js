@@ -99,10 +99,11 @@ function onScene(scene) {
   $("mode").dataset.mode = mode;
   $("title").textContent = scene.title || "";
   document.title = `kobot arena - ${scene.title || mode}`;
-  const rehearsal = mode === "rehearsal";
-  $("truth-stat").hidden = !rehearsal;
-  $("truth-key").hidden = !rehearsal;
-  $("nas-label").textContent = mode === "replay" ? "recorded" : "tracked";
+  // the ground truth (a rehearsal's) shows once there is some: an update's, the history's, a replay's
+  showTruth(fixed && view.series.nas_truth.some(finite));
+  const nasLabel = scene.nas_label || (mode === "replay" ? "recorded" : "tracked");
+  $("nas-label").textContent = nasLabel;
+  $("nas-key").textContent = nasLabel;
   $("replay").hidden = mode !== "replay";
   if (mode === "replay") setupSlider();
   document.body.classList.toggle("wide-arena", scene.arena.width > 1.2 * scene.arena.height);
@@ -113,6 +114,11 @@ function onScene(scene) {
   $("nas").textContent = "";
   updateControls();
   drawChart();
+}
+
+function showTruth(on) {
+  $("truth-stat").hidden = !on;
+  $("truth-key").hidden = !on;
 }
 
 function normaliseSeries(s) {
@@ -261,6 +267,7 @@ function drawUpdate(msg) {
   }
   $("nas").textContent = fmt(msg.nas, 3);
   $("nas-truth").textContent = fmt(msg.nas_truth, 3);
+  if (finite(msg.nas_truth)) showTruth(true);
   $("nas-self").textContent = fmt(msg.nas_self, 3);
   if (finite(msg.nas_self)) { $("self-stat").hidden = false; $("self-key").hidden = false; }
   if (finite(msg.t_steady)) view.tSteady = msg.t_steady;
@@ -290,6 +297,7 @@ function onHistory(h) {
   if (finite(h.t_steady)) view.tSteady = h.t_steady;
   $("t-steady").textContent = finite(view.tSteady) ? view.tSteady.toFixed(1) : "";
   if (h.nas_self && h.nas_self.some(finite)) { $("self-stat").hidden = false; $("self-key").hidden = false; }
+  if (view.series.nas_truth.some(finite)) showTruth(true);
   drawChart();
 }
 
@@ -529,7 +537,7 @@ function updateControls() {
   role.dataset.role = view.operator ? "operator" : "viewer";
   role.textContent = view.operator ? "operator" : "read-only viewer";
   let note = "read-only: open the operator URL the station printed to steer";
-  if (view.operator) note = on ? "you can steer this experiment" : "this view cannot steer (watch, rehearsal or replay)";
+  if (view.operator) note = on ? "you can steer this experiment" : "this view cannot steer (a watch, a world server or a replay)";
   else if (token && view.tokenRefused) note = "the token in the URL was refused: open the URL the station printed";
   $("control-note").textContent = note;
 }
