@@ -67,9 +67,9 @@ class Rehearsal:
                 self.ports[rid] = port
                 self.agents.append(
                     agent(
-                        self.world.url, rid, tmp / rid, "agent.autostart=false", f"controller.method={method}",
-                        "link.enabled=true", "link.bind=127.0.0.1", f"link.port={port}",
-                        f"link.key_file={self.key}", "agent.status_every_s=600",
+                        self.world.url, rid, tmp / rid, "agent.autostart=false",
+                        f"controller.method={method}", "link.enabled=true", "link.bind=127.0.0.1",
+                        f"link.port={port}", f"link.key_file={self.key}", "agent.status_every_s=600",
                     )
                 )  # fmt: skip
             for rid in self.ids:

@@ -80,7 +80,9 @@ def fetch_status(driver: Any, body: dict[str, Any]) -> int:
     )
 
 
-def test_the_page_of_a_real_rehearsal_shows_it_and_the_operator_steers_it(browser: Any, rehearsal: Any) -> None:
+def test_the_page_of_a_real_rehearsal_shows_it_and_the_operator_steers_it(
+    browser: Any, rehearsal: Any
+) -> None:
     r = rehearsal
     out = r.tmp / "run"
     station = r.arena("--until", "6000", "--web", "127.0.0.1:0", "--out", str(out), "--quiet", "--json")
@@ -122,7 +124,8 @@ def test_the_page_of_a_real_rehearsal_shows_it_and_the_operator_steers_it(browse
     summary = json.loads(station.out[-1])
     assert summary["ended"] == "operator" and summary["robots"] == ROBOTS
     assert summary["nas_truth_samples"] >= 1 and summary["nas_truth_mean_abs_diff"] <= 0.01
-    kinds = [(e["kind"], e.get("robot"), e.get("by")) for e in map(json.loads, open(out / "events.jsonl"))]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    kinds = [(e["kind"], e.get("robot"), e.get("by")) for e in events]
     assert ("stop", "kobot-02", "operator") in kinds and ("start", "kobot-02", "operator") in kinds
     assert not [k for k in kinds if k[0] == "robot_fault"], kinds
     header = (out / "series.csv").read_text().splitlines()[0].split(",")

@@ -282,9 +282,16 @@ def _experiment(args: argparse.Namespace) -> int:
     }
     station = Station.for_scenario(robots, scenario, settings, until, info)
     station.until = until
+    truth = _truth(args.truth)  # (first: a --truth that cannot be had is the only line)
     source = _open(url, settings, [r.body for r in robots])
     say_source(source)
-    truth = _truth(args.truth)
+    if truth is not None:
+        print(
+            f"{PROG}: truth {args.truth}: {truth.welcome.get('scenario')}, {truth.welcome.get('robots')} "
+            "slots (a rehearsal's: shown and recorded beside the tracked NAS, never used for it)",
+            file=sys.stderr,
+            flush=True,
+        )
     mode = "rehearsal" if truth is not None else args.command
     if truth is not None:
         station.info["truth"] = args.truth
@@ -319,12 +326,6 @@ def _truth(url: str | None) -> Any:
         stream = TruthStream(url)
     except TruthError as exc:
         fail(str(exc), PROG)
-    print(
-        f"{PROG}: truth {url}: {stream.welcome.get('scenario')}, {stream.welcome.get('robots')} slots "
-        "(rehearsal: shown and recorded beside the tracked NAS, never used for it)",
-        file=sys.stderr,
-        flush=True,
-    )
     return stream
 
 

@@ -12,7 +12,8 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future
 from typing import Any
 
 from kobot_agent.link import LinkClient, LinkError, Target
@@ -96,6 +97,11 @@ class StatusPoller:
 
     ``args`` go with every request (``{"lease_s": L}`` in a run, renewing the lease; none for
     ``watch``).  ``results`` holds (wall time, [(id, reply or LinkError), ...]) per round.
+
+    :meth:`submit` runs other link work (the operator's START and STOP from the live page) in
+    the same thread, between two rounds: so the link has one user during the run, and a round
+    that came back before such a command is in ``results`` before the command's future is done
+    (a reader that drains ``results`` first never takes an older round for news).
     """
 
     def __init__(
@@ -108,26 +114,60 @@ class StatusPoller:
         self.results: queue.Queue[tuple[float, list[tuple[str, Result]]]] = queue.Queue()
         self.rounds = 0
         self._stop = threading.Event()
+        self._jobs: queue.Queue[tuple[Callable[..., Any], tuple[Any, ...], Future[Any]] | None] = (
+            queue.Queue()
+        )
         self._thread = threading.Thread(target=self._run, name="kobot-arena-status", daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        """Run ``fn(*args)`` in the poller's thread before its next round; its result as a future.
+
+        A job submitted after :meth:`stop` is cancelled.
+        """
+        future: Future[Any] = Future()
+        if self._stop.is_set():
+            future.cancel()
+        else:
+            self._jobs.put((fn, args, future))
+        return future
+
     def _run(self) -> None:
         next_at = time.monotonic()
         while not self._stop.is_set():
-            results = self.link.request("STATUS", self.ids, self.args)
-            self.rounds += 1
-            self.results.put((time.time(), results))
-            next_at += self.period
-            now = time.monotonic()
-            if next_at < now:  # a slow round: skip ahead rather than burst
-                next_at = now
-            self._stop.wait(next_at - now)
+            if time.monotonic() >= next_at:
+                results = self.link.request("STATUS", self.ids, self.args)
+                self.rounds += 1
+                self.results.put((time.time(), results))
+                next_at += self.period
+                if next_at < time.monotonic():  # a slow round: skip ahead rather than burst
+                    next_at = time.monotonic()
+            try:
+                job = self._jobs.get(timeout=max(0.0, next_at - time.monotonic()))
+            except queue.Empty:
+                continue
+            if job is None:  # stop() woke us
+                break
+            fn, args, future = job
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn(*args))
+                except BaseException as exc:
+                    future.set_exception(exc)
+        while True:  # whatever was submitted and not run: cancelled
+            try:
+                job = self._jobs.get_nowait()
+            except queue.Empty:
+                break
+            if job is not None:
+                job[2].cancel()
 
     def stop(self) -> None:
         """Stop polling; returns once no request is in flight."""
         self._stop.set()
+        self._jobs.put(None)
         if self._thread.is_alive():
             self._thread.join(self.link.timeout * 2 + 5.0)
 

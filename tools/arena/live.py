@@ -65,7 +65,9 @@ class LiveFeed(StationObserver):
         now = self._clock()
         if now < self._next:
             return
-        self._next = max(self._next + self.period, now)
+        self._next += self.period
+        if self._next <= now:  # behind (a slow turn, the first one): the next a period from now
+            self._next = now + self.period
         self.publish(station)
 
     def publish(self, station: Station) -> None:

@@ -24,13 +24,14 @@ signal N ended it (every robot stopped and the folder written all the same); 2 f
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,7 +195,6 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
         station.truth = exp.truth.at
         _check_truth(exp)
     code = 0
-    operating = _Operating(exp.desk, settings.lease_s) if exp.desk is not None and exp.control else None
     with Signals() as signals:
         try:
             ids = check_fleet(exp) if exp.link is not None else []
@@ -220,6 +220,9 @@ def run_experiment(exp: Experiment, settings: Any, json_out: bool = False) -> in
             args = {"lease_s": settings.lease_s} if exp.control else None
             poller = StatusPoller(exp.link, started if exp.control else ids, settings.poll_s, args)
             poller.start()
+        operating = None
+        if exp.desk is not None and exp.control and poller is not None:
+            operating = _Operating(exp.desk, poller, settings.lease_s)
         try:
             why = _loop(exp, poller, signals, settings.max_silence_s, started, operating)
         finally:
@@ -321,8 +324,6 @@ def _loop(
         if exp.truth is not None and exp.truth.ended is not None and not truth_ended:
             truth_ended = True
             station.log("truth_ended", f"no more ground truth: {exp.truth.ended}")
-        if operating is not None and operating.serve(exp, started):
-            return "operator"
         if station.ended is not None:
             return station.ended
         if exp.until_steady and station.steady_reached:
@@ -334,6 +335,8 @@ def _loop(
         if quiet_s > max_silence_s:
             station.log("error", f"no pose frame for {max_silence_s:g} s: ending the run")
             return "silence"
+        # an operator's command that is done now came back after every round drained below
+        command_done = operating is not None and operating.done()
         if poller is not None:
             for wall, results in poller.drain():
                 station.on_statuses(results, wall)
@@ -347,6 +350,11 @@ def _loop(
                         return "robots"
                     if operating is not None:
                         operating.recheck(exp, results)
+        if command_done:
+            assert operating is not None
+            operating.finish(exp)
+        if operating is not None and operating.take(exp, started):
+            return "operator"
         if time.monotonic() >= next_report:
             next_report = time.monotonic() + REPORT_S
             now = _problems(source)
@@ -399,23 +407,25 @@ class _Operating:
       operator``, exit 0): every robot is stopped by the run's own end (STOP, retried) and the
       request is answered with those replies.
 
-    The link calls run in a worker thread (one at a time, in the order asked), never in the pose
-    loop and never in the web server's thread; their replies come back to the loop, which feeds
-    them to the station.
+    The link calls run in the STATUS poller's thread between two rounds (one at a time, in the
+    order asked), never in the pose loop and never in the web server's thread; their replies come
+    back to the loop, which feeds them to the station after the rounds that came back before them.
     """
 
-    def __init__(self, desk: OperatorDesk, lease_s: float) -> None:
+    def __init__(self, desk: OperatorDesk, poller: StatusPoller, lease_s: float) -> None:
         self.desk = desk
+        self.poller = poller
         self.lease_s = lease_s
-        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kobot-arena-operator")
         self.busy: tuple[Request, list[str], Future[Any]] | None = None
         #: the Stop all that ends the run (answered after the run's last STOP)
         self.ending: Request | None = None
 
-    def serve(self, exp: Experiment, started: list[str]) -> bool:
-        """One turn of the loop: finish the request in flight, take the next; True: end the run."""
-        if self.busy is not None and self.busy[2].done():
-            self._finish(exp)
+    def done(self) -> bool:
+        """Whether the command in flight has come back (then :meth:`finish` it, after the rounds)."""
+        return self.busy is not None and self.busy[2].done()
+
+    def take(self, exp: Experiment, started: list[str]) -> bool:
+        """Take the next request, unless one is in flight; True: Stop all, the run ends now."""
         if self.busy is not None:
             return False
         req = self.desk.take()
@@ -433,17 +443,18 @@ class _Operating:
         wanted = [req.robot] if req.robot is not None else list(started)
         if req.action == "stop":
             station.held.update(wanted)
-            self.busy = (req, wanted, self.pool.submit(link.stop, wanted))
+            self.busy = (req, wanted, self.poller.submit(link.stop, wanted))
             return False
         targets = [r for r in wanted if station.status[r].fields.get("state") != "RUNNING"]
         if not targets:
             req.finish({"message": f"{req.robot or 'every robot'}: RUNNING already"})
             return False
         station.held.difference_update(targets)  # from now on a RUNNING reply is what was asked for
-        self.busy = (req, targets, self.pool.submit(link.start, targets, self.lease_s))
+        self.busy = (req, targets, self.poller.submit(link.start, targets, self.lease_s))
         return False
 
-    def _finish(self, exp: Experiment) -> None:
+    def finish(self, exp: Experiment) -> None:
+        """Feed the station the replies of the command that came back, log them, answer the page."""
         assert self.busy is not None
         req, targets, future = self.busy
         self.busy = None
@@ -451,7 +462,7 @@ class _Operating:
         try:
             replies = future.result()
         except Exception as exc:  # the link's own errors come back as replies; anything else is a bug
-            req.refuse(f"the link failed: {exc}")
+            req.refuse(f"the link failed: {exc!r}")
             return
         results = dict(replies) if isinstance(replies, list) else replies
         station.on_statuses(list(results.items()), time.time(), expected=True)
@@ -487,15 +498,19 @@ class _Operating:
             exp.station.log(
                 "warning", f"stopped from the live page but RUNNING: STOP again to {', '.join(again)}"
             )
-            self.busy = (Request("stop", None), again, self.pool.submit(exp.link.stop, again))
+            self.busy = (Request("stop", None), again, self.poller.submit(exp.link.stop, again))
 
     def close(self, exp: Experiment, why: str) -> None:
         """The run is over: later requests are refused, the one in flight is finished first."""
         self.desk.close(why)
         if self.busy is not None:
-            self.busy[2].result()  # bounded: the link's timeouts
-            self._finish(exp)
-        self.pool.shutdown(wait=True)
+            with contextlib.suppress(Exception):  # bounded by the link's timeouts
+                self.busy[2].result(timeout=30.0)
+            if self.busy[2].done():
+                self.finish(exp)
+            else:
+                self.busy[0].refuse("the run ended before the link answered")
+                self.busy = None
 
 
 def _answer(action: str, robot: str | None, results: dict[str, Any]) -> dict[str, Any]:

@@ -46,6 +46,7 @@ class TruthStream:
         except ValueError as exc:
             raise TruthError(f"--truth {url}: {exc}") from None
         self.url = url
+        self.timeout = timeout
         try:
             self.sock = socket.create_connection((host, port), timeout=timeout)
         except OSError as exc:
@@ -85,9 +86,12 @@ class TruthStream:
                     raise TruthError(f"--truth {self.url}: a {wire.NAMES[kind]} before the WELCOME")
             left = deadline - time.monotonic()
             if left <= 0:
-                raise TruthError(f"--truth {self.url}: no WELCOME within {JOIN_TIMEOUT_S:g} s")
+                raise TruthError(f"--truth {self.url}: no WELCOME within {self.timeout:g} s")
             self.sock.settimeout(left)
-            data = self.sock.recv(65536)
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                raise TruthError(f"--truth {self.url}: no WELCOME within {self.timeout:g} s") from None
             if not data:
                 raise TruthError(f"--truth {self.url}: the world server closed the connection")
             self.reader.feed(data)

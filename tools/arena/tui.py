@@ -168,6 +168,8 @@ class TerminalView:
         if self._live is not None:
             self._live.stop()
             self._live = None
+            if not self.console.is_terminal:  # (a terminal's Live ends its last line; a file's does not)
+                self.console.line()
 
 
 def sparkline(values: list[float | None]) -> str:

@@ -73,7 +73,9 @@ class WorldFeed:
         now = self._clock()
         if now < self._next:
             return
-        self._next = max(self._next + self.period, now)
+        self._next += self.period
+        if self._next <= now:  # behind (a slow turn, the first one): the next a period from now
+            self._next = now + self.period
         if self.names() != self._names:
             self._scene()
         msg = self.update(view)
