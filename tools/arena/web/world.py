@@ -40,6 +40,7 @@ class WorldFeed:
         self._clock = clock
         self._next = 0.0
         self._names: list[str] = []
+        self._last: Any = None  #: the latest tick seen, published or not
         self.published = 0
         self._scene()
 
@@ -70,12 +71,16 @@ class WorldFeed:
 
     def __call__(self, view: Any) -> None:
         """The observer hook: a ``TickView`` of the tick that begins."""
+        self._last = view
         now = self._clock()
         if now < self._next:
             return
         self._next += self.period
         if self._next <= now:  # behind (a slow turn, the first one): the next a period from now
             self._next = now + self.period
+        self._publish(view)
+
+    def _publish(self, view: Any) -> None:
         if self.names() != self._names:
             self._scene()
         msg = self.update(view)
@@ -129,6 +134,8 @@ class WorldFeed:
             text, robot = "the world's clock starts", None
         elif name == "ended":
             text, robot = f"the run ends: {event.get('reason')}", None
+            if self._last is not None:  # the final state, due or not
+                self._publish(self._last)
         elif name in ("observer_joined", "observer_left"):
             text = f"an observer {'joined' if name == 'observer_joined' else 'left'}"
         else:
