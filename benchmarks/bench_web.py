@@ -2,6 +2,7 @@
 
     python benchmarks/bench_web.py [--robots 20] [--rate 10] [--seconds 60] [--viewers 100]
                                    [--loop-hz 120] [--loop-seconds 10] [--rounds 3] [--max-rate 20]
+                                   [--parts page,loop,station]
 
 1. **The page**: a feeder publishes ``--robots`` robots (moving poses, full table rows) at
    ``--rate`` updates a second for ``--seconds`` to one page in Debian's headless Chromium
@@ -18,6 +19,14 @@
    times alternately: how late each tick wakes (p50, p99, max), how long ``publish()`` takes and
    the web server thread's CPU.  Beside it the same paced loop runs in another process (which
    shares no interpreter lock with the server): what the machine's load alone does to a loop.
+3. **The station's own pose loop**: a NatNet stream of ``--robots`` rigid bodies at ``--loop-hz``
+   from another process (sim_hal/mocap/natnet.py's streamer, as a world server or Motive sends
+   it, each frame stamped with the sender's monotonic clock), read by the station's NatNet
+   source into a :class:`~tools.arena.station.Station` that feeds the live page through
+   :class:`~tools.arena.live.LiveFeed` (10 updates a second) and a WebView, exactly the calls
+   ``kobot-arena run --web`` makes per frame; with 0 and ``--viewers`` viewers, ``--rounds``
+   times alternately: the time from a frame's send to the end of its processing (p50, p99,
+   max), frames lost, the feed's cost per published update, and the web thread's CPU.
 
 The load average is printed before and after: the build machine is shared.
 """
@@ -59,6 +68,29 @@ async def run():
             t.cancel()
     print(min(counts), sum(counts), flush=True)
 asyncio.run(run())
+"""
+
+#: a NatNet stream of n bodies circling the real-4 arena at hz, stamped with this clock (time.monotonic)
+_STREAM = r"""
+import math, sys, time
+from sim_hal.mocap.natnet import MocapBody, NatNetStreamer
+url, n, hz, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+s = NatNetStreamer(url)
+period = 1.0 / hz
+next_at = time.monotonic()
+end = next_at + seconds
+sent = 0
+while next_at < end:
+    delay = next_at - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+    now = time.monotonic()
+    bodies = [MocapBody(i + 1, 1.4 + 1.1 * math.cos(0.3 * now + i), 0.7 + 0.5 * math.sin(0.3 * now + i),
+                        0.3 * now + i + math.pi / 2, True) for i in range(n)]
+    s.publish(time.monotonic(), bodies)
+    sent += 1
+    next_at += period
+print(sent, flush=True)
 """
 
 #: the same paced loop in another process (no GIL shared with the server): how late the machine runs
@@ -258,6 +290,105 @@ def viewers_vs_none(robots: int, viewers: int, hz: float, seconds: float, rounds
     view.close()
 
 
+def station_loop(robots: int, viewers: int, hz: float, seconds: float, rounds: int) -> None:
+    """The station's NatNet loop feeding the page, with 0 and ``viewers`` viewers (part 3 above)."""
+    import socket
+
+    from sim_hal.scenario import load_scenario
+    from tools.arena.config import StationConfig
+    from tools.arena.live import LiveFeed
+    from tools.arena.sources import open_source
+    from tools.arena.station import ArenaRobot, Station
+
+    scenario = load_scenario("real-4")
+    arena_robots = [ArenaRobot(f"kobot-{i + 1:02d}", i + 1) for i in range(robots)]
+    view = WebView()
+    view.start()
+    assert view.native_id is not None
+    scene = messages.scene_from_scenario(scenario, [r.id for r in arena_robots], "run")
+    summary: dict[int, list[tuple[float, ...]]] = {0: [], viewers: []}
+    for _ in range(rounds):
+        for n in (0, viewers):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind(("127.0.0.1", 0))
+                port = probe.getsockname()[1]
+            source = open_source(f"natnet://127.0.0.1:{port}?version=4.1", bodies=range(1, robots + 1))
+            station = Station.for_scenario(arena_robots, scenario, StationConfig())
+            feed = LiveFeed([view], scene)
+            station.observers.append(feed)
+            proc = None
+            if n:
+                proc = subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-c",
+                        _VIEWERS,
+                        f"ws://127.0.0.1:{view.port}/ws",
+                        str(n),
+                        str(seconds + 4),
+                    ],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+                time.sleep(1.0)
+            stream = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    _STREAM,
+                    f"natnet://127.0.0.1:{port}",
+                    str(robots),
+                    str(hz),
+                    str(seconds),
+                ],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            station.begin()
+            lat, feed_cost = [], []
+            web0, cpu0, wall0 = thread_cpu(view.native_id), time.process_time(), time.monotonic()
+            while stream.poll() is None or time.monotonic() - wall0 < 1.0:
+                frame = source.read(0.2)
+                if frame is None:
+                    if stream.poll() is not None:
+                        break
+                    continue
+                station.on_frame(frame)
+                before = feed.published
+                start = time.perf_counter()
+                feed.poll(station)
+                if feed.published > before:
+                    feed_cost.append(time.perf_counter() - start)
+                lat.append(time.monotonic() - frame.t)
+            wall = time.monotonic() - wall0
+            web = 100 * (thread_cpu(view.native_id) - web0) / wall
+            cpu = 100 * (time.process_time() - cpu0) / wall
+            sent = int(stream.communicate(timeout=30)[0].split()[-1])
+            got = ""
+            if proc is not None:
+                out, _ = proc.communicate(timeout=60)
+                got = f"; each viewer got >= {int(out.split()[-2])} frames"
+            source.close()
+            lost = sent - len(lat)
+            summary[n].append((pct(lat, 0.5), pct(lat, 0.99), max(lat), pct(feed_cost, 0.5), web))
+            print(
+                f"  {n:3d} viewers: frame send -> processed (ms) p50 {1e3 * pct(lat, 0.5):.2f}, p99"
+                f" {1e3 * pct(lat, 0.99):.2f}, max {1e3 * max(lat):.1f}; frames {len(lat)} of {sent}"
+                f" (lost {lost}); feed per published update (us) p50 {1e6 * pct(feed_cost, 0.5):.0f},"
+                f" p99 {1e6 * pct(feed_cost, 0.99):.0f} ({len(feed_cost)} updates); this process"
+                f" {cpu:.1f} % of a core, the web thread {web:.1f} %{got}; load {os.getloadavg()[0]:.1f}"
+            )
+    for n, rows in summary.items():
+        p50, p99, worst, cost, web = (sorted(col)[len(col) // 2] for col in zip(*rows, strict=True))
+        print(
+            f"  median over {rounds} rounds, {n:3d} viewers: send -> processed p50 {1e3 * p50:.2f} ms,"
+            f" p99 {1e3 * p99:.2f} ms, max {1e3 * worst:.1f} ms; feed {1e6 * cost:.0f} us an update;"
+            f" web thread {web:.1f} %"
+        )
+    view.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=int, default=20)
@@ -268,15 +399,27 @@ def main() -> None:
     p.add_argument("--loop-seconds", type=float, default=10.0)
     p.add_argument("--rounds", type=int, default=3, help="alternating runs with 0 and --viewers viewers")
     p.add_argument("--max-rate", type=float, default=20.0, help="WebView max_rate: frames/s a viewer gets")
+    p.add_argument("--parts", default="page,loop,station", help="which parts to run (page, loop, station)")
     args = p.parse_args()
+    parts = set(args.parts.split(","))
     print(f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"load average before: {load()}")
-    page(args.robots, args.rate, args.seconds)
-    print(
-        f"publisher loop at {args.loop_hz:g} Hz, {args.robots} robots, {args.loop_seconds:g} s each,"
-        f" viewers get {args.max_rate:g} frames/s:"
-    )
-    viewers_vs_none(args.robots, args.viewers, args.loop_hz, args.loop_seconds, args.rounds, args.max_rate)
+    if "page" in parts:
+        page(args.robots, args.rate, args.seconds)
+    if "loop" in parts:
+        print(
+            f"publisher loop at {args.loop_hz:g} Hz, {args.robots} robots, {args.loop_seconds:g} s each,"
+            f" viewers get {args.max_rate:g} frames/s:"
+        )
+        viewers_vs_none(
+            args.robots, args.viewers, args.loop_hz, args.loop_seconds, args.rounds, args.max_rate
+        )
+    if "station" in parts:
+        print(
+            f"the station's NatNet loop: {args.robots} bodies at {args.loop_hz:g} Hz, {args.loop_seconds:g} s"
+            " each, the page fed 10 updates/s:"
+        )
+        station_loop(args.robots, args.viewers, args.loop_hz, args.loop_seconds, args.rounds)
     print(f"load average after: {load()}")
 
 

@@ -52,12 +52,13 @@ class Rehearsal:
         self.key.write_text(KEY)
         self.key.chmod(0o600)
         self.mocap_port = free_port()
+        self.ids = [f"kobot-{k:02d}" for k in range(1, robots + 1)]
+        # --ids: robot k holds slot k (its rigid body k, the inventory's mocap_id), whatever the join order
         self.world = ServerProcess(
             "--scenario", scenario, "--robots", str(robots), "--method", method, "--speed", str(speed),
             "--seed", str(seed), "--mocap", f"natnet://127.0.0.1:{self.mocap_port}", *mocap_args,
-            "--out", str(tmp / "truth"),
+            "--ids", ",".join(self.ids), "--out", str(tmp / "truth"),
         )  # fmt: skip
-        self.ids = [f"kobot-{k:02d}" for k in range(1, robots + 1)]
         self.ports: dict[str, int] = {}
         self.agents: list[subprocess.Popen] = []
         self.client = LinkClient(KEY.encode(), "test@rehearsal")

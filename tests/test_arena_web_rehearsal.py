@@ -34,7 +34,8 @@ from sim_hal.scenario import load_scenario
 
 ROBOTS = 4
 #: a screenshot of the page for the docs: KOBOT_SCREENSHOT=docs/figures/arena-web.png, after
-#: KOBOT_SCREENSHOT_AFTER wall seconds of the run (the README's figure was taken so)
+#: KOBOT_SCREENSHOT_AFTER wall seconds of the run, the world at KOBOT_SCREENSHOT_SPEED, the run's
+#: --until KOBOT_SCREENSHOT_UNTIL (docs/arena.md's figure was taken so)
 SCREENSHOT = os.environ.get("KOBOT_SCREENSHOT")
 
 
@@ -85,7 +86,8 @@ def test_the_page_of_a_real_rehearsal_shows_it_and_the_operator_steers_it(
 ) -> None:
     r = rehearsal
     out = r.tmp / "run"
-    station = r.arena("--until", "6000", "--web", "127.0.0.1:0", "--out", str(out), "--quiet", "--json")
+    until = os.environ.get("KOBOT_SCREENSHOT_UNTIL", "6000") if SCREENSHOT else "6000"
+    station = r.arena("--until", until, "--web", "127.0.0.1:0", "--out", str(out), "--quiet", "--json")
     try:
         url = station.operator_url()
         viewer_url = url.split("#", 1)[0]

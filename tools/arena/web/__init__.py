@@ -1,4 +1,4 @@
-"""The live web view of an experiment (docs/arena-web.md): one page, fed by the station or the world server.
+"""The live web view of an experiment (docs/arena.md, "The live view"): one page, many feeders.
 
 ``WebView`` (tools/arena/web/server.py) serves the page and the message stream; it needs
 aiohttp (the ``arena`` extra), imported only when ``WebView`` is first looked up here, so that

@@ -4,7 +4,7 @@ A control request must come from a page this server served (its ``Origin`` heade
 this server's own origins) and carry the session token (the ``X-Kobot-Token`` header),
 compared in constant time.  Anything else is refused (HTTP 403) and counted by kind; each
 kind is logged once, the first time, never once per request, and never with a token in it.
-Stdlib only (docs/arena-web.md, "Security").
+Stdlib only (docs/arena.md, "The token and who may steer").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The views' message schema (docs/arena-web.md): scene, update and event dicts, and their encoding.
+"""The views' message schema (docs/arena.md, "The live view"): scene, update and event dicts.
 
 Whoever feeds a view (the station, the world server, a replay, tools/arena/web/demo.py) builds
 these dicts, with the helpers below or by hand, and hands them to ``WebView`` or

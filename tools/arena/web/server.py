@@ -9,7 +9,7 @@ handed to every viewer's bounded queue; a viewer whose queue is full loses its o
 (``updates_dropped``), a viewer that takes longer than ``SEND_TIMEOUT_S`` to accept one is
 disconnected.  Each viewer has its own sending task, so a slow viewer slows only itself.
 
-Endpoints (docs/arena-web.md): ``GET /`` the page, ``GET /static/NAME`` its assets (package
+Endpoints (docs/arena.md, "Endpoints"): ``GET /`` the page, ``GET /static/NAME`` its assets (package
 data), ``GET /ws`` the message stream (read-only, no token), ``POST /api/operator`` and
 ``POST /api/control`` (token and origin checked by tools/arena/web/guard.py).
 """

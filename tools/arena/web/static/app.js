@@ -1,4 +1,4 @@
-// The kobot arena live page (docs/arena-web.md): vanilla JS, no library, no network but its own server.
+// The kobot arena live page (docs/arena.md, "The live view"): vanilla JS, no library, no network but its own server.
 //
 // Messages arrive on one WebSocket (/ws): scene, history, update, event.  Updates are drawn in
 // the next animation frame (a newer one replaces one not drawn yet: the page never builds a
@@ -417,8 +417,8 @@ function drawChart() {
   ctx.rect(L, T - 2, pw, ph + 4);
   ctx.clip();
   series(ctx, s.t, s.nas_self, X, Y, COLOURS.self, 1.5, [2, 3], false);
-  series(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4], false);
   series(ctx, s.t, s.nas, X, Y, COLOURS.tracked, 2, [], true);
+  series(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4], false); // dashed, over the tracked line
   ctx.restore();
   if (finite(view.tSteady)) {
     const x = X(view.tSteady);
