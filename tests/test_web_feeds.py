@@ -133,7 +133,7 @@ def test_a_replay_page_scrubs_the_recorded_run_with_its_slider(tmp_path: Path) -
     run = tmp_path / "run"
     recorded_run(run)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.arena", "replay", str(run), "--web", "127.0.0.1:0"],
+        [sys.executable, "-m", "tools.arena", "replay", str(run), "--web", "127.0.0.1:0", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -145,6 +145,8 @@ def test_a_replay_page_scrubs_the_recorded_run_with_its_slider(tmp_path: Path) -
                 url = line.strip().rsplit(" ", 1)[-1]
                 break
         assert url is not None, proc.stderr.read() if proc.poll() is not None else "no URL"
+        summary = json.loads(proc.stdout.readline())  # --json: the summary, still the last line
+        assert summary["ended"] == "replay" and summary["nas_samples"] == 11
         ws = WsViewer(url)
         try:
             scene = ws.wait_for(lambda m: m.get("type") == "scene", 10.0)

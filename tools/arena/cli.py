@@ -562,10 +562,12 @@ def _replay(args: argparse.Namespace) -> int:
             fail(problem, PROG)
         folder = RunFolder(args.out, poses=False)
         station.observers.append(folder)
-    index = None
-    if args.web:
+    index, views = None, []
+    if args.web:  # opened first: its URL before the summary, which stays the last line of stdout
         from tools.arena.replayview import ReplayIndex
+        from tools.arena.web.cli import open_views
 
+        views = open_views(args, PROG)
         index = ReplayIndex(station)
         station.observers.append(index)
     replay_folder(station, source, duration if args.scenario is None and args.until is None else None)
@@ -579,7 +581,7 @@ def _replay(args: argparse.Namespace) -> int:
     if index is not None:
         from tools.arena.replayview import serve_replay
 
-        return serve_replay(args, PROG, index, scenario, path, recorded)
+        return serve_replay(views, PROG, index, scenario, path, recorded)
     return 0
 
 

@@ -153,14 +153,12 @@ class ReplayIndex(StationObserver):
 
 
 def serve_replay(
-    args: Any, prog: str, index: ReplayIndex, scenario: Any, path: Path, recorded: dict[str, Any]
+    views: list[Any], prog: str, index: ReplayIndex, scenario: Any, path: Path, recorded: dict[str, Any]
 ) -> int:
-    """Serve the replay's page until Ctrl-C or SIGTERM (exit 0)."""
+    """Serve the replay in ``views`` (opened by the caller) until Ctrl-C or SIGTERM (exit 0)."""
     from tools.arena.run import Signals
-    from tools.arena.web.cli import open_views
 
     events = index.load_recorded(path if path.is_dir() else path.parent, recorded)
-    views = open_views(args, prog)
     for view in views:
         view.set_replay(index.seek)
         view.publish_scene(
