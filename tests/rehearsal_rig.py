@@ -12,10 +12,12 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import queue
 import signal
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +169,20 @@ class Rehearsal:
             "--out", str(self.tmp / out), "--quiet", "--json", *args,
         ]  # fmt: skip
 
+    def arena(self, *args: str) -> Station:
+        """``kobot-arena run`` of this fleet (``args`` added), its truth from the world's observer
+        join (``--truth``), its output read as it comes."""
+        cmd = [
+            *tool_arena(), "run", "--inventory", str(self.inventory), "--key-file", str(self.key),
+            "--counter-file", str(self.tmp / "counter.json"), "--source", self.source("4.1"),
+            "--scenario", "real-4", "--set", "station.align_samples=true", "--truth", self.server.url, *args,
+        ]  # fmt: skip
+        return Station(cmd)
+
+    def state_map(self) -> dict[str, str | None]:
+        """Every robot's state by id (None: no good reply)."""
+        return dict(zip(self.ids, self.states(), strict=True))
+
     def finish_world(self, timeout: float = 60.0) -> dict[str, Any]:
         """SIGTERM to the world (it writes the truth), then its summary; the agents end with it."""
         if self.server.proc.poll() is None:
@@ -196,6 +212,69 @@ class Rehearsal:
         for proc in self.agents:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(10)
+
+    def __enter__(self) -> Rehearsal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Station:
+    """A ``kobot-arena`` process: its stdout lines as they come, stderr kept."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.out: list[str] = []
+        self.err: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        threading.Thread(target=self._read_err, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.out.append(line)
+            self.lines.put(line)
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.err.append(line)
+
+    def line_with(self, needle: str, timeout: float) -> str:
+        """The first stdout line holding ``needle`` (from now on), within ``timeout`` s."""
+        deadline = threading.Event()
+        timer = threading.Timer(timeout, deadline.set)
+        timer.start()
+        try:
+            while not deadline.is_set():
+                try:
+                    line = self.lines.get(timeout=0.2)
+                except queue.Empty:
+                    if self.proc.poll() is not None and self.lines.empty():
+                        break
+                    continue
+                if needle in line:
+                    return line.strip()
+        finally:
+            timer.cancel()
+        raise AssertionError(f"no {needle!r} on the station's stdout: {self.stderr()[-3000:]}")
+
+    def operator_url(self, timeout: float = 60.0) -> str:
+        return self.line_with("operator page", timeout).rsplit(" ", 1)[-1]
+
+    def stderr(self) -> str:
+        return "".join(self.err)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(10)
 
 
 def tool_arena() -> list[str]:
