@@ -1,5 +1,5 @@
-"""The station without robots: NAS from poses, tracking loss, steady state, the run folder and its replay,
-calibration, the inventory's mocap_id, and kobot-arena's command line."""
+"""The station without robots: NAS from poses, tracking loss, the run folder and its replay, calibration,
+the inventory's mocap_id, and kobot-arena's command line (the steady state: tests/test_arena_steady.py)."""
 
 from __future__ import annotations
 
@@ -24,12 +24,6 @@ from tools.arena.record import RunFolder
 from tools.arena.sources import PoseFrame, TrackedPose, Transform2D
 from tools.arena.sources.replay import ReplaySource
 from tools.arena.station import ArenaRobot, Station
-from tools.arena.steady import (
-    SteadyDetector,
-    mser_truncation,
-    offline_t_steady,
-    online_t_steady,
-)
 from tools.inventory import InventoryError, parse_inventory
 
 ARENA = [sys.executable, "-m", "tools.arena"]
@@ -155,65 +149,6 @@ def test_a_robot_that_stops_during_the_run_is_a_fault_event() -> None:
         ("robot_fault", "kobot-01"),
         ("robot_fault", "kobot-01"),
     ]
-
-
-# -- steady state -------------------------------------------------------------------------------
-
-
-@settings(max_examples=50, deadline=None)
-@given(st.lists(st.sampled_from([0.0, 0.25, 0.5, 0.75, 1.0]), min_size=0, max_size=400), st.integers(1, 80))
-def test_the_online_detector_marks_the_first_sample_the_batch_rule_holds_at(values, lag) -> None:
-    window, tol = 50, 0.1025  # means move in steps of 0.005: the tolerance is never a tie
-    samples = [(10.0 * k, v) for k, v in enumerate(values)]
-    c = np.concatenate([[0.0], np.cumsum(values)])
-    means = (c[window:] - c[:-window]) / window if len(values) >= window else np.array([])
-    expected = None
-    for i in range(lag, len(means)):
-        if abs(means[i] - means[i - lag]) <= tol:
-            expected = samples[i + window - 1][0]
-            break
-    assert online_t_steady(samples, window, lag, tol) == expected
-
-
-def test_mser_cuts_a_transient_and_keeps_a_stationary_series() -> None:
-    rng = np.random.default_rng(3)
-    flat = list(rng.normal(0.5, 0.05, 600))
-    assert mser_truncation(flat) <= 50
-    ramp = [min(0.7, 0.1 + 0.002 * k) + rng.normal(0, 0.02) for k in range(800)]
-    d = mser_truncation(ramp)
-    assert 200 <= d <= 400  # the ramp ends at sample 300
-    samples = [(10.0 * k, v) for k, v in enumerate(ramp)]
-    assert offline_t_steady(samples, 100) == samples[d + 99][0]
-
-
-def test_online_and_offline_agree_within_the_documented_tolerance_on_simulated_series() -> None:
-    """docs/arena.md "Steady state": the full validation is kobot-arena validate-steady; here a
-    slice of it (real-4, every method, seeds 100..103) must meet the documented agreement."""
-    from tools.arena.steady import AGREEMENT
-    from tools.arena.validate import validate
-
-    report = validate(["real-4"], ["beeclust", "lba", "rla"], [100, 101, 102, 103], workers=2)
-    assert report["all"]["within"] >= AGREEMENT, report["all"]
-    for row in report["runs"]:
-        assert row["online"] is not None
-
-
-def test_the_detector_is_fed_live_by_the_station_and_marks_t_steady() -> None:
-    s = station()
-    s.begin()
-    rng = np.random.default_rng(1)
-    for k in range(300):
-        on = rng.random() < 0.5
-        s.on_frame(frame(10.0 * k, {1: ON if on else OFF, 2: ON, 3: OFF, 4: OFF}))
-    values = [x.nas for x in s.samples]
-    assert s.t_steady == online_t_steady(
-        list(zip([x.t for x in s.samples], values, strict=True)), 100, None, 0.05
-    )
-    assert s.t_steady is not None and any(e.kind == "steady" for e in s.events)
-    det = SteadyDetector(100, None, 0.05)
-    for x in s.samples:
-        det.add(x.t, x.nas)
-    assert det.t_steady == s.t_steady and det.level == s.summary()["nas_at_steady"]
 
 
 # -- the run folder and its replay --------------------------------------------------------------
@@ -510,19 +445,21 @@ def test_an_overhead_source_without_its_module_is_one_line_exit_2(tmp_path: Path
     lag=st.one_of(st.none(), st.integers(1, 30)),
     window=st.one_of(st.none(), st.integers(1, 30)),
     tol=st.floats(0.001, 1.0),
+    min_fraction=st.floats(0.0, 1.0),
+    duration=st.floats(10.0, 200.0),
     align=st.booleans(),
     seed=st.integers(0, 1000),
 )
 def test_any_accepted_config_runs_and_replays_to_the_same_series(
-    tmp_path_factory, hold, poses_every, lag, window, tol, align, seed
+    tmp_path_factory, hold, poses_every, lag, window, tol, min_fraction, duration, align, seed
 ) -> None:
     """Accepted means runnable: whatever load_station_config accepts, a run honours and replays exactly."""
     overrides = [
         ("hold_s", hold), ("poses_every_s", poses_every), ("steady.lag", lag), ("steady.window", window),
-        ("steady.tol", tol), ("align_samples", align),
+        ("steady.tol", tol), ("steady.min_fraction", min_fraction), ("align_samples", align),
     ]  # fmt: skip
     cfg = load_station_config(None, overrides)
-    scenario = load_scenario("real-4", [("nas.interval_s", 1.0)])
+    scenario = load_scenario("real-4", [("nas.interval_s", 1.0), ("duration", duration)])
     out = tmp_path_factory.mktemp("run")
     live = Station.for_scenario(ROBOTS, scenario, cfg)
     folder = RunFolder(out)

@@ -346,13 +346,14 @@ def test_the_self_reported_nas_comes_from_status(lab, recorders) -> None:
 
 
 def test_until_steady_ends_the_run_at_the_steady_state(lab, recorders) -> None:
-    """Two windows of NAS that agree: with 0.1 s samples a window is 10 s, steady at 20 s of run time."""
+    """Two windows of NAS that agree (0.1 s samples: a window is 10 s, from 20 s on) and 0.7 of the
+    scenario's planned 30 s: steady at 21 s of run time."""
     inv = inventory(lab, [(rec.id, srv.address[1]) for rec, srv in recorders])
     lab["source"] = lab["source"].replace("speed=1", "speed=4")
-    p = arena(lab, inv, "--until", "steady", "--set", "nas.interval_s=0.1", "--json")
+    p = arena(lab, inv, "--until", "steady", "--set", "nas.interval_s=0.1", "--set", "duration=30", "--json")
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout.strip().splitlines()[-1])
-    assert summary["ended"] == "steady" and 19.8 <= summary["t_steady"] <= 20.2
+    assert summary["ended"] == "steady" and 20.8 <= summary["t_steady"] <= 21.2
     assert summary["duration_s"] == summary["t_steady"] and summary["nas_at_steady"] == 1.0
     assert all(rec.state == "STOPPED" for rec, _ in recorders)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from hal.cliutil import Parser, fail, strict_json
-from hal.config import ConfigError, parse_override
+from hal.config import ConfigError, build, parse_override
 from kobot_agent import __version__
 from tools.inventory import InventoryError, add_limit_option, limited, load_inventory
 
@@ -84,11 +84,21 @@ def build_parser() -> Parser:
     val = sub.add_parser(
         "validate-steady", help="the steady-state rule against the offline reading, simulated"
     )
-    val.add_argument("--seeds", default="100..119", metavar="A..B", help="simulation seeds")
-    val.add_argument("--scenarios", default="real-4,paper-static", metavar="A,B", help="scenarios")
-    val.add_argument("--methods", default="beeclust,lba,rla", metavar="A,B", help="methods")
+    val.add_argument("--seeds", default="3000..3099", metavar="A..B", help="simulation seeds")
+    val.add_argument(
+        "--scenarios", default="real-4,real-6,paper-static,paper-dynamic", metavar="A,B", help="scenarios"
+    )
+    val.add_argument(
+        "--methods",
+        default="beeclust,lba,rla-cyclical,rla-vdbe",
+        metavar="A,B",
+        help="beeclust, lba, rla (the scenario's schedule), rla-cyclical, rla-vdbe",
+    )
     val.add_argument("--lag", type=int, metavar="N", help="rule lag (samples; default: one window)")
     val.add_argument("--tol", type=float, metavar="X", help="rule tolerance (default: the rule's, 0.05)")
+    val.add_argument(
+        "--min-fraction", type=float, metavar="F", help="not steady before F of the phase (default: 0.7)"
+    )
     val.add_argument("--workers", type=int, default=2, metavar="N", help="parallel simulations")
     val.add_argument("--json", action="store_true", help="the table as JSON on the last line of stdout")
     return p
@@ -446,7 +456,7 @@ def _replay(args: argparse.Namespace) -> int:
     scen_over, station_over = _split_overrides(args.overrides)
     rec_settings = recorded.get("settings") or {}
     steady = rec_settings.get("steady") or {}
-    base = [(f"steady.{k}", steady[k]) for k in ("window", "lag", "tol") if k in steady]
+    base = [(f"steady.{k}", steady[k]) for k in ("window", "lag", "tol", "min_fraction") if k in steady]
     for key in ("hold_s", "align_samples"):
         if key in rec_settings:
             base.append((key, rec_settings[key]))
@@ -474,7 +484,8 @@ def _replay(args: argparse.Namespace) -> int:
     info = {"scenario": scenario.name, "replay_of": str(path), "method": recorded.get("method")}
     if args.until is not None and not (math.isfinite(args.until) and args.until > 0):
         raise ValueError(f"--until {args.until:g}: expected seconds > 0")
-    station = Station.for_scenario(robots, scenario, settings, args.until, info)
+    planned = args.until if args.until is not None else steady.get("planned_s")  # as the run had it
+    station = Station.for_scenario(robots, scenario, settings, planned, info)
     station.until = args.until
     if settings.align_samples and rec_settings.get("t0_source") is not None:
         station.grid_t0 = float(rec_settings["t0_source"])
@@ -515,14 +526,17 @@ def _labels(poses: Path) -> dict[int, str]:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from tools.arena.validate import format_table, parse_seeds, validate
+    from tools.arena.steady import SteadyRule
+    from tools.arena.validate import format_table, parse_methods, parse_seeds, validate
 
     seeds = parse_seeds(args.seeds)
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = parse_methods(args.methods)
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    report = validate(scenarios, methods, seeds, lag=args.lag, tol=args.tol, workers=args.workers)
+    given = {"lag": args.lag, "tol": args.tol, "min_fraction": args.min_fraction}
+    rule = build(SteadyRule, {k: v for k, v in given.items() if v is not None})
+    report = validate(scenarios, methods, seeds, rule=rule, workers=args.workers)
     print(format_table(report), file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(strict_json(report))

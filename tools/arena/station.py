@@ -155,7 +155,9 @@ class Station:
 
     ``robots``: the robots in the run; ``cue``: (x, y, radius) of the cue; ``move``: where and when
     (run time) the cue moves, if it does; ``interval_s`` and ``steady_samples`` the scenario's NAS
-    sampling; ``settings`` the station's config (hold_s, poses_every_s, the steady rule).
+    sampling; ``settings`` the station's config (hold_s, poses_every_s, the steady rule);
+    ``planned_s`` the run's planned duration, which the steady rule's minimum is a fraction of
+    (None: no minimum).
     """
 
     def __init__(
@@ -167,6 +169,7 @@ class Station:
         interval_s: float = 10.0,
         steady_samples: int = 100,
         move: tuple[float, float, float] | None = None,
+        planned_s: float | None = None,
         info: Mapping[str, Any] | None = None,
         clock: Any = time.monotonic,
     ) -> None:
@@ -185,8 +188,9 @@ class Station:
         self.tracks: dict[int, Track] = {r.body: Track(r) for r in self.robots}
         self.status: dict[str, RobotStatus] = {r.id: RobotStatus(r.id) for r in self.robots}
         self.observers: list[StationObserver] = []
-        window = settings.steady.window or steady_samples
-        self.steady = SteadyDetector(window, settings.steady.lag, settings.steady.tol)
+        self.planned_s = planned_s
+        first = self.change_time if self.change_time is not None else planned_s
+        self.steady = settings.steady.detector(steady_samples, 0.0, first)
         self.steady_after: SteadyDetector | None = None
         self.samples: list[NasSample] = []
         self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
@@ -219,12 +223,13 @@ class Station:
     ) -> Station:
         """A station for a kobot-sim scenario (its cue, its move, its NAS sampling).
 
-        A moving cue moves at ``change_at`` x the run's ``duration`` (the scenario's own without one).
+        A moving cue moves at ``change_at`` x the run's ``duration`` (the scenario's own without one),
+        and the steady rule's minimum is a fraction of each phase of that duration.
         """
         c = scenario.cue
         move = None
+        total = duration if duration is not None else scenario.duration
         if c.move_to is not None:
-            total = duration if duration is not None else scenario.duration
             move = (float(c.move_to[0]), float(c.move_to[1]), total * c.change_at)
         return cls(
             robots,
@@ -233,6 +238,7 @@ class Station:
             interval_s=scenario.nas.interval_s,
             steady_samples=scenario.nas.steady_samples,
             move=move,
+            planned_s=total,
             info={"scenario": scenario.name, **(info or {})},
         )
 
@@ -363,7 +369,9 @@ class Station:
         x, y, _ = self.move
         self.cue = (x, y, self.cue[2])
         self.cue_moved = True
-        self.steady_after = SteadyDetector(self.steady.window, self.steady.lag, self.steady.tol)
+        start = self.move[2]  # the phase after the move: from the planned move to the planned end
+        rest = None if self.planned_s is None else self.planned_s - start
+        self.steady_after = self.settings.steady.detector(self.steady_samples, start, rest)
         self._event(
             "cue_moved", f"the cue moves to ({x:g}, {y:g}): move the light now", t=t, data={"x": x, "y": y}
         )
@@ -583,7 +591,14 @@ class Station:
         out["settings"] = {
             "hold_s": self.hold_s,
             "interval_s": self.interval_s,
-            "steady": {"window": k, "lag": self.steady.lag, "tol": self.steady.tol},
+            "steady": {
+                "window": k,
+                "lag": self.steady.lag,
+                "tol": self.steady.tol,
+                "min_fraction": self.settings.steady.min_fraction,
+                "planned_s": self.planned_s,
+                "not_before": self.steady.not_before,
+            },
             "poses_every_s": self.settings.poses_every_s,
             "align_samples": self.settings.align_samples,
             "t0_source": self.grid_t0 if self.settings.align_samples else self.t0,
