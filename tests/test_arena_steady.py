@@ -220,3 +220,12 @@ def test_validate_steady_judges_short_simulated_runs() -> None:
     for g in report["groups"]:
         assert 0 < g["spread"] < 0.2 and 0.7 <= g["stop_fraction_median"] < 1.0
     assert "| real-4 rla-vdbe (3) |" in format_table(report)
+
+
+def test_the_config_table_gives_every_key_of_the_rule_with_its_default() -> None:
+    from dataclasses import fields
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "arena.md").read_text()
+    for f in fields(SteadyRule):
+        default = "null" if f.default is None else f"{f.default:g}"
+        assert f"| `steady.{f.name}` | {default} |" in text, f.name
