@@ -16,7 +16,8 @@ Per run, and as medians with [min, max] over the seeds:
   the truth sample's own tick;
 - ``t_steady``: the steady state the station marks live (where ``--until steady`` ends), the same
   rule over the truth series (``t_steady_truth``), and the offline MSER-5 reading of the truth
-  series (``t_offline``): ``online - offline`` and whether it is within the documented tolerance;
+  series (``t_offline``): ``online - offline``, and whether the station's and the truth's agree
+  (the rule's minimum is 0.7 of ``--until``: a run shorter than two windows has none);
 - the self-reported NAS (from STATUS ``intensity``, polled every ``station.poll_s`` of wall time):
   its mean minus the tracked NAS's (``self_bias``) and its mean absolute difference (``self_mad``);
 - the world's late commands per robot-tick, overruns and achieved speed, and the wall time.
@@ -43,7 +44,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from rehearsal_rig import Rehearsal, exact_share, last_json, station_vs_truth  # noqa: E402
 
-from tools.arena.steady import TOLERANCE_WINDOWS, offline_t_steady, online_t_steady  # noqa: E402
+from tools.arena.steady import SteadyRule, offline_t_steady, online_t_steady  # noqa: E402
 
 WINDOW = 100  # the scenario's nas.steady_samples: the rule's default window
 TOL = 0.05
@@ -76,7 +77,8 @@ def one_run(tmp: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     truth = [(t, b) for t, _, b in pairs]
     online = summary["t_steady"]
     offline = offline_t_steady(truth, WINDOW)
-    low, high = (w * WINDOW * 10.0 for w in TOLERANCE_WINDOWS)
+    not_before = SteadyRule().not_before(0.0, args.until)  # the planned duration is --until
+    truth_t_steady = online_t_steady(truth, WINDOW, None, TOL, not_before)
     ticks = max(1, world["ticks"] * 4)
     return {
         "seed": seed,
@@ -86,10 +88,10 @@ def one_run(tmp: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         "nas_steady": summary["nas_steady"],
         "exact": exact_share(tmp / "run", truth_series),
         "t_steady": online,
-        "t_steady_truth": online_t_steady(truth, WINDOW, None, TOL),
+        "t_steady_truth": truth_t_steady,
         "t_offline": offline,
         "online_minus_offline": None if online is None or offline is None else online - offline,
-        "within_tolerance": None if online is None or offline is None else low <= online - offline <= high,
+        "same_t_steady": None if online is None else online == truth_t_steady,
         "self_bias": None
         if summary["nas_self_mean"] is None
         else summary["nas_self_mean"] - summary["nas_mean"],
@@ -131,14 +133,14 @@ def main() -> int:
             rows.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
     print(f"load average after: {os.getloadavg()}", file=sys.stderr)
-    keys = [k for k in rows[0] if k not in ("seed", "within_tolerance")]
-    within = [r["within_tolerance"] for r in rows if r["within_tolerance"] is not None]
+    keys = [k for k in rows[0] if k not in ("seed", "same_t_steady")]
+    within = [r["same_t_steady"] for r in rows if r["same_t_steady"] is not None]
     if args.json:
-        print(json.dumps({"runs": rows, "within_tolerance": f"{sum(within)}/{len(within)}"}))
+        print(json.dumps({"runs": rows, "same_t_steady": f"{sum(within)}/{len(within)}"}))
     else:
         for k in keys:
             print(f"{k:>22}: {spread([r[k] for r in rows])}")
-        print(f"{'within_tolerance':>22}: {sum(within)}/{len(within)}")
+        print(f"{'same_t_steady':>22}: {sum(within)}/{len(within)}")
     return 0
 
 

@@ -47,6 +47,9 @@ UNTIL_S = float(os.environ.get("KOBOT_REHEARSAL_UNTIL", "1000"))
 SPEED = 20
 INTERVAL_S = 10.0
 WINDOW = 20  # the --until steady run's rule window (samples): 200 s, not the paper's 1000 s
+PLANNED_S = 600.0  # the --until steady run's planned duration (the scenario's): steady from 0.7 of it on
+NOT_BEFORE = 0.7 * PLANNED_S  # steady.min_fraction's default
+STEADY_SETS = ("--set", f"station.steady.window={WINDOW}", "--set", f"duration={PLANNED_S:g}")
 
 
 @dataclass
@@ -64,7 +67,7 @@ class Outcome:
 RUNS: dict[str, tuple[int, tuple[float, float], str | None, tuple[str, ...]]] = {
     "plain": (2303, (0.0, 0.0), None, ("--until", f"{UNTIL_S:g}")),
     "2mm-jitter-1pct-dropout": (2303, (0.002, 0.01), "4.1", ("--until", f"{UNTIL_S:g}")),
-    "steady": (2311, (0.0, 0.0), None, ("--until", "steady", "--set", f"station.steady.window={WINDOW}")),
+    "steady": (2311, (0.0, 0.0), None, ("--until", "steady", *STEADY_SETS)),
 }
 
 
@@ -116,23 +119,25 @@ def test_the_stations_nas_matches_the_world_servers_ground_truth(rehearsals, nam
 
 
 def test_until_steady_ends_the_rehearsal_at_the_rules_reading_of_its_series(rehearsals) -> None:
-    """A 20-sample window (200 s) keeps it short: steady from 390 s of run time on."""
+    """A 20-sample window (200 s) and a 600 s plan keep it short: steady from 420 s of run time on."""
     out = rehearsals["steady"].result()
     run = out.run
     assert run.returncode == 0, run.stderr[-3000:]
     assert out.states == ["STOPPED"] * 4
     summary = last_json(run.stdout)
     t_steady = summary["t_steady"]
-    assert summary["ended"] == "steady" and summary["duration_s"] == t_steady >= (2 * WINDOW - 1) * INTERVAL_S
+    earliest = max((2 * WINDOW - 1) * INTERVAL_S, NOT_BEFORE)
+    assert summary["ended"] == "steady" and summary["duration_s"] == t_steady >= earliest
     folder = out.rehearsal.tmp / "run"
     series = [(float(r["t"]), float(r["nas"])) for r in read_csv(folder / "series.csv") if r["nas"]]
     # the rule over the run's recorded series, and over the world's truth at the same samples
-    assert online_t_steady(series, WINDOW, None, 0.05) == t_steady == series[-1][0]
+    assert online_t_steady(series, WINDOW, None, 0.05, NOT_BEFORE) == t_steady == series[-1][0]
     pairs = station_vs_truth(folder, out.rehearsal.truth_series())
     assert sum(abs(a - b) for _, a, b in pairs) / len(pairs) <= 0.01
     truth = [(t, b) for t, _, b in pairs]
     same = [a for _, a, _ in pairs] == [b for _, b in truth]
-    assert online_t_steady(truth, WINDOW, None, 0.05) == t_steady or not same  # only where NAS differed
+    # the same reading of the truth, but where the two series differed
+    assert online_t_steady(truth, WINDOW, None, 0.05, NOT_BEFORE) == t_steady or not same
 
 
 def test_sigkill_to_the_station_the_robots_stop_by_their_lease_in_place(tmp_path: Path) -> None:
