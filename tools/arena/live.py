@@ -25,6 +25,7 @@ from typing import Any
 
 from tools.arena.station import Event, Station, StationObserver
 from tools.arena.web import messages
+from tools.arena.web.pacing import Pacer
 
 #: updates a wall second at most (the page coalesces anything faster anyway)
 RATE_HZ = 10.0
@@ -53,22 +54,15 @@ class LiveFeed(StationObserver):
         self.views = list(views)
         self.scene = scene
         self.truth = truth
-        self.period = 1.0 / rate_hz
-        self._clock = clock
-        self._next = 0.0
+        self._pacer = Pacer(rate_hz, clock)
         self.published = 0
         for view in self.views:
             view.publish_scene(scene)
 
     def poll(self, station: Station) -> None:
         """Publish an update if one is due (called by the run loop at every turn)."""
-        now = self._clock()
-        if now < self._next:
-            return
-        self._next += self.period
-        if self._next <= now:  # behind (a slow turn, the first one): the next a period from now
-            self._next = now + self.period
-        self.publish(station)
+        if self._pacer.due():
+            self.publish(station)
 
     def publish(self, station: Station) -> None:
         """Publish the station's state now."""
@@ -83,7 +77,7 @@ class LiveFeed(StationObserver):
             view.event(msg)
 
     def on_status(self, station: Station) -> None:
-        self._next = 0.0  # the rows changed: the next turn publishes them
+        self._pacer.now()  # the rows changed: the next turn publishes them
 
     def on_end(self, station: Station) -> None:
         self.publish(station)

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from tools.arena.web import messages
+from tools.arena.web.pacing import Pacer
 
 RATE_HZ = 10.0
 
@@ -36,9 +37,7 @@ class WorldFeed:
     ) -> None:
         self.server = server
         self.views = list(views)
-        self.period = 1.0 / rate_hz
-        self._clock = clock
-        self._next = 0.0
+        self._pacer = Pacer(rate_hz, clock)
         self._names: list[str] = []
         self._last: Any = None  #: the latest tick seen, published or not
         self.published = 0
@@ -72,13 +71,8 @@ class WorldFeed:
     def __call__(self, view: Any) -> None:
         """The observer hook: a ``TickView`` of the tick that begins."""
         self._last = view
-        now = self._clock()
-        if now < self._next:
-            return
-        self._next += self.period
-        if self._next <= now:  # behind (a slow turn, the first one): the next a period from now
-            self._next = now + self.period
-        self._publish(view)
+        if self._pacer.due():
+            self._publish(view)
 
     def _publish(self, view: Any) -> None:
         if self.names() != self._names:
