@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import yaml
 
-from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require
+from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require, show
 from hal.robot import KOBOT, RobotSpec
 from kobot_agent.params import ControllerParams
 
@@ -34,15 +34,27 @@ class ArenaConfig:
         require(self.height > 0, "height", self.height, "> 0")
 
 
+#: the cue's Gaussian width s (m) when neither ``cue.sigma_m`` nor ``cue.sigma_fraction`` is given:
+#: a physical width, the same on every cue, R_c / 3 on the paper's R_c = 1 m (docs/model.md §2)
+CUE_SIGMA_M = 1.0 / 3.0
+
+
 @dataclass(frozen=True)
 class CueConfig:
-    """The cue: a circle with a Gaussian intensity profile, optionally moving once."""
+    """The cue: a circle with a Gaussian intensity profile, optionally moving once.
+
+    I(d) = peak exp(-d^2 / (2 s^2)) for d <= radius, 0 outside.  The width s is given in
+    metres (``sigma_m``) or as a fraction of the radius (``sigma_fraction``, s = f R), not
+    both; with neither it is :data:`CUE_SIGMA_M`.
+    """
 
     x: float = 1.41
     y: float = 1.41
     radius: float = 1.0
-    #: Gaussian width as a fraction of the radius: I(d) = 255 exp(-d^2 / (2 s^2)), s = f R
-    sigma_fraction: float = 1.0 / 3.0
+    #: the Gaussian's width s (m); null: 1/3 m, unless sigma_fraction gives it
+    sigma_m: float | None = None
+    #: the alternative: the width as a fraction of the radius, s = sigma_fraction * radius
+    sigma_fraction: float | None = None
     peak: float = 255.0
     #: where the cue jumps to (null: it never moves)
     move_to: tuple[float, float] | None = None
@@ -51,9 +63,24 @@ class CueConfig:
 
     def __post_init__(self) -> None:
         require(self.radius > 0, "radius", self.radius, "> 0")
-        require(self.sigma_fraction > 0, "sigma_fraction", self.sigma_fraction, "> 0")
+        if self.sigma_m is not None and self.sigma_fraction is not None:
+            raise ConfigError(
+                f"sigma_m: got {show(self.sigma_m)} and sigma_fraction {show(self.sigma_fraction)}, "
+                "expected one of the two widths, not both (set the other to null)"
+            )
+        if self.sigma_m is not None:
+            require(self.sigma_m > 0, "sigma_m", self.sigma_m, "> 0 m")
+        if self.sigma_fraction is not None:
+            require(self.sigma_fraction > 0, "sigma_fraction", self.sigma_fraction, "> 0")
         require(0 < self.peak <= 255, "peak", self.peak, "0 < peak <= 255")
         require(0 <= self.change_at <= 1, "change_at", self.change_at, "0..1")
+
+    @property
+    def sigma(self) -> float:
+        """The Gaussian's width s (m), whichever key gave it."""
+        if self.sigma_fraction is not None:
+            return self.sigma_fraction * self.radius
+        return CUE_SIGMA_M if self.sigma_m is None else self.sigma_m
 
 
 @dataclass(frozen=True)

@@ -52,13 +52,12 @@ def place_landmarks(width: float, height: float, per_wall: int) -> list[Landmark
 
 
 class Cue:
-    """The cue disc: I(d) = peak exp(-d^2 / (2 s^2)) inside radius R, 0 outside."""
+    """The cue disc: I(d) = peak exp(-d^2 / (2 s^2)) inside radius R, 0 outside; s in metres."""
 
-    def __init__(self, x: float, y: float, radius: float, sigma_fraction: float, peak: float) -> None:
+    def __init__(self, x: float, y: float, radius: float, sigma_m: float, peak: float) -> None:
         self.x, self.y, self.radius, self.peak = x, y, radius, peak
         self.radius2 = radius * radius
-        s = sigma_fraction * radius
-        self._k = -1.0 / (2.0 * s * s)
+        self._k = -1.0 / (2.0 * sigma_m * sigma_m)
 
     def intensity(self, px: float, py: float) -> float:
         """The cue's intensity at point (px, py), 0..peak."""
@@ -127,7 +126,7 @@ class World:
         self.max_speed = body.max_speed
         self.max_turn = body.max_turn_rate * scenario.dt
         c = scenario.cue
-        self.cue = Cue(c.x, c.y, c.radius, c.sigma_fraction, c.peak)
+        self.cue = Cue(c.x, c.y, c.radius, c.sigma, c.peak)
         self.landmarks = place_landmarks(self.width, self.height, scenario.landmarks.per_wall)
         self.noise = OdometryNoise(scenario.noise.model, scenario.noise.sigma_deg, self.n, rng)
         # grid: a cell holds every body that can touch or sense a body in its 3 x 3 block

@@ -4,8 +4,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hal.commands import MotionCommand
+from hal.config import ConfigError
 from sim_hal.scenario import load_scenario
 from sim_hal.swarm import Swarm
 from sim_hal.world import Cue, World, place_landmarks
@@ -76,6 +79,53 @@ def test_cue_profile_is_the_gaussian_of_spec_2():
     assert math.isclose(cue.intensity(1.0 + d, 1.0), 255.0 * math.exp(-(d**2) / (2 * (1 / 3) ** 2)))
     assert cue.intensity(2.0 + 1e-9, 1.0) == 0.0
     assert 0.0 < cue.intensity(1.0, 1.999) < 0.012 * 255  # all but vanished at the perimeter
+
+
+def test_the_cue_width_is_metres_by_default_and_a_fraction_of_the_radius_on_request():
+    """docs/model.md §2: s = 1/3 m on every cue unless cue.sigma_fraction asks for s = f R."""
+    for name in ("paper-static", "paper-dynamic", "real-4", "real-6"):
+        assert load_scenario(name).cue.sigma == 1.0 / 3.0
+    small = load_scenario("real-4")  # R = 0.3 m: the fixed width reads about 170 at the rim
+    world = World(small, np.random.default_rng(0))
+    rim = world.cue.intensity(small.cue.x + 0.299, small.cue.y)
+    assert math.isclose(rim, 255.0 * math.exp(-(0.299**2) / (2 * (1 / 3) ** 2)))
+    assert 160 < rim < 180
+    scaled = load_scenario("real-4", [("cue.sigma_fraction", 1.0 / 3.0)])
+    assert math.isclose(scaled.cue.sigma, 0.1)
+    world = World(scaled, np.random.default_rng(0))
+    assert 0.0 < world.cue.intensity(scaled.cue.x + 0.299, scaled.cue.y) < 0.012 * 255
+    # on the paper's R = 1 m the two readings are one and the same number
+    assert load_scenario("paper-static", [("cue.sigma_fraction", 1.0 / 3.0)]).cue.sigma == 1.0 / 3.0
+    assert load_scenario("real-6", [("cue.sigma_m", 0.2)]).cue.sigma == 0.2
+
+
+@pytest.mark.parametrize(
+    "overrides, needle",
+    [
+        ([("cue.sigma_m", 0.3), ("cue.sigma_fraction", 0.5)], "not both"),
+        ([("cue.sigma_m", 0.0)], "cue.sigma_m"),
+        ([("cue.sigma_fraction", -1.0)], "cue.sigma_fraction"),
+    ],
+)
+def test_a_cue_width_given_twice_or_not_positive_is_refused_naming_it(overrides, needle):
+    with pytest.raises(ConfigError, match=needle):
+        load_scenario("real-4", overrides)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    width=st.floats(min_value=1e-3, max_value=10.0),
+    as_fraction=st.booleans(),
+    d=st.floats(min_value=0.0, max_value=1.0),
+)
+def test_every_accepted_cue_width_is_the_one_the_world_uses(width, as_fraction, d):
+    key = "cue.sigma_fraction" if as_fraction else "cue.sigma_m"
+    sc = load_scenario("real-6", [(key, width), ("robots", 1)])
+    s = width * sc.cue.radius if as_fraction else width
+    world = World(sc, np.random.default_rng(0))
+    r = d * sc.cue.radius
+    got = world.cue.intensity(sc.cue.x + r, sc.cue.y)
+    assert got == pytest.approx(255.0 * math.exp(-(r * r) / (2 * s * s)), rel=1e-9, abs=1e-300)
 
 
 def test_landmarks_sit_on_the_long_walls_facing_in():
