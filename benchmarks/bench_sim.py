@@ -109,6 +109,7 @@ def scaled(n: int, duration: float) -> list[tuple[str, object]]:
         ("cue.x", 1.41 * k),
         ("cue.y", 1.41 * k),
         ("cue.radius", 1.0 * k),
+        ("cue.sigma_fraction", 1.0 / 3.0),  # the cue scaled whole, its profile too
     ]
 
 

@@ -26,6 +26,7 @@ from hal.cliutil import (
 from hal.config import ConfigError, parse_override
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
+from sim_hal import stuck
 from sim_hal.scenario import PRESETS, load_scenario
 from sim_hal.swarm import Swarm
 from sim_hal.watch import add_options as add_watch_options
@@ -139,10 +140,30 @@ def main(argv: list[str] | None = None) -> int:
 
         write_png(args.snapshot, render_swarm(swarm))
     problem = watch.write(swarm) if watch is not None else None
+    warn_if_stuck(swarm, summary)
     print_summary(summary, args.json)
     if problem is not None:  # the run and its other outputs are kept; the animation is not
         fail(problem, "kobot-sim", code=1)
     return 0
+
+
+def stuck_fraction(swarm: Swarm) -> float:
+    """``stuck_s`` as a fraction of the robot-time of the robots the meter counts (0 if none)."""
+    robot_s = sum(swarm.stuck.counted) * swarm.t
+    return swarm.stuck.stuck_s / robot_s if robot_s > 0 else 0.0
+
+
+def warn_if_stuck(swarm: Swarm, summary: dict[str, Any]) -> None:
+    """One line on stderr when robots stood stuck for over 1 % of the robot-time (docs/model.md §4.1)."""
+    share = stuck_fraction(swarm)
+    if share > stuck.WARN_FRACTION:
+        print(
+            f"kobot-sim: warning: stuck_s {summary['stuck_s']:.0f} s is {100 * share:.1f} % of the "
+            f"robot-time (over {100 * stuck.WARN_FRACTION:g} %): robots stood within "
+            f"{100 * stuck.RADIUS_M:g} cm of one spot for over {stuck.MIN_S:g} s without a wait; "
+            "these settings make the model degenerate",
+            file=sys.stderr,
+        )
 
 
 def check_outputs(args: Any) -> None:

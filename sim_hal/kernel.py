@@ -3,7 +3,7 @@
 ``pip install ./simkernel`` builds ``kobot_simkernel``, a C extension that steps a swarm's
 world exactly as :class:`~sim_hal.swarm.Swarm` does, only faster: kinematics with contact,
 walls and the grid (``sim_hal.world``), frames and the ``silent`` checks
-(``sim_hal.sensing``), the blocked-time meter, NAS sampling and the fast path's stepping
+(``sim_hal.sensing``), the blocked-time and stuck meters, NAS sampling and the fast path's stepping
 loop.  It calls back into Python for what stays Python: each controller's ``step`` (the
 same pure-Python controller a robot runs, on the same :class:`~hal.frames.SensorFrame`
 types) and the world's odometry-noise draws (``OdometryNoise.turn_error`` and ``slip``, in
@@ -12,7 +12,7 @@ the same order), so results are bit-identical to the pure-Python simulator
 
 The Python :class:`~sim_hal.world.World` stays the view every tool reads: each kernel call
 first takes the World's and the Swarm's state (so ``World.put`` between steps counts) and
-hands its own back before it returns (poses, odometry, the grid, the blocked meter, the
+hands its own back before it returns (poses, odometry, the grid, the blocked and stuck meters, the
 swarm's tick, NAS samples and commands).  A tool that reads the world at chosen times (every
 robot's pose at the NAS sample times, say) runs the swarm to each of them (``Swarm.run(t)``):
 every call returns with the World up to date, and the controllers are Python objects anyway.
@@ -31,13 +31,13 @@ from typing import TYPE_CHECKING, Any
 
 from hal import commands, frames
 from hal.config import ConfigError
-from sim_hal import sensing
+from sim_hal import sensing, stuck
 
 if TYPE_CHECKING:
     from sim_hal.swarm import Swarm
 
 #: the kernel interface this module speaks (kobot_simkernel.API must match)
-API = 1
+API = 2
 INSTALL = "pip install ./simkernel"
 _log = logging.getLogger(__name__)
 _warned: set[str] = set()
@@ -101,6 +101,9 @@ def config(swarm: Swarm) -> dict[str, Any]:
         "cue_peak": w.cue.peak,
         "cue_k": w.cue._k,
         "min_ticks": w.blocked._min_ticks,
+        "stuck_r2": stuck.RADIUS_M * stuck.RADIUS_M,
+        "stuck_min_s": stuck.MIN_S,
+        "stuck": swarm.stuck,
         "turns_active": w.noise.turns_active,
         "drift_active": w.noise.drift_active,
         "noise": w.noise,

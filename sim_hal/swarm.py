@@ -37,6 +37,7 @@ from sim_hal.kernel import open_kernel
 from sim_hal.recorder import Recorder, mean_reward
 from sim_hal.scenario import Scenario
 from sim_hal.sensing import Senses
+from sim_hal.stuck import StuckMeter, is_wait
 from sim_hal.world import World
 
 
@@ -66,6 +67,8 @@ class Swarm:
         self.rngs = [np.random.default_rng(s) for s in robot_seqs]
         self.external = frozenset(external)
         n = scenario.robots
+        #: robot-time in one place without a wait (docs/model.md §4.1); outside-driven robots aside
+        self.stuck = StuckMeter([i not in self.external for i in range(n)])
         self.commands: list[MotionCommand] = [STOP] * n
         self.ticks = 0
         self.change_time = scenario.change_time
@@ -115,6 +118,7 @@ class Swarm:
             self.cue_moved = True
         if t >= self._next_sample:
             self.samples.append((t, self.world.nas()))
+            self.stuck.sample(t, self.world.xs, self.world.ys, self.commands)
             self._next_sample += self.scenario.nas.interval_s
         commands = self.commands
         for i in self.external:
@@ -135,9 +139,12 @@ class Swarm:
         commands = self.commands
         rngs = self.rngs
         external = self.external
+        stuck = self.stuck
         for i, controller in enumerate(self.controllers):
             if i not in external:
-                commands[i] = controller.step(frame(i, t), t, rngs[i])
+                cmd = commands[i] = controller.step(frame(i, t), t, rngs[i])
+                if _sleeping(cmd, t):
+                    stuck.waited(i)
 
     def _decide_awake(self, t: float) -> None:
         """The fast path's decisions: wake who is due, keep promises, put waiting robots to sleep."""
@@ -170,6 +177,7 @@ class Swarm:
             if _sleeping(cmd, t):
                 # a wait: nothing to sense, step or move until it ends
                 heapq.heappush(calendar, (self.tick_at(cmd.hold_until), i))
+                self.stuck.waited(i)
                 asleep = True
         if asleep:
             self._awake = [i for i in awake if i in external or not _sleeping(commands[i], t)]
@@ -219,6 +227,7 @@ class Swarm:
             "sim_seconds": self.t,
             "robot_ticks": self.ticks * self.scenario.robots,
             "blocked_s": round(self.world.blocked.blocked_s, 3),
+            "stuck_s": round(self.stuck.stuck_s, 3),
         }
         out["actions"] = sum(r.chosen for r in self.recorders)
         out["mean_reward"] = mean_reward(self.recorders)
@@ -237,9 +246,8 @@ class Swarm:
         return _mean([v for t, v in self.samples if mid <= t < end])
 
 
-def _sleeping(cmd: MotionCommand, t: float) -> bool:
-    """Whether ``cmd`` is a wait that lasts beyond ``t`` (its robot sleeps through it)."""
-    return not cmd.while_silent and cmd.hold_until > t and not cmd.v and not cmd.omega
+#: whether a command is a wait that lasts beyond t (its robot sleeps through it)
+_sleeping = is_wait
 
 
 def _mean(values: list[float]) -> float:

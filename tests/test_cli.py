@@ -75,6 +75,7 @@ def test_json_summary_on_the_last_line_and_outputs(tmp_path):
         "nas_tail_mean",
         "nas_mean",
         "blocked_s",
+        "stuck_s",
         "sim_seconds",
         "wall_seconds",
         "robot_ticks",

@@ -104,3 +104,47 @@ def test_no_jam_at_a_landmark_when_exploration_has_died_out(seed):
     still = [i for i, (x, y) in enumerate(then) if math.hypot(w.xs[i] - x, w.ys[i] - y) < 0.01]
     assert still == [], f"robots {still} did not move in the last 20000 s"
     assert actions() - late < 2 * rate_before, "the action rate ran away: robots retake cut-short actions"
+
+
+def test_stuck_s_sees_robots_that_turn_in_place_and_kobot_sim_warns(capsys):
+    """``ahead_half_angle_deg: 180`` makes every robot react to the wall behind it: it turns in place
+    for ever.  ``blocked_s`` sees nothing (no robot pushes); ``stuck_s`` sees most of the run."""
+    from sim_hal.cli import main
+
+    over = [("controller.beeclust.ahead_half_angle_deg", 180.0), ("duration", 3000.0)]
+    swarm = Swarm(load_scenario("paper-static", over), seed=1)
+    swarm.run(3000.0)
+    s = swarm.summary()
+    assert s["blocked_s"] == 0.0
+    assert s["stuck_s"] > 0.5 * 10 * swarm.t
+    main(["--seed", "1", "--duration", "3000", "--set", "controller.beeclust.ahead_half_angle_deg=180",
+          "--json", "--quiet"])  # fmt: skip
+    out, err = capsys.readouterr()
+    assert err.count("warning") == 1 and "stuck_s" in err and "degenerate" in err
+    assert '"stuck_s": ' in out
+    main(["--seed", "1", "--duration", "3000", "--json", "--quiet"])
+    out, err = capsys.readouterr()
+    assert "warning" not in err and '"stuck_s": 0.0' in out
+
+
+def test_a_robot_in_a_wait_is_not_stuck_and_one_held_still_is():
+    """Two robots meeting on the cue wait (w_max 1000 s) without counting; an outside-driven robot
+    is not counted; a stepped robot that only turns counts from its first minute on."""
+    sc = load_scenario("paper-static", [("robots", 2), ("controller.beeclust.w_max", 1000.0)])
+    swarm = Swarm(sc, seed=3)
+    w = swarm.world
+    w.put(0, 1.41, 1.41, 0.0)
+    w.put(1, 1.41 + 2 * w.radius + 0.001, 1.41, math.pi)  # face to face at the cue's centre
+    swarm.run(600.0)
+    assert all(c.state.name == "WAIT" for c in swarm.controllers)
+    assert swarm.summary()["stuck_s"] == 0.0
+    # robot 0 driven from outside, robot 1 stepped but told to spin: only robot 1 counts
+    swarm = Swarm(load_scenario("paper-static", [("robots", 2)]), seed=3, external=(0,))
+    swarm.world.put(0, 1.0, 3.0, 0.0)
+    swarm.world.put(1, 2.0, 1.0, 0.0)
+    swarm.controllers[1].step = lambda frame, now, rng: MotionCommand(0.0, 1.0)
+    for _ in range(400):  # 204.8 s
+        swarm.step({0: MotionCommand(0.0, 0.0)})
+    stuck = swarm.summary()["stuck_s"]
+    assert 190.0 <= stuck <= 205.0  # sampled every 10 s: from the first sample to the last
+    assert swarm.stuck.counted == [False, True]

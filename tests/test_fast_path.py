@@ -104,6 +104,20 @@ def test_fast_path_is_bit_identical_to_plain_stepping(preset, method, noise):
 
 
 @pytest.mark.parametrize("method", ["beeclust", "rla-cyclical"])
+def test_stuck_time_is_the_same_on_every_path(method):
+    """A degenerate encounter model (the wall behind a robot counts as ahead: it turns in place)
+    in the real-6 arena: stuck_s alike whichever path steps."""
+    over = [*METHODS[method], ("controller.beeclust.ahead_half_angle_deg", 150.0), ("duration", 1500.0)]
+    plain = _run("real-6", over, 2, exact=True)
+    assert plain["summary"]["stuck_s"] > 0.2 * 6 * 1500
+    runs = [_run("real-6", over, 2, exact=False)]
+    if KERNEL:
+        runs.append(_run("real-6", over, 2, exact=False, kernel="compiled"))
+    for other in runs:
+        _assert_same(other, plain)
+
+
+@pytest.mark.parametrize("method", ["beeclust", "rla-cyclical"])
 def test_trajectories_are_identical_tick_by_tick(method):
     overrides = [*METHODS[method], ("duration", 400 * 0.512)]
     fast = _run("paper-static", overrides, 5, exact=False, every=1)
@@ -126,6 +140,7 @@ def test_kernel_at_a_thousand_robots_is_bit_identical(method):
         ("cue.x", 1.41 * k),
         ("cue.y", 1.41 * k),
         ("cue.radius", 1.0 * k),
+        ("cue.sigma_fraction", 1.0 / 3.0),  # the cue scaled whole, its profile too
         ("noise.sigma_deg", 10.0),
     ]
     overrides = [*METHODS[method], *scaled]

@@ -173,6 +173,8 @@ def test_the_world_stays_the_view_after_kernel_runs():
         swarm.run(3000.0)
     assert _world_state(c) == _world_state(py)
     assert c.samples == py.samples and c.summary() == py.summary()
+    meter = ("_ax", "_ay", "_t0", "_tl", "_waited", "total_s", "episodes", "longest_s")
+    assert [getattr(c.stuck, a) for a in meter] == [getattr(py.stuck, a) for a in meter]
     assert [m.method.learning_state().to_dict() for m in c.controllers] == [
         m.method.learning_state().to_dict() for m in py.controllers
     ]

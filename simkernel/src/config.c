@@ -120,6 +120,12 @@ static int alloc_arrays(Kernel *k)
     ALLOC(k->ccmd, n);
     ALLOC(k->dirty, n);
     ALLOC(k->mdirty, n);
+    ALLOC(k->s_ax, n);
+    ALLOC(k->s_ay, n);
+    ALLOC(k->s_t0, n);
+    ALLOC(k->s_tl, n);
+    ALLOC(k->s_waited, n);
+    ALLOC(k->sdirty, n);
     ALLOC(k->head, k->ncells);
     ALLOC(k->crowd, k->ncells);
     ALLOC(k->inner, k->ncells);
@@ -215,7 +221,8 @@ int Kernel_init(Kernel *k, PyObject *args, PyObject *kwds)
         cfg_double(cfg, "half_speed", &k->half_speed) < 0 || cfg_double(cfg, "per_cell", &k->per_cell) < 0 ||
         cfg_double(cfg, "cue_radius", &k->cue_radius) < 0 || cfg_double(cfg, "cue_radius2", &k->cue_radius2) < 0 ||
         cfg_double(cfg, "cue_peak", &k->cue_peak) < 0 || cfg_double(cfg, "cue_k", &k->cue_k) < 0 ||
-        cfg_double(cfg, "min_ticks", &k->b_min_ticks) < 0 || cfg_double(cfg, "r_col", &k->r_col) < 0 ||
+        cfg_double(cfg, "min_ticks", &k->b_min_ticks) < 0 || cfg_double(cfg, "stuck_r2", &k->s_r2) < 0 ||
+        cfg_double(cfg, "stuck_min_s", &k->s_min) < 0 || cfg_double(cfg, "r_col", &k->r_col) < 0 ||
         cfg_double(cfg, "robot_reach2", &k->robot_reach2) < 0 || cfg_double(cfg, "wall_reach", &k->wall_reach) < 0 ||
         cfg_double(cfg, "floor_offset", &k->floor_offset) < 0 || cfg_double(cfg, "half_fov", &k->half_fov) < 0 ||
         cfg_double(cfg, "lm_range2", &k->lm_range2) < 0 || cfg_double(cfg, "lm_cell", &k->lm_cell) < 0 ||
@@ -294,7 +301,7 @@ int Kernel_init(Kernel *k, PyObject *args, PyObject *kwds)
         cfg_object(cfg, "NO_LANDMARKS", &k->NO_LANDMARKS) < 0 || cfg_object(cfg, "OBSTACLE", &k->OBSTACLE) < 0 ||
         cfg_object(cfg, "ROBOT", &k->ROBOT) < 0 || cfg_object(cfg, "STOP", &k->STOP) < 0 ||
         cfg_object(cfg, "noise", &k->noise) < 0 || cfg_object(cfg, "meter", &k->meter) < 0 ||
-        cfg_object(cfg, "swarm", &k->swarm) < 0)
+        cfg_object(cfg, "stuck", &k->stuck) < 0 || cfg_object(cfg, "swarm", &k->swarm) < 0)
         return -1;
     /* last: a kernel with a world is a usable kernel */
     return cfg_object(cfg, "world", &k->world);
@@ -305,6 +312,7 @@ int Kernel_traverse(Kernel *k, visitproc visit, void *arg)
     Py_ssize_t j;
     Py_VISIT(k->world);
     Py_VISIT(k->meter);
+    Py_VISIT(k->stuck);
     Py_VISIT(k->swarm);
     Py_VISIT(k->noise);
     Py_VISIT(k->controllers);
@@ -338,6 +346,7 @@ int Kernel_clear(Kernel *k)
     Py_ssize_t j;
     Py_CLEAR(k->world);
     Py_CLEAR(k->meter);
+    Py_CLEAR(k->stuck);
     Py_CLEAR(k->swarm);
     Py_CLEAR(k->noise);
     Py_CLEAR(k->controllers);
@@ -394,6 +403,12 @@ void Kernel_dealloc(Kernel *k)
     PyMem_Free(k->ccmd);
     PyMem_Free(k->dirty);
     PyMem_Free(k->mdirty);
+    PyMem_Free(k->s_ax);
+    PyMem_Free(k->s_ay);
+    PyMem_Free(k->s_t0);
+    PyMem_Free(k->s_tl);
+    PyMem_Free(k->s_waited);
+    PyMem_Free(k->sdirty);
     PyMem_Free(k->head);
     PyMem_Free(k->crowd);
     PyMem_Free(k->inner);

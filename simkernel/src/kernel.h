@@ -12,7 +12,7 @@
 #include <Python.h>
 
 /* Bumped whenever the kernel's behaviour or its interface with sim_hal/kernel.py changes. */
-#define KERNEL_API 1
+#define KERNEL_API 2
 
 typedef struct {
     PyObject_HEAD
@@ -38,6 +38,11 @@ typedef struct {
     long *run, *last;
     long b_ticks, b_episodes;
     double b_longest, b_min_ticks;
+    /* stuck meter (sim_hal/stuck.py StuckMeter): the open stretch per robot, the totals */
+    double *s_ax, *s_ay, *s_t0, *s_tl;
+    char *s_waited;
+    double s_total, s_longest, s_r2, s_min;
+    long s_episodes;
     /* --- senses (sim_hal/sensing.py) --- */
     double r_col, robot_reach2, wall_reach, floor_offset, half_fov, lm_range2, lm_cell;
     long lm_ny, lm_ncells;
@@ -58,9 +63,10 @@ typedef struct {
     PyObject **ccmd;                /* and the command object it was decoded from (owned) */
     char *dirty;                    /* pose, odometry or turning changed since the last push */
     char *mdirty;                   /* blocked-meter state changed since the last push */
+    char *sdirty;                   /* stuck-meter state changed since the last push */
     int busy;
     /* Python objects */
-    PyObject *world, *meter, *swarm;
+    PyObject *world, *meter, *stuck, *swarm;
     PyObject *controllers, *rngs, *commands, *samples; /* the swarm's lists, fetched at each pull */
     PyTypeObject *SensorFrame, *Pose, *ProximityReading, *LandmarkSighting, *MotionCommand;
     PyObject *CLEAR, *NOTHING, *DARK_FLOOR, *NO_LANDMARKS, *OBSTACLE, *ROBOT, *STOP;
@@ -112,6 +118,8 @@ int world_apply(Kernel *k, Py_ssize_t i, double v, double omega);
 double world_nas(Kernel *k);
 void set_heading(Kernel *k, Py_ssize_t i, double theta);
 double cue_intensity(Kernel *k, double px, double py);
+void stuck_waited(Kernel *k, Py_ssize_t i, double t);
+void stuck_sample(Kernel *k, double t);
 
 /* senses.c */
 int senses_silent(Kernel *k, Py_ssize_t i, long sensors); /* 1 silent, 0 not, -1 error */

@@ -65,6 +65,7 @@ static int tick(Kernel *k, PyObject *external)
         if (rc < 0)
             return -1;
         rc = -1;
+        stuck_sample(k, t);
         k->next_sample += k->interval;
     }
     if (PyList_GET_SIZE(k->ext_list) > 0) {
@@ -109,6 +110,7 @@ static int tick(Kernel *k, PyObject *external)
         }
         if (decide(k, i, t, &tobj) < 0)
             goto done;
+        stuck_waited(k, i, t);
     }
     k->world_tick = k->ticks;
     for (i = 0; i < k->n; i++) {

@@ -144,15 +144,21 @@ static int set_attr_long(PyObject *obj, const char *name, long value)
     return rc;
 }
 
-enum { L_XS, L_YS, L_THS, L_UX, L_UY, L_COS, L_SIN, L_TURN, L_CELL, L_ODO, L_RUN, L_LAST, NLISTS };
-static const char *LIST_NAMES[NLISTS] = {"xs",    "ys",       "ths",     "ux",      "uy",   "_odo_cos",
-                                         "_odo_sin", "_turning", "cell_of", "odometry", "_run", "_last"};
+enum {
+    L_XS, L_YS, L_THS, L_UX, L_UY, L_COS, L_SIN, L_TURN, L_CELL, L_ODO, /* the World's */
+    L_RUN, L_LAST,                                                       /* the BlockedMeter's */
+    L_SAX, L_SAY, L_ST0, L_STL, L_SWAIT,                                 /* the StuckMeter's */
+    NLISTS
+};
+static const char *LIST_NAMES[NLISTS] = {"xs",       "ys",       "ths",     "ux",       "uy",    "_odo_cos",
+                                         "_odo_sin", "_turning", "cell_of", "odometry", "_run",  "_last",
+                                         "_ax",      "_ay",      "_t0",     "_tl",      "_waited"};
 
 static int fetch_lists(Kernel *k, PyObject **lists)
 {
     int j;
     for (j = 0; j < NLISTS; j++) {
-        PyObject *owner = j >= L_RUN ? k->meter : k->world;
+        PyObject *owner = j >= L_SAX ? k->stuck : j >= L_RUN ? k->meter : k->world;
         lists[j] = get_list(owner, LIST_NAMES[j], k->n);
         if (lists[j] == NULL) {
             while (j > 0)
@@ -221,13 +227,26 @@ int kernel_pull(Kernel *k)
         k->last[i] = PyLong_AsLong(PyList_GET_ITEM(lists[L_LAST], i));
         if (PyErr_Occurred())
             goto fail;
+        if (as_double(PyList_GET_ITEM(lists[L_SAX], i), &k->s_ax[i]) < 0 ||
+            as_double(PyList_GET_ITEM(lists[L_SAY], i), &k->s_ay[i]) < 0 ||
+            as_double(PyList_GET_ITEM(lists[L_ST0], i), &k->s_t0[i]) < 0 ||
+            as_double(PyList_GET_ITEM(lists[L_STL], i), &k->s_tl[i]) < 0)
+            goto fail;
+        flag = PyObject_IsTrue(PyList_GET_ITEM(lists[L_SWAIT], i));
+        if (flag < 0)
+            goto fail;
+        k->s_waited[i] = (char)flag;
         k->dirty[i] = 0;
         k->mdirty[i] = 0;
+        k->sdirty[i] = 0;
     }
     drop_lists(lists);
     if (get_long_attr(k->world, "tick", &k->world_tick) < 0 || get_long_attr(k->meter, "ticks", &k->b_ticks) < 0 ||
         get_long_attr(k->meter, "episodes", &k->b_episodes) < 0 ||
-        get_double_attr(k->meter, "longest_s", &k->b_longest) < 0)
+        get_double_attr(k->meter, "longest_s", &k->b_longest) < 0 ||
+        get_double_attr(k->stuck, "total_s", &k->s_total) < 0 ||
+        get_long_attr(k->stuck, "episodes", &k->s_episodes) < 0 ||
+        get_double_attr(k->stuck, "longest_s", &k->s_longest) < 0)
         return -1;
     cue = getattr_s(k->world, "cue");
     if (cue == NULL)
@@ -309,6 +328,13 @@ int kernel_push(Kernel *k)
                 goto done;
             k->mdirty[i] = 0;
         }
+        if (k->sdirty[i]) {
+            if (list_set_double(lists[L_SAX], i, k->s_ax[i]) < 0 || list_set_double(lists[L_SAY], i, k->s_ay[i]) < 0 ||
+                list_set_double(lists[L_ST0], i, k->s_t0[i]) < 0 || list_set_double(lists[L_STL], i, k->s_tl[i]) < 0 ||
+                PyList_SetItem(lists[L_SWAIT], i, PyBool_FromLong(k->s_waited[i])) < 0)
+                goto done;
+            k->sdirty[i] = 0;
+        }
         c = PyLong_AsLong(PyList_GET_ITEM(lists[L_CELL], i));
         if (c == -1 && PyErr_Occurred())
             goto done;
@@ -328,7 +354,10 @@ done:
         return -1;
     if (set_attr_long(k->world, "tick", k->world_tick) < 0 || set_attr_long(k->meter, "ticks", k->b_ticks) < 0 ||
         set_attr_long(k->meter, "episodes", k->b_episodes) < 0 ||
-        set_attr_double(k->meter, "longest_s", k->b_longest) < 0)
+        set_attr_double(k->meter, "longest_s", k->b_longest) < 0 ||
+        set_attr_double(k->stuck, "total_s", k->s_total) < 0 ||
+        set_attr_long(k->stuck, "episodes", k->s_episodes) < 0 ||
+        set_attr_double(k->stuck, "longest_s", k->s_longest) < 0)
         return -1;
     cue = getattr_s(k->world, "cue");
     if (cue == NULL)

@@ -1,4 +1,5 @@
-/* The world's kinematics (sim_hal/world.py): grid, contact, walls, turns, the blocked meter.
+/* The world's kinematics (sim_hal/world.py): grid, contact, walls, turns, the blocked and stuck
+ * meters (sim_hal/stuck.py).
  *
  * Function by function the same arithmetic as World (apply, _drive, _wall_limit,
  * _contact_limit, _set_heading, _enter), BlockedMeter.blocked and Cue.  Odometry noise is
@@ -60,6 +61,64 @@ static void meter_blocked(Kernel *k, Py_ssize_t i, long tick)
     }
     k->last[i] = tick;
     k->mdirty[i] = 1;
+}
+
+/* stuck.is_wait for robot i's current command: a stop promised until after t */
+static int is_wait(Kernel *k, Py_ssize_t i, double t)
+{
+    return k->csilent[i] == 0 && k->cuntil[i] > t && k->cv[i] == 0.0 && k->comega[i] == 0.0;
+}
+
+/* Swarm's call of StuckMeter.waited after a decision: robot i's new command, if a wait */
+void stuck_waited(Kernel *k, Py_ssize_t i, double t)
+{
+    if (is_wait(k, i, t)) {
+        k->s_waited[i] = 1;
+        k->sdirty[i] = 1;
+    }
+}
+
+/* StuckMeter._close */
+static void stuck_close(Kernel *k, Py_ssize_t i)
+{
+    double length;
+    if (k->s_t0[i] < 0.0)
+        return;
+    length = k->s_tl[i] - k->s_t0[i];
+    if (length > k->s_min) {
+        k->s_total += length;
+        k->s_episodes += 1;
+        k->s_longest = py_max(k->s_longest, length);
+    }
+}
+
+/* StuckMeter.sample: the robots' positions at NAS sample time t, with the commands in force */
+void stuck_sample(Kernel *k, double t)
+{
+    Py_ssize_t i;
+    for (i = 0; i < k->n; i++) {
+        double x, y;
+        if (k->external[i])
+            continue;
+        x = k->x[i];
+        y = k->y[i];
+        k->sdirty[i] = 1;
+        if (k->s_waited[i] || is_wait(k, i, t)) {
+            k->s_waited[i] = 0;
+        }
+        else if (k->s_t0[i] >= 0.0) {
+            double dx = x - k->s_ax[i], dy = y - k->s_ay[i];
+            if (dx * dx + dy * dy <= k->s_r2) {
+                k->s_tl[i] = t;
+                continue;
+            }
+        }
+        stuck_close(k, i);
+        k->s_ax[i] = x;
+        k->s_ay[i] = y;
+        k->s_t0[i] = t;
+        k->s_tl[i] = t;
+    }
 }
 
 /* Cue.intensity */

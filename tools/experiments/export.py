@@ -19,10 +19,11 @@ RUN_COLUMNS = (
     "actions",
     "mean_reward",
     "blocked_s",
+    "stuck_s",
     "wall_seconds",
 )
 #: rounding to what the numbers mean: NAS and rewards to 4 decimals, seconds to milliseconds
-DIGITS = {"actions": 0, "blocked_s": 3, "wall_seconds": 3}
+DIGITS = {"actions": 0, "blocked_s": 3, "stuck_s": 3, "wall_seconds": 3}
 
 
 def rounded(key: str, value: Any) -> Any:

@@ -17,7 +17,7 @@ import numpy as np
 from tools.experiments.grids import Run
 
 #: bump when the shape or meaning of a result changes: it is part of the cache key
-RESULT_VERSION = 2
+RESULT_VERSION = 3
 WINDOW_S = 500.0
 MAX_TRACE_POINTS = 2000
 
