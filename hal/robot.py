@@ -23,7 +23,9 @@ class Kobot:
     radius_m: float = 0.06
     #: top wheel speed (m/s), which is also the top forward speed
     max_speed_m_s: float = 0.14
-    #: top turn rate (rad/s)
+    #: the turn-rate bound the controller and the world use unless told otherwise (rad/s): the
+    #: paper's kinematic simulation's (Eq. 6, [-2 pi, 2 pi] rad/s); the wheels allow less,
+    #: :attr:`wheel_turn_rate`, which the real-robot presets take (docs/model.md §2)
     max_turn_rate: float = 2.0 * math.pi
     #: wheel separation (m)
     axle_m: float = 0.110
@@ -33,13 +35,22 @@ class Kobot:
     camera_hfov_deg: float = 62.2
     #: landmarks are used up to this distance from the robot's centre (m; docs/model.md §8)
     landmark_range_m: float = 0.5
-    #: the range-and-bearing ring's reach (m): farther counts as nothing (r_col)
+    #: the range-and-bearing ring's reach as used (m): farther counts as nothing (r_col); the
+    #: paper's kinematic simulation's 0.06 (Table 1), also on the robot's agent
     proximity_range_m: float = 0.06
+    #: the range-and-bearing ring's reach as built (m; paper §4.2: "a range of 20 cm"), which the
+    #: real-robot presets take (docs/model.md §2)
+    ring_range_m: float = 0.20
 
     @property
     def max_wheel_mm_s(self) -> float:
         """The wheel speed limit in the microcontroller's unit (mm/s)."""
         return self.max_speed_m_s * 1000.0
+
+    @property
+    def wheel_turn_rate(self) -> float:
+        """The fastest turn in place (rad/s): both wheels at top speed, opposite ways, 2 v / axle."""
+        return 2.0 * self.max_speed_m_s / self.axle_m
 
 
 KOBOT = Kobot()

@@ -156,6 +156,29 @@ def test_each_shared_default_lives_in_one_place() -> None:
         assert found[literal] <= allowed, f"{literal!r} in {sorted(found[literal] - allowed)}"
 
 
+def test_the_real_presets_take_the_kobots_physics_and_the_paper_presets_table_1s() -> None:
+    """docs/model.md §2: the real-robot presets take the ring's 20 cm and the turn rate the wheels
+    allow (written in the YAML as numbers, so checked against hal.robot.KOBOT here), Table 2's arena;
+    the paper's presets keep Table 1's r_col and Eq. 6's 2 pi rad/s."""
+    import math
+
+    from hal.robot import KOBOT
+    from sim_hal.scenario import load_scenario
+
+    assert math.isclose(KOBOT.wheel_turn_rate, 2 * 0.14 / 0.110)
+    for name, (w, h, r, n) in {"real-4": (2.82, 1.4, 0.3, 4), "real-6": (2.82, 2.82, 0.45, 6)}.items():
+        sc = load_scenario(name)
+        assert sc.robot.max_turn_rate == KOBOT.wheel_turn_rate
+        assert sc.sensing.r_col == KOBOT.ring_range_m == 0.2
+        assert (sc.arena.width, sc.arena.height, sc.cue.radius, sc.robots) == (w, h, r, n)
+        assert (sc.cue.x, sc.cue.y) == (w / 2, h / 2)
+        assert sc.robot.max_speed == 0.14 and sc.controller.beeclust.w_max == 90.0
+        assert len(sc.controller.rla.actions) == 6
+    for name in ("paper-static", "paper-dynamic"):
+        sc = load_scenario(name)
+        assert sc.robot.max_turn_rate == 2 * math.pi and sc.sensing.r_col == 0.06
+
+
 # --- issue 11 item 3: STATUS and --show-state say which backend runs -------------------------
 
 
