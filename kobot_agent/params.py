@@ -89,6 +89,10 @@ class RlaParams:
     sigma: float = 1.0
     #: the constant schedule's epsilon
     epsilon: float = 0.1
+    #: an action another robot cuts short: ``no_update`` (no reward, Q and VDBE's epsilon
+    #: unchanged: "without receiving any reward", paper §3.1) or ``zero_reward`` (a reward of 0,
+    #: the Q update made and epsilon updated as the schedule defines); docs/model.md §5
+    on_interrupt: Literal["no_update", "zero_reward"] = "no_update"
     actions: ActionSet = field(default_factory=ActionSet)
 
     def __post_init__(self) -> None:

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hal.frames import CLEAR, DARK_FLOOR, LandmarkSighting, Pose, SensorFrame
 from kobot_agent.learning import InvalidState, InvalidUpdate, LearningState, StateMismatch
@@ -60,6 +62,62 @@ def test_eq2_q_update_and_vdbe_epsilon_through_the_method():
     rla.finish(Outcome.ROBOT, _sighting_frame(100.0), 100.0, 5.0)
     assert rla.state.q == snapshot  # a robot met on the way: no update
     assert rla.state.epoch == 3
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(
+    on_interrupt=st.sampled_from(["no_update", "zero_reward"]),
+    schedule=st.sampled_from(["cyclical", "vdbe", "constant"]),
+    q0=st.floats(min_value=-1.0, max_value=255.0),
+    sigma=st.floats(min_value=0.01, max_value=50.0),
+)
+def test_an_action_another_robot_cuts_short_is_learned_from_as_on_interrupt_says(
+    on_interrupt, schedule, q0, sigma
+):
+    """docs/model.md §5: ``no_update`` leaves Q and epsilon alone; ``zero_reward`` is Eq. 2 with r = 0
+    and, under VDBE, Eq. 3-4 on that update.  Either way the epoch was counted at the choice."""
+    over = [
+        ("controller.method", "rla"),
+        ("controller.rla.on_interrupt", on_interrupt),
+        ("controller.rla.schedule", schedule),
+        ("controller.rla.sigma", sigma),
+    ]
+    sc = load_scenario("paper-static", over)
+    rla = Rla(sc.controller)
+    rng = np.random.default_rng(0)
+    target = rla.choose(_sighting_frame(), 0.0, rng)
+    row, a = 3, target.action
+    rla.state.set_q(row, a, q0)
+    eps0 = rla.state.epsilon[row]
+    reward = rla.finish(Outcome.ROBOT, _sighting_frame(120.0), 120.0, 1.0)
+    assert rla.state.epoch == 1
+    if on_interrupt == "no_update":
+        assert reward is None
+        assert rla.state.q[row][a] == q0 and rla.state.epsilon[row] == eps0
+        return
+    assert reward == 0.0  # whatever the floor reads where it was cut short
+    new = 0.9 * q0
+    assert rla.state.q[row][a] == pytest.approx(new, abs=1e-12)
+    expected_eps = (
+        vdbe_update(eps0, (1.0 - 0.1) * q0 + 0.1 * 0.0 - q0, sigma, 1 / 44) if schedule == "vdbe" else eps0
+    )
+    assert rla.state.epsilon[row] == pytest.approx(expected_eps, abs=1e-15)
+
+
+def test_the_interrupt_reading_reaches_the_summary_and_the_updates():
+    """A swarm run under each reading: zero_reward turns every cut-short action into an update with r = 0
+    (in the trace), no_update leaves its reward NaN; the rest of the run's outcomes are the same kinds."""
+    rows = {}
+    for reading in ("no_update", "zero_reward"):
+        over = [("controller.method", "rla"), ("controller.rla.on_interrupt", reading), ("duration", 4000)]
+        swarm = Swarm(load_scenario("real-4", over), 3, trace=True)
+        swarm.run(4000)
+        rows[reading] = [r for rec in swarm.recorders for r in rec.rows]
+    cut = [r for r in rows["no_update"] if r.outcome is Outcome.ROBOT]
+    assert cut and all(math.isnan(r.reward) for r in cut)
+    cut = [r for r in rows["zero_reward"] if r.outcome is Outcome.ROBOT]
+    assert cut and all(r.reward == 0.0 for r in cut)
+    assert all(not math.isnan(r.reward) for r in rows["zero_reward"])
 
 
 def test_greedy_choice_takes_the_best_action_and_breaks_ties_at_random():

@@ -2,7 +2,7 @@
 
 A sighting of landmark s picks action a = (l, psi) in s's frame; the controller
 turns towards T = R + a and drives |T| by odometry.  Reaching the end gives the
-cue intensity there as reward, a wall -1, a robot nothing.  Eq. 2 with gamma = 0:
+cue intensity there as reward, a wall -1, a robot nothing (or 0, ``on_interrupt``).  Eq. 2 with gamma = 0:
 Q(s, a) <- (1 - alpha) Q(s, a) + alpha r.
 """
 
@@ -24,6 +24,8 @@ if TYPE_CHECKING:
     from kobot_agent.params import ControllerParams
 
 WALL_REWARD = -1.0
+#: the reward of an action another robot cut short, under ``on_interrupt: zero_reward``
+INTERRUPT_REWARD = 0.0
 
 
 class Rla(Method):
@@ -75,14 +77,18 @@ class Rla(Method):
         return Target(tx, ty, sighting.marker_id, action, epsilon=eps)
 
     def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> float | None:
-        """The reward of Eq. 2: the intensity at the end, -1 at a wall, none for a robot (no update)."""
+        """The reward of Eq. 2: the intensity at the end, -1 at a wall; for a robot met on the way
+        none (no update) or 0 (``on_interrupt: zero_reward``), docs/model.md §5."""
         if self._pending is None:
             return None
         row, action = self._pending
         self._pending = None
         if outcome is Outcome.ROBOT:
-            return None
-        reward = frame.intensity if outcome is Outcome.REACHED else WALL_REWARD
+            if self.params.on_interrupt == "no_update":
+                return None
+            reward = INTERRUPT_REWARD
+        else:
+            reward = frame.intensity if outcome is Outcome.REACHED else WALL_REWARD
         self.update(row, action, reward)
         return reward
 
