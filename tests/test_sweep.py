@@ -99,8 +99,47 @@ def test_bad_sweeps_are_refused_in_one_line_before_anything_runs(tmp_path, capsy
 
 def test_sweep_options_belong_to_sweep(capsys):
     with pytest.raises(SystemExit) as exc:
-        cli.main(["noise", "--set", "sensing.fov_deg=90"])
-    assert exc.value.code == 2 and "--set: only for 'sweep'" in capsys.readouterr().err
+        cli.main(["noise", "--methods", "rla"])
+    assert exc.value.code == 2 and "--methods: only for 'sweep'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["noise", "--set", "noise.sigma_deg=5"], "the noise grid sets it itself"),
+        (["all", "--set", "controller.method=lba"], "the grids choose it"),
+        (["real", "--set", "controller.rla.on_interrupt=sometimes"], "on_interrupt"),
+        (
+            [
+                "real",
+                "--set",
+                "controller.rla.on_interrupt=zero_reward",
+                "--set",
+                "controller.rla.on_interrupt=no_update",
+            ],
+            "given twice",
+        ),
+        (["real", "--set", "sensing.fov=90"], "unknown key"),
+    ],
+)
+def test_a_setting_for_every_run_of_a_paper_grid_is_checked_before_any_work(argv, needle, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main([*argv, "--quick", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_setting_for_every_run_reaches_every_run_and_the_report_names_it(tmp_path, capsys):
+    """``real --set controller.rla.on_interrupt=zero_reward``: other runs than the preset's (other
+    cache keys), the RLA runs' rewards change and the report says which reading ran."""
+    base = ["real", "--quick", "--trials", "1", "--workers", "2", "--out", str(tmp_path)]
+    assert cli.main(base) == 0
+    assert cli.main([*base, "--set", "controller.rla.on_interrupt=zero_reward"]) == 0
+    assert "0 cached" in capsys.readouterr().err.splitlines()[-1]
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "**Every run also sets** `controller.rla.on_interrupt=zero_reward`" in report
+    assert "Stuck robots (`stuck_s`" in report
 
 
 def test_missing_matplotlib_is_refused_before_any_work(tmp_path, capsys, monkeypatch):

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from hal.cliutil import Parser, add_set_option, fail
-from hal.config import ConfigError
+from hal.config import ConfigError, parse_override
 from kobot_agent import __version__
 from tools.experiments import grids
 from tools.experiments.export import write_csv
@@ -35,7 +35,7 @@ from tools.experiments.runner import CODE_PACKAGES, Cache, code_version, execute
 
 PROG = "kobot-experiments"
 NAMES = grids.PAPER
-SWEEP_ONLY = ("methods", "overrides", "duration", "scenario")
+SWEEP_ONLY = ("methods", "duration", "scenario")
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -107,7 +107,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help=f"comma-separated, of: {', '.join(grids.method_names())} (registered methods and RLA labels)",
     )
     add_set_option(
-        s, "KEY=V1,V2,...: sweep a dotted scenario or controller key over these values (repeatable)"
+        s,
+        "KEY=V1,V2,...: sweep a dotted scenario or controller key over these values (repeatable); "
+        "with a paper experiment, KEY=VALUE: set it in every run (another reading of the model)",
     )
     s.add_argument(
         "--duration",
@@ -188,6 +190,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         except (ConfigError, ValueError, OSError) as exc:
             fail(str(exc), PROG)
+    else:
+        args.base = _base_overrides(args.overrides)
+        experiments = grids.build(quick=args.quick, trials=args.trials, seed_base=args.seed_base)
+        names = NAMES if args.experiment == "all" else (args.experiment,)
+        try:
+            experiments = grids.with_base({n: experiments[n] for n in names}, args.base)
+        except ValueError as exc:
+            fail(str(exc), PROG)
+        chosen = [experiments[n] for n in names]
     preflight(args)
     # import the simulator before hashing it and before the pool forks its workers
     import sim_hal.swarm  # noqa: F401
@@ -200,8 +211,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs = sweep.runs()
         chosen = []
     else:
-        experiments = grids.build(quick=args.quick, trials=args.trials, seed_base=args.seed_base)
-        chosen = [experiments[n] for n in (NAMES if args.experiment == "all" else (args.experiment,))]
         runs = grids.unique_runs(chosen)
     print(
         f"{PROG} {args.experiment}: {len(runs)} runs, {args.workers} workers, "
@@ -229,6 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "workers": args.workers,
         "quick": args.quick,
         "load_start": [round(x, 2) for x in load_start],
+        "overrides": [] if sweep is not None else list(args.base),
     }
     if sweep is not None:
         return _finish_sweep(out, sweep, results, meta, started)
@@ -245,6 +255,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _base_overrides(texts: list[str]) -> tuple[tuple[str, Any], ...]:
+    """``--set KEY=VALUE`` on a paper experiment: one value per key, valid on every preset the grids use."""
+    from sim_hal.scenario import load_scenario
+
+    out: dict[str, Any] = {}
+    for text in texts:
+        try:
+            key, value = parse_override(text)
+        except ConfigError as exc:
+            fail(str(exc), PROG)
+        if key in ("controller.method", "duration", "seed"):
+            fail(f"--set {key}: the grids choose it (use 'sweep' for another)", PROG)
+        if key in out:
+            fail(f"--set {key}: given twice", PROG)
+        out[key] = value
+    for scenario in (grids.STATIC, grids.DYNAMIC, *grids.REAL_SCENARIOS):
+        try:
+            load_scenario(scenario, list(out.items()))
+        except ConfigError as exc:
+            fail(f"--set on {scenario}: {exc}", PROG)
+    return tuple(sorted(out.items()))
 
 
 def _finish_sweep(out: Path, sweep: Any, results: dict, meta: dict, started: float) -> int:

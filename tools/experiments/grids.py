@@ -215,6 +215,26 @@ LATE_METHODS = (
 LATE_METHODS += (("rla-vdbe", {"sigma": 50.0}),)
 
 
+def with_base(experiments: dict[str, Experiment], base: Overrides) -> dict[str, Experiment]:
+    """The experiments with ``base`` added to every condition's overrides (``--set`` on a paper grid).
+
+    Raises ``ValueError`` for a key some grid point sets itself (sweep that key instead).
+    """
+    if not base:
+        return experiments
+    keys = {k for k, _ in base}
+    out = {}
+    for name, e in experiments.items():
+        conds = []
+        for c in e.conditions:
+            clash = sorted(keys & {k for k, _ in c.overrides})
+            if clash:
+                raise ValueError(f"--set {clash[0]}: the {name} grid sets it itself (sweep it with 'sweep')")
+            conds.append(Condition(c.tags, c.scenario, tuple(sorted((*c.overrides, *base))), c.duration))
+        out[name] = Experiment(e.name, e.figure, e.title, tuple(conds), e.trials, e.seed_base, e.extra)
+    return out
+
+
 def build(quick: bool = False, trials: int | None = None, seed_base: int = 0) -> dict[str, Experiment]:
     """Every experiment by name: the paper's (docs/model.md §7) in the order ``all`` runs them, then fov."""
     dur = QUICK_DURATION if quick else FULL_DURATION

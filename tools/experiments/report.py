@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from hal.robot import KOBOT
+from sim_hal import stuck
 from tools.experiments import bootstrap, claims_dynamic, claims_static, grids
 from tools.experiments.claims import FLAT, NEAR, READINGS, STEADY, Check, Claim, Reading, Value, values_of
 from tools.experiments.grids import Experiment
@@ -141,6 +142,13 @@ def _header(experiments: Sequence[Experiment], results: Results, meta: dict[str,
     trials = sorted({e.trials for e in experiments})
     seeds = sorted({(e.seeds.start, e.seeds.stop - 1) for e in experiments})
     wall = meta.get("wall_s", meta.get("sim_wall_s", math.nan))
+    base = meta.get("overrides") or []
+    setting = (
+        ["**Every run also sets** " + ", ".join(f"`{k}={v}`" for k, v in base) + " (`--set`): another "
+         "reading of the model than the presets', for comparison.", ""]
+        if base
+        else []
+    )  # fmt: skip
     return [
         "# Reproduction report",
         "",
@@ -153,12 +161,33 @@ def _header(experiments: Sequence[Experiment], results: Results, meta: dict[str,
         + ("; **quick mode: shortened runs, the numbers are a smoke test only**" if meta.get("quick") else "")
         + ".",
         "",
+        *setting,
         f"**{'/'.join(map(str, trials))} trial{'' if trials == [1] else 's'} per grid point**, seeds "
         + ", ".join(f"{a}..{b}" for a, b in seeds)
         + ". "
         + _presets_fov(),
         "",
+        _stuck_line(results),
+        "",
     ]
+
+
+def _stuck_line(results: Results) -> str:
+    """How much of a run's robot-time robots stood stuck (``stuck_s``, docs/model.md §4.1), at most."""
+    shares = []
+    for r in results.values():
+        s = r["summary"]
+        robot_s = s.get("robots", 0) * s.get("sim_seconds", 0.0)
+        if "stuck_s" in s and robot_s > 0:
+            shares.append(s["stuck_s"] / robot_s)
+    if not shares:
+        return "Stuck robots (`stuck_s`): not measured in these results."
+    over = sum(x > stuck.WARN_FRACTION for x in shares)
+    return (
+        f"Stuck robots (`stuck_s`: not waiting, within {100 * stuck.RADIUS_M:g} cm of one spot for over "
+        f"{stuck.MIN_S:g} s; docs/model.md §4.1): at most {100 * max(shares):.2f} % of a run's robot-time; "
+        f"{over} of {len(shares)} runs over {100 * stuck.WARN_FRACTION:g} %."
+    )
 
 
 def render(
