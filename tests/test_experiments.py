@@ -388,3 +388,26 @@ def test_a_tie_up_to_rounding_is_not_an_ordering():
     nas["lba"] = 0.2
     _, cl = claims_static.real(real, _synthetic([real], lambda c: nas[c.tag("method")]), STEADY)
     assert [c.verdict for c in cl] == [bootstrap.HOLDS, bootstrap.HOLDS]
+
+
+def test_the_fov_rule_takes_the_narrowest_view_not_worse_than_the_best():
+    """docs/model.md §7.3 on synthetic trials: a loss within the seeds' spread of the smallest is not
+    worse, one clearly above it is; the rule picks the narrowest of the not-worse views."""
+    fov = grids.build(quick=True, trials=12)["fov"]
+    # tail mean of every learner at each fov: 0.70 - dev, dev the loss, with a spread over the trials
+    dev = {62.2: 0.20, 90.0: 0.10, 120.0: 0.052, 180.0: 0.05, 270.0: 0.06, 360.0: 0.09}
+
+    def tail(c):
+        return 0.37 if c.tag("method") == "beeclust" else 0.70 - dev[c.tag("fov")]
+
+    results = _synthetic([fov], lambda c: 0.5, jitter=0.004, tail_of=None)
+    for i, c in enumerate(fov.conditions):  # the tail means, each condition's trials spread and shuffled
+        order = np.random.default_rng(100 + i).permutation(fov.trials)
+        for k, r in zip(order, fov.runs_of(c), strict=True):
+            results[r]["summary"]["nas_tail_mean"] = tail(c) + 0.004 * (k - (fov.trials - 1) / 2)
+    pick, excess = claims_static.fov_pick(fov, results, TAIL)
+    assert excess[180.0].estimate == 0.0 and excess[180.0].lo == 0.0
+    assert excess[120.0].lo <= 0.0 < excess[90.0].lo and excess[62.2].lo > 0.0
+    assert pick == 120.0
+    values, _ = claims_static.fov(fov, results, TAIL)
+    assert any(v.q == "120 deg" and "narrowest fov" in v.quantity for v in values)

@@ -226,6 +226,35 @@ def fov_loss(exp: Experiment, results: Results, rd: Reading, fov: float) -> Inte
     return bootstrap(g, lambda m: np.max(np.abs(np.stack(m) - PAPER_LEARNED), axis=0))
 
 
+def fov_loss_excess(exp: Experiment, results: Results, rd: Reading, fov: float, best: float) -> Interval:
+    """loss(fov) - loss(best), same resamples (the trials share their seeds): is ``fov`` worse?"""
+    g = [
+        trial_values(exp, results, rd.static, method=m, noise=0.0, fov=f)
+        for f in (fov, best)
+        for m in PAPER_LEARNERS
+    ]
+    k = len(PAPER_LEARNERS)
+
+    def excess(m: list[np.ndarray]) -> np.ndarray:
+        worst = [np.max(np.abs(np.stack(m[i * k : (i + 1) * k]) - PAPER_LEARNED), axis=0) for i in (0, 1)]
+        return worst[0] - worst[1]
+
+    return bootstrap(g, excess)
+
+
+def fov_pick(exp: Experiment, results: Results, rd: Reading) -> tuple[float | None, dict[float, Interval]]:
+    """docs/model.md §7.3's rule on one seed set: the narrowest fov whose loss is not worse than the
+    smallest (the interval of its excess reaches 0), and each fov's excess over the smallest loss."""
+    losses = {f: fov_loss(exp, results, rd, f) for f in grids.FOV_DEG}
+    known = {f: ci.estimate for f, ci in losses.items() if ci.ok}
+    if not known:
+        return None, {}
+    best = min(known, key=lambda f: (known[f], f))
+    excess = {f: fov_loss_excess(exp, results, rd, f, best) for f in grids.FOV_DEG}
+    fine = [f for f in grids.FOV_DEG if excess[f].ok and excess[f].lo <= 0.0]
+    return (min(fine) if fine else best), excess
+
+
 def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
     """The field-of-view sweep (beyond the paper): values per method, fov and noise; two model checks."""
     values = [
@@ -242,6 +271,18 @@ def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], li
         ci = fov_loss(exp, results, rd, f)
         q = f"{ci.estimate:.3f} [{ci.lo:.3f}, {ci.hi:.3f}] (95 % CI)" if ci.ok else "-"
         values.append(Value(f"fov {f:g} deg: largest |median - 0.70| of LBA, RLA cyclical, RLA VDBE", "0", q))
+    pick, excess = fov_pick(exp, results, rd)
+    for f, ci in excess.items():
+        q = f"{ci.estimate:+.3f} [{ci.lo:+.3f}, {ci.hi:+.3f}] (95 % CI)" if ci.ok else "-"
+        values.append(Value(f"fov {f:g} deg: its loss - the smallest loss", "-", q))
+    if pick is not None:
+        values.append(
+            Value(
+                "the narrowest fov whose loss is not worse than the smallest (docs/model.md §7.3)",
+                "-",
+                f"{pick:g} deg",
+            )
+        )
     bee = [
         trial_values(exp, results, rd.static, method="beeclust", noise=z, fov=f)
         for z in grids.FOV_NOISE_DEG
