@@ -136,7 +136,8 @@ def test_a_setting_for_every_run_reaches_every_run_and_the_report_names_it(tmp_p
     base = ["real", "--quick", "--trials", "1", "--workers", "2", "--out", str(tmp_path)]
     assert cli.main(base) == 0
     assert cli.main([*base, "--set", "controller.rla.on_interrupt=zero_reward"]) == 0
-    assert "0 cached" in capsys.readouterr().err.splitlines()[-1]
+    # only RLA reads controller.rla: the BEECLUST and LBA runs are the preset's, from the cache
+    assert "(2 computed, 4 cached)" in capsys.readouterr().err.splitlines()[-1]
     report = (tmp_path / "REPORT.md").read_text()
     assert "**Every run also sets** `controller.rla.on_interrupt=zero_reward`" in report
     assert "Stuck robots (`stuck_s`" in report

@@ -215,10 +215,22 @@ LATE_METHODS = (
 LATE_METHODS += (("rla-vdbe", {"sigma": 50.0}),)
 
 
+def _reads(key: str, method: str) -> bool:
+    """Whether a run of ``method`` reads ``key``: a method's own section only its own runs do."""
+    from kobot_agent.methods.registry import names
+
+    parts = key.split(".")
+    if len(parts) > 2 and parts[0] == "controller" and parts[1] in names():
+        return parts[1] == method
+    return True
+
+
 def with_base(experiments: dict[str, Experiment], base: Overrides) -> dict[str, Experiment]:
     """The experiments with ``base`` added to every condition's overrides (``--set`` on a paper grid).
 
-    Raises ``ValueError`` for a key some grid point sets itself (sweep that key instead).
+    A key of a method's own section (``controller.rla.*``) goes only to that method's runs: the
+    others never read it, so they stay the preset's runs (the same cache entries).  Raises
+    ``ValueError`` for a key some grid point sets itself (sweep that key instead).
     """
     if not base:
         return experiments
@@ -230,7 +242,9 @@ def with_base(experiments: dict[str, Experiment], base: Overrides) -> dict[str, 
             clash = sorted(keys & {k for k, _ in c.overrides})
             if clash:
                 raise ValueError(f"--set {clash[0]}: the {name} grid sets it itself (sweep it with 'sweep')")
-            conds.append(Condition(c.tags, c.scenario, tuple(sorted((*c.overrides, *base))), c.duration))
+            method = dict(c.overrides).get("controller.method", "")
+            extra = tuple(kv for kv in base if _reads(kv[0], method))
+            conds.append(Condition(c.tags, c.scenario, tuple(sorted((*c.overrides, *extra))), c.duration))
         out[name] = Experiment(e.name, e.figure, e.title, tuple(conds), e.trials, e.seed_base, e.extra)
     return out
 

@@ -144,8 +144,9 @@ def _header(experiments: Sequence[Experiment], results: Results, meta: dict[str,
     wall = meta.get("wall_s", meta.get("sim_wall_s", math.nan))
     base = meta.get("overrides") or []
     setting = (
-        ["**Every run also sets** " + ", ".join(f"`{k}={v}`" for k, v in base) + " (`--set`): another "
-         "reading of the model than the presets', for comparison.", ""]
+        ["**Every run also sets** " + ", ".join(f"`{k}={v}`" for k, v in base) + " (`--set`; a key of "
+         "a method's own section only on that method's runs): another reading of the model than the "
+         "presets', for comparison.", ""]
         if base
         else []
     )  # fmt: skip
