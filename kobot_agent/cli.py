@@ -39,6 +39,7 @@ from kobot_agent.logsetup import setup_logging
 from kobot_agent.methods.registry import learns
 from kobot_agent.runtime import Runtime, parse_speed
 from kobot_agent.store import LoadStatus
+from kobot_agent.trace import TraceFile
 
 log = logging.getLogger("kobot_agent")
 
@@ -126,7 +127,7 @@ def show_state(cfg: AgentConfig) -> int:
     except StateMismatch as exc:
         summary.update(matches_config=False, error=str(exc))
     print(strict_json(summary))
-    return 0 if summary["matches_config"] else 1
+    return 0  # a valid state, whether or not it fits this config (matches_config says which)
 
 
 def open_link(cfg: AgentConfig, runtime: Runtime) -> Any:
@@ -153,6 +154,14 @@ def check_state_dir(cfg: AgentConfig, why: str = "state.dir") -> None:
         raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable{origin}")
 
 
+def controller_seed(cfg: AgentConfig, backend: Any) -> Any:
+    """The controller's seed: ``agent.seed`` when set, else the backend's (a world server gives each
+    slot kobot-sim's seed for that robot: docs/world-protocol.md), else None (fresh entropy)."""
+    if cfg.agent.seed is not None:
+        return cfg.agent.seed
+    return getattr(backend, "controller_seed", None)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.print_default_config:
@@ -174,16 +183,21 @@ def main(argv: list[str] | None = None) -> int:
             check_state_dir(cfg, state_why)
         learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
-        backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
+        backend = open_backend(
+            cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s, robot=cfg.robot
+        )
     except (StartupError, BackendFault) as exc:
         fail(str(exc), "kobot-agent", code=1)
     except (ConfigError, UnknownBackend, ValueError) as exc:
         fail(str(exc), "kobot-agent")
-    agent = Agent(cfg, learning)
+    trace = None
+    if cfg.state.trace_max_bytes:  # opened at the first finished action: BEECLUST writes none
+        trace = TraceFile(Path(cfg.state.dir) / "trace.csv", cfg.state.trace_max_bytes, cfg.robot.id)
+    agent = Agent(cfg, learning, trace)
     runtime = Runtime(
         backend,
         agent,
-        np.random.default_rng(cfg.agent.seed),
+        np.random.default_rng(controller_seed(cfg, backend)),
         cfg.agent.tick_s,
         speed,
         cfg.agent.status_every_s,
@@ -217,8 +231,13 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if runtime.link is not None:
             runtime.link.close()
+        if trace is not None:
+            trace.close()
         backend.close()
     log.info("stopped after %d ticks (%d overruns), exit %d", runtime.ticks, runtime.overruns, code)
+    result = getattr(backend, "result", None)  # the sim backend: how the simulated swarm did
+    if result is not None:
+        print(f"kobot-agent: {result()}", flush=True)
     return code
 
 

@@ -15,7 +15,7 @@ Two ways to step, with bit-identical results (tests/test_fast_path.py):
   awake are jumped.
 
 Either way runs in Python or, when the optional compiled kernel is installed
-(``pip install ./simkernel``, ``sim.kernel``), in C with the same results
+(built by ``pip install .`` where a C compiler is there; ``sim.kernel``), in C with the same results
 (sim_hal/kernel.py); ``world`` stays the view in both.
 """
 
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from hal.commands import STOP, MotionCommand
+from hal.nas import change_figures, steady_figures
 from kobot_agent.controller import make_controller
 from sim_hal.kernel import open_kernel
 from sim_hal.recorder import Recorder, mean_reward
@@ -106,6 +107,32 @@ class Swarm:
         while k * dt < t:
             k += 1
         return k
+
+    def begin_tick(self) -> None:
+        """Move the cue now if this tick is the change time (``step`` would do it first thing).
+
+        For whoever senses external robots before stepping (the world server): their frames for
+        this tick then see the cue their peers see.  Calling it or not changes nothing else.
+        """
+        if self.change_time is not None and not self.cue_moved and self.t >= self.change_time:
+            self.world.move_cue(*self.scenario.cue.move_to)
+            self.cue_moved = True
+
+    def take_over(self, i: int) -> None:
+        """From the next step on, robot i's commands come from outside (it stops until one does).
+
+        Its own controller is left where it was.  The world server's agent taking over a peer.
+        """
+        if i in self.external:
+            return
+        self.external = self.external | {i}
+        self.commands[i] = STOP
+        if i not in self._awake:  # asleep: wake it, an external robot is stepped every tick
+            bisect.insort(self._awake, i)
+            self._calendar = [(k, j) for k, j in self._calendar if j != i]
+            heapq.heapify(self._calendar)
+        if self.kernel is not None:  # the kernel copies the external robots once: a fresh one
+            self.kernel = open_kernel(self)
 
     def step(self, external: Mapping[int, MotionCommand] | None = None) -> None:
         """Advance one tick; ``external`` gives this tick's commands of external robots."""
@@ -212,18 +239,13 @@ class Swarm:
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: NAS steady state and mean, sizes, and (dynamic) around the move."""
-        nas = [v for _, v in self.samples]
         k = self.scenario.nas.steady_samples
         out: dict[str, Any] = {
             "scenario": self.scenario.name,
             "method": self.scenario.controller.method,
             "seed": self.seed,
             "robots": self.scenario.robots,
-            "nas_steady": _mean(nas[-k:]),
-            # docs/model.md §7.1: a lower-variance companion, the mean over the run's second half
-            "nas_tail_mean": self._tail_mean(0.0, self.t),
-            "nas_mean": _mean(nas),
-            "nas_samples": len(nas),
+            **steady_figures(self.samples, k, self.t),
             "sim_seconds": self.t,
             "robot_ticks": self.ticks * self.scenario.robots,
             "blocked_s": round(self.world.blocked.blocked_s, 3),
@@ -232,23 +254,10 @@ class Swarm:
         out["actions"] = sum(r.chosen for r in self.recorders)
         out["mean_reward"] = mean_reward(self.recorders)
         if self.change_time is not None:
-            before = [v for t, v in self.samples if t < self.change_time]
-            out["nas_steady_before_change"] = _mean(before[-k:])
-            out["nas_steady_after_change"] = _mean(nas[-k:])
-            out["nas_tail_mean_before_change"] = self._tail_mean(0.0, self.change_time)
-            out["nas_tail_mean_after_change"] = self._tail_mean(self.change_time, self.t)
+            out.update(change_figures(self.samples, k, self.t, self.change_time))
             out["change_time"] = self.change_time
         return out
-
-    def _tail_mean(self, start: float, end: float) -> float:
-        """Mean NAS over the second half of [start, end): samples at (start + end) / 2 <= t < end."""
-        mid = (start + end) / 2
-        return _mean([v for t, v in self.samples if mid <= t < end])
 
 
 #: whether a command is a wait that lasts beyond t (its robot sleeps through it)
 _sleeping = is_wait
-
-
-def _mean(values: list[float]) -> float:
-    return float(sum(values) / len(values)) if values else 0.0

@@ -133,26 +133,30 @@ def test_a_setting_for_every_run_of_a_paper_grid_is_checked_before_any_work(argv
 def test_a_setting_for_every_run_reaches_every_run_and_the_report_names_it(tmp_path, capsys):
     """``real --set controller.rla.on_interrupt=zero_reward``: other runs than the preset's (other
     cache keys), the RLA runs' rewards change and the report says which reading ran."""
-    base = ["real", "--quick", "--trials", "1", "--workers", "2", "--out", str(tmp_path)]
-    assert cli.main(base) == 0
-    assert cli.main([*base, "--set", "controller.rla.on_interrupt=zero_reward"]) == 0
+    base = ["real", "--quick", "--trials", "1", "--workers", "2", "--cache", str(tmp_path / "cache")]
+    assert cli.main([*base, "--out", str(tmp_path / "preset")]) == 0
+    other = [*base, "--out", str(tmp_path / "zero"), "--set", "controller.rla.on_interrupt=zero_reward"]
+    assert cli.main(other) == 0
     # only RLA reads controller.rla: the BEECLUST and LBA runs are the preset's, from the cache
     assert "(2 computed, 4 cached)" in capsys.readouterr().err.splitlines()[-1]
-    report = (tmp_path / "REPORT.md").read_text()
+    report = (tmp_path / "zero" / "REPORT.md").read_text()
     assert "**Every run also sets** `controller.rla.on_interrupt=zero_reward`" in report
     assert "Stuck robots (`stuck_s`" in report
 
 
-def test_missing_matplotlib_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+def test_without_matplotlib_the_runs_and_report_go_on_without_figures_said_once(
+    tmp_path, capsys, monkeypatch
+):
+    """The Quick start's install (no plot extra) runs the experiments: tables and report, no figures."""
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises ImportError
-    out = tmp_path / "out"
     for argv in (["real", "--quick"], ["sweep", "--methods", "beeclust", *SHORT]):
-        with pytest.raises(SystemExit) as exc:
-            cli.main([*argv, "--out", str(out)])
+        out = tmp_path / argv[0]
+        assert cli.main([*argv, "--out", str(out), "--workers", "1"]) == 0
         err = capsys.readouterr().err
-        assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
-        assert "matplotlib is missing" in err and "pip install 'kobot-agent[plot]'" in err
-        assert not out.exists()  # no run, no cache, nothing written
+        notes = [line for line in err.splitlines() if "matplotlib is not installed" in line]
+        assert len(notes) == 1 and "pip install 'kobot-agent[plot]'" in notes[0]
+        assert (out / "results.csv").is_file() and not list(out.glob("*.png"))
+    assert (tmp_path / "real" / "REPORT.md").is_file()
 
 
 def test_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
