@@ -3,9 +3,10 @@
     kobot-arena run --inventory FLEET.yaml --key-file K --source URL --scenario real-4|real-6|FILE.yaml
                     [--until steady|SECONDS] [--out DIR [--force]] [--allow-missing] [--hold-s S]
                     [--up y|z] [--config FILE] [--set KEY=VALUE ...] [--collect DIR] [--json]
+                    [--web HOST:PORT [--allow-remote]] [--tui] [--truth tcp://HOST:PORT]
     kobot-arena watch --inventory FLEET.yaml [--key-file K] --source URL ... (STATUS only, no lease)
     kobot-arena calibrate --source URL --point BODY=X,Y --point BODY=X,Y [...] [--seconds S]
-    kobot-arena replay RUN_DIR|POSES.csv [--out DIR] [--json]
+    kobot-arena replay RUN_DIR|POSES.csv [--out DIR] [--json] [--web HOST:PORT]
     kobot-arena validate-steady [--seeds A..B] [--scenarios ...] [--methods ...] [--workers N]
 
 ``python -m tools.arena`` is the same.  Bad usage and bad input (an unknown scenario, a bad URL,
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hal.cliutil import Parser, fail, strict_json
-from hal.config import ConfigError, parse_override
+from hal.config import ConfigError, build, parse_override
 from kobot_agent import __version__
 from tools.inventory import InventoryError, add_limit_option, limited, load_inventory
 
@@ -81,14 +82,25 @@ def build_parser() -> Parser:
     rep.add_argument("--out", type=Path, metavar="DIR", help="write series.csv and summary.json here")
     rep.add_argument("--force", action="store_true", help="write into a non-empty --out")
     rep.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
+    _view_options(rep, tui=False)
     val = sub.add_parser(
         "validate-steady", help="the steady-state rule against the offline reading, simulated"
     )
-    val.add_argument("--seeds", default="100..119", metavar="A..B", help="simulation seeds")
-    val.add_argument("--scenarios", default="real-4,paper-static", metavar="A,B", help="scenarios")
-    val.add_argument("--methods", default="beeclust,lba,rla", metavar="A,B", help="methods")
+    val.add_argument("--seeds", default="3000..3099", metavar="A..B", help="simulation seeds")
+    val.add_argument(
+        "--scenarios", default="real-4,real-6,paper-static,paper-dynamic", metavar="A,B", help="scenarios"
+    )
+    val.add_argument(
+        "--methods",
+        default="beeclust,lba,rla-cyclical,rla-vdbe",
+        metavar="A,B",
+        help="beeclust, lba, rla (the scenario's schedule), rla-cyclical, rla-vdbe",
+    )
     val.add_argument("--lag", type=int, metavar="N", help="rule lag (samples; default: one window)")
     val.add_argument("--tol", type=float, metavar="X", help="rule tolerance (default: the rule's, 0.05)")
+    val.add_argument(
+        "--min-fraction", type=float, metavar="F", help="not steady before F of the phase (default: 0.7)"
+    )
     val.add_argument("--workers", type=int, default=2, metavar="N", help="parallel simulations")
     val.add_argument("--json", action="store_true", help="the table as JSON on the last line of stdout")
     return p
@@ -153,6 +165,19 @@ def _experiment_options(q: argparse.ArgumentParser, control: bool) -> None:
     q.add_argument("--counter-file", metavar="FILE", help="link counter file (default: kobot-fleet's)")
     q.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
     q.add_argument("--quiet", action="store_true", help="events only, no status line")
+    q.add_argument(
+        "--truth",
+        metavar="tcp://HOST:PORT",
+        help="a rehearsal's world server (kobot-sim serve): its true NAS shown and recorded beside the "
+        "tracked one (series.csv nas_truth), never used for it",
+    )
+    _view_options(q, tui=True)
+
+
+def _view_options(q: argparse.ArgumentParser, tui: bool) -> None:
+    from tools.arena.web.cli import add_view_options
+
+    add_view_options(q, tui=tui)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -267,8 +292,20 @@ def _experiment(args: argparse.Namespace) -> int:
     }
     station = Station.for_scenario(robots, scenario, settings, until, info)
     station.until = until
+    truth = _truth(args.truth)  # (first: a --truth that cannot be had is the only line)
     source = _open(url, settings, [r.body for r in robots])
     say_source(source)
+    if truth is not None:
+        print(
+            f"{PROG}: truth {args.truth}: {truth.welcome.get('scenario')}, {truth.welcome.get('robots')} "
+            "slots (a rehearsal's: shown and recorded beside the tracked NAS, never used for it)",
+            file=sys.stderr,
+            flush=True,
+        )
+    mode = "rehearsal" if truth is not None else args.command
+    if truth is not None:
+        station.info["truth"] = args.truth
+    live, desk = _live(args, scenario, robots, mode, until, url, control, truth)
     exp = Experiment(
         robots=robots,
         station=station,
@@ -281,8 +318,56 @@ def _experiment(args: argparse.Namespace) -> int:
         collect=collect_dir,
         inventory=args.inventory,
         quiet=args.quiet,
+        live=live,
+        desk=desk,
+        truth=truth,
+        console=not args.tui,
     )
     return run_experiment(exp, settings, json_out=args.json)
+
+
+def _truth(url: str | None) -> Any:
+    """``--truth``: the world server's observer stream (None without it); exit 2 when it cannot be had."""
+    if url is None:
+        return None
+    from tools.arena.truth import TruthError, TruthStream
+
+    try:
+        stream = TruthStream(url)
+    except TruthError as exc:
+        fail(str(exc), PROG)
+    return stream
+
+
+def _live(
+    args: argparse.Namespace,
+    scenario: Any,
+    robots: Sequence[Any],
+    mode: str,
+    until: float | None,
+    url: str,
+    control: bool,
+    truth: Any,
+) -> tuple[Any, Any]:
+    """``--web`` / ``--tui``: the live feed and (run with --web) the operator's desk; (None, None) without."""
+    if not (args.web or args.tui):
+        return None, None
+    from tools.arena.live import LiveFeed, OperatorDesk
+    from tools.arena.web import messages
+    from tools.arena.web.cli import open_views
+
+    desk = OperatorDesk() if control and args.web else None
+    views = open_views(args, PROG, control=desk)
+    scene = messages.scene_from_scenario(
+        scenario,
+        [r.id for r in robots],
+        mode,
+        duration=until,
+        control=desk is not None,
+        robot_radius=scenario.robot.radius,
+        title=f"{scenario.name} · {len(robots)} robots · {url}",
+    )
+    return LiveFeed(views, scene, truth=truth.at if truth is not None else None), desk
 
 
 def say_source(source: Any) -> None:
@@ -446,7 +531,7 @@ def _replay(args: argparse.Namespace) -> int:
     scen_over, station_over = _split_overrides(args.overrides)
     rec_settings = recorded.get("settings") or {}
     steady = rec_settings.get("steady") or {}
-    base = [(f"steady.{k}", steady[k]) for k in ("window", "lag", "tol") if k in steady]
+    base = [(f"steady.{k}", steady[k]) for k in ("window", "lag", "tol", "min_fraction") if k in steady]
     for key in ("hold_s", "align_samples"):
         if key in rec_settings:
             base.append((key, rec_settings[key]))
@@ -474,7 +559,8 @@ def _replay(args: argparse.Namespace) -> int:
     info = {"scenario": scenario.name, "replay_of": str(path), "method": recorded.get("method")}
     if args.until is not None and not (math.isfinite(args.until) and args.until > 0):
         raise ValueError(f"--until {args.until:g}: expected seconds > 0")
-    station = Station.for_scenario(robots, scenario, settings, args.until, info)
+    planned = args.until if args.until is not None else steady.get("planned_s")  # as the run had it
+    station = Station.for_scenario(robots, scenario, settings, planned, info)
     station.until = args.until
     if settings.align_samples and rec_settings.get("t0_source") is not None:
         station.grid_t0 = float(rec_settings["t0_source"])
@@ -487,6 +573,14 @@ def _replay(args: argparse.Namespace) -> int:
             fail(problem, PROG)
         folder = RunFolder(args.out, poses=False)
         station.observers.append(folder)
+    index, views = None, []
+    if args.web:  # opened first: its URL before the summary, which stays the last line of stdout
+        from tools.arena.replayview import ReplayIndex
+        from tools.arena.web.cli import open_views
+
+        views = open_views(args, PROG)
+        index = ReplayIndex(station)
+        station.observers.append(index)
     replay_folder(station, source, duration if args.scenario is None and args.until is None else None)
     summary = station.summary()
     summary["source_stats"] = source.stats()
@@ -495,6 +589,10 @@ def _replay(args: argparse.Namespace) -> int:
         folder.write_summary(summary)
         folder.close()
     print_summary(summary, args.json)
+    if index is not None:
+        from tools.arena.replayview import serve_replay
+
+        return serve_replay(views, PROG, index, scenario, path, recorded)
     return 0
 
 
@@ -515,14 +613,17 @@ def _labels(poses: Path) -> dict[int, str]:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from tools.arena.validate import format_table, parse_seeds, validate
+    from tools.arena.steady import SteadyRule
+    from tools.arena.validate import format_table, parse_methods, parse_seeds, validate
 
     seeds = parse_seeds(args.seeds)
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = parse_methods(args.methods)
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    report = validate(scenarios, methods, seeds, lag=args.lag, tol=args.tol, workers=args.workers)
+    given = {"lag": args.lag, "tol": args.tol, "min_fraction": args.min_fraction}
+    rule = build(SteadyRule, {k: v for k, v in given.items() if v is not None})
+    report = validate(scenarios, methods, seeds, rule=rule, workers=args.workers)
     print(format_table(report), file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(strict_json(report))

@@ -1,4 +1,4 @@
-// The kobot arena live page (docs/arena-web.md): vanilla JS, no library, no network but its own server.
+// The kobot arena live page (docs/arena.md, "The live view"): vanilla JS, no library, no network but its own server.
 //
 // Messages arrive on one WebSocket (/ws): scene, history, update, event.  Updates are drawn in
 // the next animation frame (a newer one replaces one not drawn yet: the page never builds a
@@ -21,7 +21,7 @@ takeToken();
 const SVG = "http://www.w3.org/2000/svg";
 const S = 100; // SVG user units per metre
 const TRAIL_S = 8; // a trail shows the last seconds (of the run's time)...
-const TRAIL_MIN = 4; // ... but at least this many updates ...
+const TRAIL_MIN = 2; // ... but at least this many updates ...
 const TRAIL_MAX = 120; // ... and at most this many
 const MAX_POINTS = 6000; // NAS points kept by the chart (halved when full)
 const MAX_EVENTS = 300;
@@ -99,10 +99,11 @@ function onScene(scene) {
   $("mode").dataset.mode = mode;
   $("title").textContent = scene.title || "";
   document.title = `kobot arena - ${scene.title || mode}`;
-  const rehearsal = mode === "rehearsal";
-  $("truth-stat").hidden = !rehearsal;
-  $("truth-key").hidden = !rehearsal;
-  $("nas-label").textContent = mode === "replay" ? "recorded" : "tracked";
+  // the ground truth (a rehearsal's) shows once there is some: an update's, the history's, a replay's
+  showTruth(fixed && view.series.nas_truth.some(finite));
+  const nasLabel = scene.nas_label || (mode === "replay" ? "recorded" : "tracked");
+  $("nas-label").textContent = nasLabel;
+  $("nas-key").textContent = nasLabel;
   $("replay").hidden = mode !== "replay";
   if (mode === "replay") setupSlider();
   document.body.classList.toggle("wide-arena", scene.arena.width > 1.2 * scene.arena.height);
@@ -113,6 +114,11 @@ function onScene(scene) {
   $("nas").textContent = "";
   updateControls();
   drawChart();
+}
+
+function showTruth(on) {
+  $("truth-stat").hidden = !on;
+  $("truth-key").hidden = !on;
 }
 
 function normaliseSeries(s) {
@@ -261,6 +267,7 @@ function drawUpdate(msg) {
   }
   $("nas").textContent = fmt(msg.nas, 3);
   $("nas-truth").textContent = fmt(msg.nas_truth, 3);
+  if (finite(msg.nas_truth)) showTruth(true);
   $("nas-self").textContent = fmt(msg.nas_self, 3);
   if (finite(msg.nas_self)) { $("self-stat").hidden = false; $("self-key").hidden = false; }
   if (finite(msg.t_steady)) view.tSteady = msg.t_steady;
@@ -290,6 +297,7 @@ function onHistory(h) {
   if (finite(h.t_steady)) view.tSteady = h.t_steady;
   $("t-steady").textContent = finite(view.tSteady) ? view.tSteady.toFixed(1) : "";
   if (h.nas_self && h.nas_self.some(finite)) { $("self-stat").hidden = false; $("self-key").hidden = false; }
+  if (view.series.nas_truth.some(finite)) showTruth(true);
   drawChart();
 }
 
@@ -409,8 +417,8 @@ function drawChart() {
   ctx.rect(L, T - 2, pw, ph + 4);
   ctx.clip();
   series(ctx, s.t, s.nas_self, X, Y, COLOURS.self, 1.5, [2, 3], false);
-  series(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4], false);
   series(ctx, s.t, s.nas, X, Y, COLOURS.tracked, 2, [], true);
+  series(ctx, s.t, s.nas_truth, X, Y, COLOURS.truth, 1.8, [6, 4], false); // dashed, over the tracked line
   ctx.restore();
   if (finite(view.tSteady)) {
     const x = X(view.tSteady);
@@ -529,7 +537,7 @@ function updateControls() {
   role.dataset.role = view.operator ? "operator" : "viewer";
   role.textContent = view.operator ? "operator" : "read-only viewer";
   let note = "read-only: open the operator URL the station printed to steer";
-  if (view.operator) note = on ? "you can steer this experiment" : "this view cannot steer (watch, rehearsal or replay)";
+  if (view.operator) note = on ? "you can steer this experiment" : "this view cannot steer (a watch, a world server or a replay)";
   else if (token && view.tokenRefused) note = "the token in the URL was refused: open the URL the station printed";
   $("control-note").textContent = note;
 }
