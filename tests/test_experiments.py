@@ -390,24 +390,52 @@ def test_a_tie_up_to_rounding_is_not_an_ordering():
     assert [c.verdict for c in cl] == [bootstrap.HOLDS, bootstrap.HOLDS]
 
 
+def _fov_results(fov, dev, shuffle=100):
+    """Synthetic fov-sweep results: every learner's tail mean 0.70 - dev[fov], spread 0.004 a step."""
+    results = _synthetic([fov], lambda c: 0.5, jitter=0.004, tail_of=None)
+    for i, c in enumerate(fov.conditions):  # the tail means, each condition's trials spread and shuffled
+        order = np.random.default_rng(shuffle + i).permutation(fov.trials)
+        base = 0.37 if c.tag("method") == "beeclust" else 0.70 - dev[c.tag("fov")]
+        for k, r in zip(order, fov.runs_of(c), strict=True):
+            results[r]["summary"]["nas_tail_mean"] = base + 0.004 * (k - (fov.trials - 1) / 2)
+    return results
+
+
 def test_the_fov_rule_takes_the_narrowest_view_not_worse_than_the_best():
     """docs/model.md §7.3 on synthetic trials: a loss within the seeds' spread of the smallest is not
     worse, one clearly above it is; the rule picks the narrowest of the not-worse views."""
     fov = grids.build(quick=True, trials=12)["fov"]
     # tail mean of every learner at each fov: 0.70 - dev, dev the loss, with a spread over the trials
-    dev = {62.2: 0.20, 90.0: 0.10, 120.0: 0.052, 180.0: 0.05, 270.0: 0.06, 360.0: 0.09}
-
-    def tail(c):
-        return 0.37 if c.tag("method") == "beeclust" else 0.70 - dev[c.tag("fov")]
-
-    results = _synthetic([fov], lambda c: 0.5, jitter=0.004, tail_of=None)
-    for i, c in enumerate(fov.conditions):  # the tail means, each condition's trials spread and shuffled
-        order = np.random.default_rng(100 + i).permutation(fov.trials)
-        for k, r in zip(order, fov.runs_of(c), strict=True):
-            results[r]["summary"]["nas_tail_mean"] = tail(c) + 0.004 * (k - (fov.trials - 1) / 2)
+    results = _fov_results(fov, {62.2: 0.20, 90.0: 0.10, 120.0: 0.052, 180.0: 0.05, 270.0: 0.06, 360.0: 0.09})
     pick, excess = claims_static.fov_pick(fov, results, TAIL)
     assert excess[180.0].estimate == 0.0 and excess[180.0].lo == 0.0
     assert excess[120.0].lo <= 0.0 < excess[90.0].lo and excess[62.2].lo > 0.0
     assert pick == 120.0
     values, _ = claims_static.fov(fov, results, TAIL)
     assert any(v.q == "120 deg" and "narrowest fov" in v.quantity for v in values)
+
+
+def test_the_fov_calibration_on_two_seed_sets_takes_one_value_by_its_written_rule():
+    """docs/model.md §7.3 on two synthetic seed sets (their own seeds, their own spreads): one value
+    when they agree; the narrowest fov not worse on both when they do not (A picks 120 deg, B 180
+    deg, as measured); the smallest upper bound when no fov is not worse on both."""
+    a = grids.build(quick=True, trials=12, seed_base=1001)["fov"]
+    b = grids.build(quick=True, trials=12, seed_base=8001)["fov"]
+    assert not set(a.seeds) & set(b.seeds)
+    close = {62.2: 0.20, 90.0: 0.10, 120.0: 0.052, 180.0: 0.05, 270.0: 0.06, 360.0: 0.09}
+    apart = {**close, 120.0: 0.08, 270.0: 0.051}  # 120 clearly worse, 270 within the spread
+    same, why = claims_static.fov_across_seed_sets(
+        [(a, _fov_results(a, close)), (b, _fov_results(b, close, 7))], TAIL
+    )
+    assert (same, why) == (120.0, "the same on every seed set")
+    sets = [(a, _fov_results(a, close)), (b, _fov_results(b, apart, 7))]
+    assert [claims_static.fov_pick(e, r, TAIL)[0] for e, r in sets] == [120.0, 180.0]
+    value, why = claims_static.fov_across_seed_sets(sets, TAIL)
+    assert value == 180.0 and "narrowest fov not worse on every set" in why
+    # each set's best clearly ahead of every other fov, and not the same best: the upper bounds decide
+    only_180 = {62.2: 0.20, 90.0: 0.15, 120.0: 0.12, 180.0: 0.05, 270.0: 0.10, 360.0: 0.13}
+    only_270 = {**only_180, 180.0: 0.08, 270.0: 0.05}
+    sets = [(a, _fov_results(a, only_180)), (b, _fov_results(b, only_270, 7))]
+    assert [claims_static.fov_pick(e, r, TAIL)[0] for e, r in sets] == [180.0, 270.0]
+    value, why = claims_static.fov_across_seed_sets(sets, TAIL)
+    assert value == 180.0 and "smallest upper bound" in why  # 180: at most ~0.08 on B; 270: ~0.10 on A

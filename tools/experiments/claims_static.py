@@ -5,6 +5,7 @@ scenarios (Fig. 14), and the field-of-view sweep beyond the paper.  The framewor
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -250,8 +251,37 @@ def fov_pick(exp: Experiment, results: Results, rd: Reading) -> tuple[float | No
         return None, {}
     best = min(known, key=lambda f: (known[f], f))
     excess = {f: fov_loss_excess(exp, results, rd, f, best) for f in grids.FOV_DEG}
-    fine = [f for f in grids.FOV_DEG if excess[f].ok and excess[f].lo <= 0.0]
+    fine = [f for f in grids.FOV_DEG if _not_worse(excess[f])]
     return (min(fine) if fine else best), excess
+
+
+def _not_worse(excess: Interval) -> bool:
+    """The loss is not worse than the smallest: the interval of its excess reaches 0."""
+    return excess.ok and excess.lo <= 0.0
+
+
+def fov_across_seed_sets(sets: Sequence[tuple[Experiment, Results]], rd: Reading) -> tuple[float | None, str]:
+    """docs/model.md §7.3's calibration on disjoint seed sets: the value and which branch gave it.
+
+    Every set's pick (:func:`fov_pick`) if they agree; else the narrowest fov not worse than the
+    smallest on every set; else the fov whose largest upper bound of its loss interval over the
+    sets is the smallest (the rule written before the second set ran).
+    """
+    picks, excesses, losses = [], [], []
+    for exp, results in sets:
+        pick, excess = fov_pick(exp, results, rd)
+        picks.append(pick)
+        excesses.append(excess)
+        losses.append({f: fov_loss(exp, results, rd, f) for f in grids.FOV_DEG})
+    if not picks or None in picks:
+        return None, "a seed set has no loss to compare"
+    if len(set(picks)) == 1:
+        return picks[0], "the same on every seed set"
+    fine = [f for f in grids.FOV_DEG if all(_not_worse(e[f]) for e in excesses)]
+    if fine:
+        return min(fine), "the seed sets differ: the narrowest fov not worse on every set"
+    bounds = {f: max(d[f].hi for d in losses) for f in grids.FOV_DEG if all(d[f].ok for d in losses)}
+    return min(bounds, key=lambda f: (bounds[f], f)), "the seed sets differ: the smallest upper bound"
 
 
 def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
