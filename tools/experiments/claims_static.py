@@ -5,6 +5,7 @@ scenarios (Fig. 14), and the field-of-view sweep beyond the paper.  The framewor
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -225,6 +226,64 @@ def fov_loss(exp: Experiment, results: Results, rd: Reading, fov: float) -> Inte
     return bootstrap(g, lambda m: np.max(np.abs(np.stack(m) - PAPER_LEARNED), axis=0))
 
 
+def fov_loss_excess(exp: Experiment, results: Results, rd: Reading, fov: float, best: float) -> Interval:
+    """loss(fov) - loss(best), same resamples (the trials share their seeds): is ``fov`` worse?"""
+    g = [
+        trial_values(exp, results, rd.static, method=m, noise=0.0, fov=f)
+        for f in (fov, best)
+        for m in PAPER_LEARNERS
+    ]
+    k = len(PAPER_LEARNERS)
+
+    def excess(m: list[np.ndarray]) -> np.ndarray:
+        worst = [np.max(np.abs(np.stack(m[i * k : (i + 1) * k]) - PAPER_LEARNED), axis=0) for i in (0, 1)]
+        return worst[0] - worst[1]
+
+    return bootstrap(g, excess)
+
+
+def fov_pick(exp: Experiment, results: Results, rd: Reading) -> tuple[float | None, dict[float, Interval]]:
+    """docs/model.md §7.3's rule on one seed set: the narrowest fov whose loss is not worse than the
+    smallest (the interval of its excess reaches 0), and each fov's excess over the smallest loss."""
+    losses = {f: fov_loss(exp, results, rd, f) for f in grids.FOV_DEG}
+    known = {f: ci.estimate for f, ci in losses.items() if ci.ok}
+    if not known:
+        return None, {}
+    best = min(known, key=lambda f: (known[f], f))
+    excess = {f: fov_loss_excess(exp, results, rd, f, best) for f in grids.FOV_DEG}
+    fine = [f for f in grids.FOV_DEG if _not_worse(excess[f])]
+    return (min(fine) if fine else best), excess
+
+
+def _not_worse(excess: Interval) -> bool:
+    """The loss is not worse than the smallest: the interval of its excess reaches 0."""
+    return excess.ok and excess.lo <= 0.0
+
+
+def fov_across_seed_sets(sets: Sequence[tuple[Experiment, Results]], rd: Reading) -> tuple[float | None, str]:
+    """docs/model.md §7.3's calibration on disjoint seed sets: the value and which branch gave it.
+
+    Every set's pick (:func:`fov_pick`) if they agree; else the narrowest fov not worse than the
+    smallest on every set; else the fov whose largest upper bound of its loss interval over the
+    sets is the smallest (the rule written before the second set ran).
+    """
+    picks, excesses, losses = [], [], []
+    for exp, results in sets:
+        pick, excess = fov_pick(exp, results, rd)
+        picks.append(pick)
+        excesses.append(excess)
+        losses.append({f: fov_loss(exp, results, rd, f) for f in grids.FOV_DEG})
+    if not picks or None in picks:
+        return None, "a seed set has no loss to compare"
+    if len(set(picks)) == 1:
+        return picks[0], "the same on every seed set"
+    fine = [f for f in grids.FOV_DEG if all(_not_worse(e[f]) for e in excesses)]
+    if fine:
+        return min(fine), "the seed sets differ: the narrowest fov not worse on every set"
+    bounds = {f: max(d[f].hi for d in losses) for f in grids.FOV_DEG if all(d[f].ok for d in losses)}
+    return min(bounds, key=lambda f: (bounds[f], f)), "the seed sets differ: the smallest upper bound"
+
+
 def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], list[Claim]]:
     """The field-of-view sweep (beyond the paper): values per method, fov and noise; two model checks."""
     values = [
@@ -241,6 +300,18 @@ def fov(exp: Experiment, results: Results, rd: Reading) -> tuple[list[Value], li
         ci = fov_loss(exp, results, rd, f)
         q = f"{ci.estimate:.3f} [{ci.lo:.3f}, {ci.hi:.3f}] (95 % CI)" if ci.ok else "-"
         values.append(Value(f"fov {f:g} deg: largest |median - 0.70| of LBA, RLA cyclical, RLA VDBE", "0", q))
+    pick, excess = fov_pick(exp, results, rd)
+    for f, ci in excess.items():
+        q = f"{ci.estimate:+.3f} [{ci.lo:+.3f}, {ci.hi:+.3f}] (95 % CI)" if ci.ok else "-"
+        values.append(Value(f"fov {f:g} deg: its loss - the smallest loss", "-", q))
+    if pick is not None:
+        values.append(
+            Value(
+                "the narrowest fov whose loss is not worse than the smallest (docs/model.md §7.3)",
+                "-",
+                f"{pick:g} deg",
+            )
+        )
     bee = [
         trial_values(exp, results, rd.static, method="beeclust", noise=z, fov=f)
         for z in grids.FOV_NOISE_DEG

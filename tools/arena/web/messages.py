@@ -97,7 +97,7 @@ def scene_from_scenario(
     return scene(
         mode,
         {"width": a.width, "height": a.height},
-        {"x": c.x, "y": c.y, "radius": c.radius, "sigma_m": c.sigma_fraction * c.radius, "peak": c.peak},
+        {"x": c.x, "y": c.y, "radius": c.radius, "sigma_m": c.sigma, "peak": c.peak},
         [{"id": m.marker_id, "x": m.x, "y": m.y, "nx": m.nx, "ny": m.ny} for m in marks],
         robots,
         duration=duration,
