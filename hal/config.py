@@ -19,7 +19,6 @@ import dataclasses
 import os
 import re
 import reprlib
-import stat
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -27,6 +26,9 @@ from typing import Any, TypeVar
 
 import yaml
 from yaml.composer import ComposerError
+from yaml.constructor import ConstructorError
+
+from hal.inputfile import read_input
 
 T = TypeVar("T")
 _FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
@@ -60,6 +62,10 @@ class ConfigError(ValueError):
         if len(line) > MAX_MESSAGE:
             line = line[: MAX_MESSAGE - 3] + "..."
         super().__init__(line)
+
+
+class DuplicateKeyError(ConfigError):
+    """A YAML mapping names the same key twice (the second would silently win)."""
 
 
 class _Echo(reprlib.Repr):
@@ -132,6 +138,24 @@ class _Loader(yaml.SafeLoader):
             )
         return node
 
+    def construct_mapping(self, node: Any, deep: bool = False) -> dict[Any, Any]:
+        """A mapping; a key given twice is refused, naming the key and both lines (YAML itself
+        lets the second win, so a second ``controller:`` section would silently replace the first)."""
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *base, then keys that override it
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    if key in first:
+                        raise _Duplicate(key, first[key], line)
+                    first[key] = line
+                except TypeError:  # an unhashable key: the base class reports it
+                    continue
+        return super().construct_mapping(node, deep)
+
     def construct_yaml_int(self, node: Any) -> int | str:
         """An integer; one longer than 100 digits stays text, which no number key accepts."""
         if len(str(node.value)) > _MAX_DIGITS:
@@ -142,10 +166,21 @@ class _Loader(yaml.SafeLoader):
 _Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
 
 
+class _Duplicate(ConstructorError):
+    def __init__(self, key: Any, first: int, second: int) -> None:
+        super().__init__(None, None, f"duplicate key {show(key)}")
+        self.key, self.lines = key, (first, second)
+
+
 def parse_yaml(text: str, what: str) -> Any:
     """The YAML document in ``text`` (bounded as the module docstring says); ConfigError if not YAML."""
     try:
         return yaml.load(text, Loader=_Loader)
+    except _Duplicate as exc:
+        first, second = exc.lines
+        raise DuplicateKeyError(
+            f"{what}: key {show(exc.key)} appears twice, on lines {first} and {second}"
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None)
@@ -168,24 +203,24 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ConfigError(f"{key}: the value is longer than {MAX_FILE_BYTES} bytes")
     try:
         value = parse_yaml(raw, key) if raw.strip() else ""
+    except DuplicateKeyError:
+        raise
     except ConfigError:  # not YAML (an alias, say): the text itself, which the key's type then checks
         value = raw
     return key, value
 
 
 def read_yaml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
-    """The YAML mapping in ``path`` (empty file: {}); any problem is a one-line ConfigError."""
+    """The YAML mapping in ``path`` (empty file: {}); any problem is a one-line ConfigError.
+
+    The file must be a regular file (a FIFO, a device or a symlink to one is refused before it
+    is opened) of at most :data:`MAX_FILE_BYTES` (hal.inputfile); a key given twice is refused.
+    """
     name = show(str(path))
     try:
-        with open(path, "rb") as fh:
-            mode = os.fstat(fh.fileno()).st_mode
-            if stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode) or stat.S_ISDIR(mode):
-                raise ConfigError(f"{what} {name}: not a regular file")
-            raw = fh.read(MAX_FILE_BYTES + 1)
+        raw = read_input(path, MAX_FILE_BYTES)
     except OSError as exc:
-        raise ConfigError(f"{what} {name}: {exc.strerror}") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ConfigError(f"{what} {name}: larger than {MAX_FILE_BYTES // 1024} KiB")
+        raise ConfigError(f"{what} {name}: {exc.strerror or exc}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

@@ -25,6 +25,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from hal.inputfile import InputFileError, read_input
 from kobot_agent.files import fsync_dir
 
 log = logging.getLogger(__name__)
@@ -35,6 +36,9 @@ CURRENT = "state.json"
 PREVIOUS = "state.prev.json"
 _TMP_SUFFIX = ".tmp"
 _CORRUPT_MARK = ".corrupt-"
+#: a state file is refused above this size: the largest learning state the config allows
+#: (64 landmarks x 4096 actions, kobot_agent.params) is about 6 MB
+MAX_STATE_BYTES = 16 << 20
 
 
 class CorruptState(ValueError):
@@ -118,7 +122,7 @@ def decode(data: bytes, path: Path) -> Generation:
 
 def read_file(path: Path) -> Generation:
     """Read and check one state file (OSError if it cannot be read, CorruptState if it is bad)."""
-    return decode(Path(path).read_bytes(), Path(path))
+    return decode(read_input(path, MAX_STATE_BYTES), Path(path))
 
 
 def _write_synced(path: Path, data: bytes) -> None:
@@ -173,8 +177,11 @@ class StateStore:
     def _rotate(self) -> None:
         """Make a valid current generation the previous one; quarantine an invalid one."""
         try:
-            old = self.current.read_bytes()
+            old = read_input(self.current, MAX_STATE_BYTES)
         except FileNotFoundError:
+            return
+        except InputFileError as e:  # a FIFO, a device, a huge file: never the previous generation
+            self._move_aside(self.current, e)
             return
         try:
             self.check(old, self.current)
@@ -218,7 +225,7 @@ class StateStore:
             if move_aside:
                 path.with_name(path.name + _TMP_SUFFIX).unlink(missing_ok=True)
             try:
-                data = path.read_bytes()
+                data = read_input(path, MAX_STATE_BYTES)
             except FileNotFoundError:
                 continue
             except OSError as e:

@@ -13,9 +13,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
 
-import yaml
-
-from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require
+from hal.config import ConfigError, apply_overrides, build, parse_yaml, read_yaml_file, require
 from hal.robot import KOBOT, RobotSpec
 from kobot_agent.params import ControllerParams
 
@@ -162,7 +160,7 @@ def preset_data(name: str) -> dict[str, Any]:
     if name not in PRESETS:
         raise ConfigError(f"unknown scenario {name!r} (known: {', '.join(PRESETS)})")
     text = resources.files("sim_hal").joinpath("scenarios", f"{name}.yaml").read_text()
-    data = yaml.safe_load(text) or {}
+    data = parse_yaml(text, f"scenario {name}") or {}
     data.setdefault("name", name)
     return data
 

@@ -24,12 +24,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import yaml
 
 from hal.backend import BackendFault
 from hal.cliutil import missing_module, not_installed
 from hal.commands import MotionCommand
-from hal.config import ConfigError
+from hal.config import ConfigError, read_yaml_file
 from hal.frames import NO_LANDMARKS, SensorFrame
 from hal.kobot.calibration import FloorCalibration, intensity, rab_to_proximity
 from hal.kobot.drive import DiffDrive
@@ -61,14 +60,12 @@ def load_intrinsics(path: str | Path, size: tuple[int, int]) -> tuple[np.ndarray
     view) at another resolution; a different aspect ratio is refused.
     """
     key = f"{PREFIX}camera.calibration"
+    data = read_yaml_file(path, f"{key}:")
     try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         k = np.asarray(data["camera_matrix"], dtype=np.float64).reshape(3, 3)
         dist = np.asarray(data.get("dist_coeffs") or [], dtype=np.float64).ravel()
         cw, ch = (int(v) for v in data["image_size"])
-    except OSError as exc:
-        raise ConfigError(f"{key}: {str(path)!r}: {exc.strerror}") from None
-    except (yaml.YAMLError, TypeError, KeyError, ValueError) as exc:
+    except (TypeError, KeyError, ValueError) as exc:
         raise ConfigError(f"{key}: {str(path)!r} is not an intrinsics file ({exc!r})") from None
     if len(dist) not in _DIST_LENGTHS or cw <= 0 or ch <= 0:
         raise ConfigError(f"{key}: {str(path)!r}: bad dist_coeffs or image_size")

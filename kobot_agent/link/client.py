@@ -16,6 +16,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hal.inputfile import read_input
 from kobot_agent.files import user_state_home, write_json_atomic
 from kobot_agent.link.wire import (
     COMMANDS,
@@ -34,6 +35,9 @@ from kobot_agent.link.wire import (
     decode_frame,
     encode_frame,
 )
+
+#: a counter file is refused above this size (it holds one small JSON object)
+MAX_COUNTER_FILE = 4096
 
 
 def default_sender() -> str:
@@ -222,10 +226,14 @@ def _resolve(host: str, port: int) -> tuple[int, Any]:
 
 def _read_floor(path: Path) -> int:
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_input(path, MAX_COUNTER_FILE))
     except FileNotFoundError:
         return 0
-    except (OSError, ValueError) as exc:
+    except OSError as exc:  # a FIFO or a device is refused before it is opened (hal.inputfile)
+        raise CounterError(
+            f"counter file {path}: unreadable ({exc.strerror or exc}); delete it to restart from the clock"
+        ) from None
+    except (ValueError, RecursionError) as exc:
         raise CounterError(
             f"counter file {path}: unreadable ({exc}); delete it to restart from the clock"
         ) from None

@@ -18,6 +18,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from hal.inputfile import InputFileError, open_input, read_fd
+
 MAGIC = b"KL"
 VERSION = 1
 KIND_REQUEST = ord("Q")
@@ -106,14 +108,13 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
     its mode or content at any time.
     """
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        fd = open_input(path)
+    except InputFileError as exc:  # a directory, a FIFO, a device: refused before it is opened
+        raise KeyFileError(f"key file {path}: {exc.kind}, expected a file holding the key") from None
     except OSError as exc:
         raise KeyFileError(f"key file {path}: {exc.strerror}") from None
     try:
         st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file"
-            raise KeyFileError(f"key file {path}: {kind}, expected a file holding the key")
         if st.st_uid not in (os.geteuid(), 0):
             raise KeyFileError(
                 f"key file {path}: owned by uid {st.st_uid}, not by this user (uid {os.geteuid()}) "
@@ -125,13 +126,13 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
                 f"key file {path}: mode {mode:04o} gives group/others access; run chmod 600 {path}"
             )
         try:
-            data = os.read(fd, MAX_KEY_FILE + 1)
+            data = read_fd(fd, MAX_KEY_FILE)
+        except InputFileError:
+            raise KeyFileError(f"key file {path}: larger than {MAX_KEY_FILE} bytes") from None
         except OSError as exc:
             raise KeyFileError(f"key file {path}: {exc.strerror}") from None
     finally:
         os.close(fd)
-    if len(data) > MAX_KEY_FILE:
-        raise KeyFileError(f"key file {path}: larger than {MAX_KEY_FILE} bytes")
     key = data.strip()
     if not key:
         raise KeyFileError(f"key file {path}: empty")

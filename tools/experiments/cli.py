@@ -27,6 +27,7 @@ from typing import Any
 
 from hal.cliutil import Parser, add_set_option, fail
 from hal.config import ConfigError
+from hal.inputfile import read_input
 from kobot_agent import __version__
 from tools.experiments import grids
 from tools.experiments.export import write_csv
@@ -36,6 +37,8 @@ from tools.experiments.runner import CODE_PACKAGES, Cache, code_version, execute
 PROG = "kobot-experiments"
 NAMES = grids.PAPER
 SWEEP_ONLY = ("methods", "overrides", "duration", "scenario")
+#: a --notes file is refused above this size
+MAX_NOTES_BYTES = 1 << 20
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -155,7 +158,7 @@ def preflight(args: argparse.Namespace) -> None:
             fail("--executor dask needs the 'cluster' extra: pip install 'kobot-agent[cluster]'", PROG)
     if args.notes is not None:
         try:
-            args.notes_text = args.notes.read_text(encoding="utf-8")
+            args.notes_text = read_input(args.notes, MAX_NOTES_BYTES).decode("utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             fail(f"--notes {args.notes}: cannot be read ({getattr(exc, 'strerror', None) or exc})", PROG)
     dirs = [("--out", args.out)]
