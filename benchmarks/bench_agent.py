@@ -54,9 +54,7 @@ def tick_cost(ticks: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(None, [("controller.method", "rla"), ("state.dir", tmp)])
         agent = Agent(cfg)
-        link = LinkServer(
-            "127.0.0.1", 0, b"k" * 32, Path(tmp) / "link.json", lambda c, a: {}, robot_id="bench"
-        )
+        link = LinkServer("127.0.0.1", 0, b"k" * 32, lambda c, a: {}, robot_id="bench")
         runtime = Runtime(
             NullBackend(),
             agent,

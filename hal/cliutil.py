@@ -1,6 +1,8 @@
 """Command-line plumbing shared by the console scripts: one command-line style for every tool.
 
 - :class:`Parser`: one-line errors with exit 2, every default shown in ``--help``, ``--version``;
+- :func:`number`, :func:`path_arg`: argparse types for every number (a documented range, the
+  same :class:`hal.config.Range` the config keys declare, shown in ``--help``) and every path;
 - :func:`require_module`: a missing optional dependency refused in one line naming the fix;
 - :func:`check_output_file`, :func:`check_output_dir`: an unwritable output refused before work;
 - :func:`strict_json`, :func:`rounded`, :func:`csv_number`: numbers as a user reads them (no NaN
@@ -16,8 +18,11 @@ import math
 import os
 import sys
 import tempfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, NoReturn
+
+from hal.config import MAX_STRING, Range, show
 
 EXIT_USAGE = 2
 
@@ -32,7 +37,7 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         default = action.default
-        if (
+        if not (
             not action.option_strings
             or default is None
             or default is argparse.SUPPRESS
@@ -40,8 +45,11 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
             or default == []
             or "default" in text.lower()
         ):
-            return action.help
-        return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+            text = f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+        rng = getattr(action.type, "range", None)
+        if isinstance(rng, Range):  # every number shows its range, declared beside the option
+            text = f"{text} [{rng.describe()}]" if text else f"[{rng.describe()}]"
+        return text or action.help
 
 
 class Parser(argparse.ArgumentParser):
@@ -72,6 +80,62 @@ def fail(message: str, prog: str | None = None, code: int = EXIT_USAGE) -> NoRet
     prog = prog or (sys.argv[0].rsplit("/", 1)[-1] if sys.argv else "kobot")
     print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
     raise SystemExit(code)
+
+
+# -- typed options: every number has a range, every path is a path ----------------------------
+
+
+def number(
+    kind: type,
+    lo: float | None = None,
+    hi: float | None = None,
+    unit: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    rng: Range | None = None,
+    words: Mapping[str, Any] | None = None,
+) -> Callable[[str], Any]:
+    """An argparse ``type``: an ``int`` or a finite ``float`` within its documented range.
+
+    The range is ``lo``..``hi`` in ``unit`` (either end open), or ``rng`` (a config key's own,
+    :func:`hal.config.range_at`, so a flag that sets a key checks what the key checks);
+    ``words`` are accepted as they are (``{"max": None}``).  ``--help`` shows the range; a value
+    outside it is one line naming the option, exit 2.
+    """
+    if rng is None:
+        if lo is None or hi is None:
+            raise TypeError("number() needs lo and hi, or rng")
+        rng = Range(lo, hi, unit, lo_open, hi_open)
+    what = "an integer" if kind is int else "a number"
+    extra = "".join(f" or {word!r}" for word in words or ())
+
+    def parse(text: str) -> Any:
+        if words and text in words:
+            return words[text]
+        try:
+            value = kind(text) if kind is int else float(text)
+        except (ValueError, OverflowError):
+            value = None
+        if value is None or (kind is float and not math.isfinite(value)) or not rng.holds(value):
+            raise argparse.ArgumentTypeError(f"got {show(text)}, expected {what} in {rng.describe()}{extra}")
+        return value
+
+    parse.range = rng  # type: ignore[attr-defined]
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def path_arg(text: str) -> Path:
+    """An argparse ``type`` for a file or folder name: not empty, no NUL, at most 4096 characters."""
+    return Path(path_text(text))
+
+
+def path_text(text: str) -> str:
+    """:func:`path_arg`, kept as text (for a device path a library wants as a string)."""
+    if not text.strip() or "\x00" in text or len(text) > MAX_STRING:
+        raise argparse.ArgumentTypeError(f"got {show(text)}, expected a file or folder name")
+    return text
 
 
 # -- optional dependencies --------------------------------------------------------------------

@@ -22,6 +22,7 @@ import reprlib
 import types
 import typing
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import yaml
@@ -254,9 +255,164 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[tuple[str, Any]]) 
 # --- building dataclass trees ---------------------------------------------------------------
 
 
-def required() -> Any:
-    """A field with no safe default: None until configured; :func:`missing` lists the unset ones."""
-    return dataclasses.field(default=None, metadata={"required": True})
+# --- ranges: every number declares what the run can honour -----------------------------------
+
+
+@dataclass(frozen=True)
+class Range:
+    """A number's documented range, declared once beside its field (:func:`ranged`) or option.
+
+    ``lo``..``hi`` (either end open with ``lo_open`` / ``hi_open``), in ``unit``.  For a list
+    of numbers the range holds for every item, and ``items`` bounds how many there may be.
+    The loader checks it (:func:`build`), ``--print-default-config`` and the generated docs show
+    it, and the tools' options use the same class (hal.cliutil.number).
+    """
+
+    lo: float
+    hi: float
+    unit: str = ""
+    lo_open: bool = False
+    hi_open: bool = False
+    items: tuple[int, int] | None = None
+
+    def holds(self, x: float) -> bool:
+        """True when the number ``x`` is in the range (NaN never is)."""
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+    def describe(self) -> str:
+        """The range as the docs and error messages write it: ``0..3600 s``, ``(0, 1]``, ..."""
+        unit = f" {self.unit}" if self.unit else ""
+        if not (self.lo_open or self.hi_open):
+            text = f"{_number_text(self.lo)}..{_number_text(self.hi)}{unit}"
+        else:
+            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+            text = f"{left}{_number_text(self.lo)}, {_number_text(self.hi)}{right}{unit}"
+        if self.items is not None:
+            low, high = self.items
+            count = f"{low}..{high}" if low != high else f"{low}"
+            text = f"{count} items, each {text}"
+        return text
+
+    def check(self, value: Any, key: str) -> None:
+        """ConfigError naming ``key`` unless ``value`` (a number, a list of them, or None) fits."""
+        if value is None or isinstance(value, bool | str):
+            return
+        if isinstance(value, tuple | list):
+            if self.items is not None and not self.items[0] <= len(value) <= self.items[1]:
+                low, high = self.items
+                raise ConfigError(f"{key}: {len(value)} items, expected {low}..{high}")
+            for i, item in enumerate(value):
+                Range(self.lo, self.hi, self.unit, self.lo_open, self.hi_open).check(item, f"{key}[{i}]")
+            return
+        if isinstance(value, int | float) and not self.holds(value):
+            raise ConfigError(f"{key}: got {show(value)}, expected {self.describe()}")
+
+
+def _number_text(x: float) -> str:
+    if isinstance(x, int) and x > 10**6:
+        bits = (x + 1).bit_length() - 1
+        if x + 1 == 1 << bits:
+            return f"2^{bits} - 1"
+    if float(x).is_integer() and abs(x) < 10**5:
+        return str(int(x))
+    mantissa, _, exponent = f"{x:g}".partition("e")
+    return f"{mantissa}e{int(exponent)}" if exponent else mantissa
+
+
+def ranged(
+    default: Any,
+    lo: float,
+    hi: float,
+    unit: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    items: tuple[int, int] | None = None,
+    doc: str | None = None,
+) -> Any:
+    """A config field holding a number (or a list of them) with its documented :class:`Range`.
+
+    ``speed: float = ranged(0.14, 0, 2, "m/s", lo_open=True)``.  Every number of a config tree
+    must declare one: :func:`build` refuses to build a class with an undeclared number, so a
+    new key cannot slip in without the range the run can honour (tests/test_ranges.py).
+    """
+    metadata: dict[str, Any] = {"range": Range(lo, hi, unit, lo_open, hi_open, items)}
+    if doc is not None:
+        metadata["doc"] = doc
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def range_of(f: dataclasses.Field[Any]) -> Range | None:
+    """A field's declared range, or None."""
+    return f.metadata.get("range")
+
+
+def range_at(cls: type, key: str) -> Range:
+    """The range declared for dotted ``key`` of config tree ``cls`` (a tool's flag that sets it uses it)."""
+    *sections, name = key.split(".")
+    for part in sections:
+        cls = typing.get_type_hints(cls)[part]
+    rng = range_of(next(f for f in dataclasses.fields(cls) if f.name == name))
+    if rng is None:
+        raise KeyError(f"{key}: no declared range")
+    return rng
+
+
+def _is_number_type(tp: Any) -> bool:
+    """True when values of type ``tp`` may be (or contain) an int or a float (bool does not count)."""
+    if tp in (int, float):
+        return True
+    return any(_is_number_type(arg) for arg in typing.get_args(tp) if arg is not Ellipsis)
+
+
+def unranged(cls: type, prefix: str = "") -> list[str]:
+    """The dotted keys of every number of a config dataclass tree that declares no range."""
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            out += unranged(tp, f"{prefix}{f.name}.")
+        elif typing.get_origin(tp) is not typing.Literal and _is_number_type(tp) and range_of(f) is None:
+            out.append(f"{prefix}{f.name}")
+    return out
+
+
+_DECLARED: dict[type, None] = {}
+
+
+def _check_declared(cls: type) -> None:
+    """TypeError (a programming error, not a user's) when ``cls`` has a number without a range."""
+    if cls in _DECLARED:
+        return
+    hints = typing.get_type_hints(cls)
+    bare = [
+        f.name
+        for f in dataclasses.fields(cls)
+        if not dataclasses.is_dataclass(hints[f.name])
+        and typing.get_origin(hints[f.name]) is not typing.Literal
+        and _is_number_type(hints[f.name])
+        and range_of(f) is None
+    ]
+    if bare:
+        raise TypeError(
+            f"{cls.__module__}.{cls.__qualname__}: {', '.join(bare)}: a number without a declared "
+            "range; declare it with hal.config.ranged(default, lo, hi, unit)"
+        )
+    _DECLARED[cls] = None
+
+
+def required(rng: Range | None = None) -> Any:
+    """A field with no safe default: None until configured; :func:`missing` lists the unset ones.
+
+    A number's range goes in ``rng``.
+    """
+    metadata: dict[str, Any] = {"required": True}
+    if rng is not None:
+        metadata["range"] = rng
+    return dataclasses.field(default=None, metadata=metadata)
 
 
 def missing(obj: Any, prefix: str = "") -> list[str]:
@@ -272,7 +428,12 @@ def missing(obj: Any, prefix: str = "") -> list[str]:
 
 
 def build(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
-    """Build dataclass ``cls`` from nested ``data``; unknown keys are errors."""
+    """Build dataclass ``cls`` from nested ``data``; unknown keys are errors.
+
+    Every value is checked against its field's type and, for a number, its declared range
+    (:func:`ranged`); a class with a number that declares none is a TypeError.
+    """
+    _check_declared(cls)
     data = {} if data is None else data
     if not isinstance(data, Mapping):
         raise ConfigError(f"{prefix[:-1] or '(top)'}: got {show(data)}, expected a mapping")
@@ -286,6 +447,9 @@ def build(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
     for name in fields:
         if name in data:
             kwargs[name] = _coerce(hints[name], data[name], f"{prefix}{name}")
+            rng = range_of(fields[name])
+            if rng is not None:
+                rng.check(kwargs[name], f"{prefix}{name}")
     try:
         return cls(**kwargs)
     except (TypeError, ValueError, OverflowError) as exc:

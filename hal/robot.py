@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hal.config import require
+from hal.config import Range, ranged
 
 
 @dataclass(frozen=True)
@@ -43,17 +43,18 @@ class Kobot:
 
 
 KOBOT = Kobot()
+#: the landmarks' ArUco marker ids a config may name (controller.landmark_ids, hal.kobot.landmarks.ids)
+#: and a learning state may hold: at most 64 of them, each 0..2^31 - 1
+MARKER_IDS = Range(0, 2**31 - 1, items=(0, 64))
 
 
 @dataclass(frozen=True)
 class RobotSpec:
     """A differential-drive disc robot: radius (m), top speed (m/s), top turn rate (rad/s)."""
 
-    radius: float = KOBOT.radius_m
-    max_speed: float = KOBOT.max_speed_m_s
-    max_turn_rate: float = KOBOT.max_turn_rate
-
-    def __post_init__(self) -> None:
-        require(self.radius > 0, "radius", self.radius, "> 0")
-        require(self.max_speed > 0, "max_speed", self.max_speed, "> 0")
-        require(self.max_turn_rate > 0, "max_turn_rate", self.max_turn_rate, "> 0")
+    #: body radius (m)
+    radius: float = ranged(KOBOT.radius_m, 0.02, 0.5, "m")
+    #: top forward speed (m/s)
+    max_speed: float = ranged(KOBOT.max_speed_m_s, 0.001, 2, "m/s")
+    #: top turn rate (rad/s)
+    max_turn_rate: float = ranged(KOBOT.max_turn_rate, 0.01, 50, "rad/s")

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from hal.backend import BackendFault
-from hal.cliutil import Parser, add_set_option, fail, strict_json
-from hal.config import ConfigError, parse_override
+from hal.cliutil import Parser, add_set_option, fail, number, path_arg, strict_json
+from hal.config import ConfigError, parse_override, show
 from hal.registry import BACKENDS, UnknownBackend, open_backend
 from kobot_agent import __version__
 from kobot_agent.agent import Agent, StartupError, load_learning, state_store
@@ -35,14 +35,17 @@ from kobot_agent.config import (
     with_state_dir,
 )
 from kobot_agent.learning import LearningState, StateMismatch, load_state
+from kobot_agent.lock import StateDirInUse, StateDirLock
 from kobot_agent.logsetup import setup_logging
 from kobot_agent.methods.registry import learns
-from kobot_agent.runtime import Runtime, parse_speed
+from kobot_agent.runtime import Runtime
 from kobot_agent.store import LoadStatus
 
 log = logging.getLogger("kobot_agent")
 
 EXIT_NO_STATE = 3
+#: ``--speed max``: no pacing
+MAX = {"max": None}
 
 
 def build_parser() -> Parser:
@@ -51,17 +54,24 @@ def build_parser() -> Parser:
         description="Run the aggregation controller on a robot or a simulated one.",
         version=__version__,
     )
-    p.add_argument("--config", type=Path, help=f"config file (default: {DEFAULT_CONFIG_PATH} if it exists)")
+    p.add_argument(
+        "--config", type=path_arg, help=f"config file (default: {DEFAULT_CONFIG_PATH} if it exists)"
+    )
     p.add_argument(
         "--hal",
         choices=tuple(BACKENDS),
         help="backend (sets hal.backend, also for --print-default-config; default: the config's, sim)",
     )
     add_set_option(p, "override a config value by dotted key")
-    p.add_argument("--speed", default="1", help="times real time, or 'max'")
+    p.add_argument(
+        "--speed",
+        default="1",
+        type=number(float, 0.001, 1e6, lo_open=False, words=MAX),
+        help="times real time, or 'max'",
+    )
     p.add_argument(
         "--duration",
-        type=float,
+        type=number(float, 0, 1e9, "s"),
         help="stop after this many seconds of robot time (default: run until stopped)",
     )
     p.add_argument(
@@ -134,8 +144,7 @@ def open_link(cfg: AgentConfig, runtime: Runtime) -> Any:
     from kobot_agent.link import LinkServer, load_key
 
     key = load_key(cfg.link.key_file)
-    counters = Path(cfg.state.dir) / "link-counters.json"
-    return LinkServer(cfg.link.bind, cfg.link.port, key, counters, runtime.handle, robot_id=cfg.robot.id)
+    return LinkServer(cfg.link.bind, cfg.link.port, key, runtime.handle, robot_id=cfg.robot.id)
 
 
 def check_state_dir(cfg: AgentConfig, why: str = "state.dir") -> None:
@@ -147,10 +156,23 @@ def check_state_dir(cfg: AgentConfig, why: str = "state.dir") -> None:
         directory.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError as exc:
         raise ConfigError(
-            f"state.dir: {cfg.state.dir!r} cannot be created ({exc.strerror}){origin}"
+            f"state.dir: {show(cfg.state.dir)} cannot be created ({exc.strerror}){origin}"
         ) from None
     if not os.access(directory, os.W_OK | os.X_OK):
-        raise ConfigError(f"state.dir: {cfg.state.dir!r} is not writable{origin}")
+        raise ConfigError(f"state.dir: {show(cfg.state.dir)} is not writable{origin}")
+
+
+def lock_state_dir(cfg: AgentConfig) -> StateDirLock:
+    """This process's lock on the state directory (one agent per directory, kobot_agent.lock):
+    StateDirInUse naming the holder's pid when another agent has it, ConfigError if it cannot be made."""
+    try:
+        return StateDirLock(cfg.state.dir).acquire()
+    except StateDirInUse:
+        raise
+    except OSError as exc:
+        raise ConfigError(
+            f"state.dir: {show(cfg.state.dir)}: cannot lock it ({exc.strerror or exc})"
+        ) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,25 +181,25 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(default_config_yaml(args.hal))
         return 0
     setup_logging(args.log_level)
+    speed = args.speed
     try:
-        speed = parse_speed(args.speed)
-        if args.duration is not None and args.duration < 0:
-            raise ValueError(f"--duration {args.duration}: expected >= 0")
         cfg, state_why = config_from(args)
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-agent")
     if args.show_state:
         return show_state(cfg)
     learning_method = learns(cfg.controller.method)
+    lock = None  # held until the process ends: one agent per state directory
     try:
         if learning_method:
             check_state_dir(cfg, state_why)
+            lock = lock_state_dir(cfg)
         learning, _ = load_learning(state_store(cfg), cfg) if learning_method else (None, None)
         settings = getattr(cfg.hal, cfg.hal.backend)
         backend = open_backend(cfg.hal.backend, settings, controller=cfg.controller, tick_s=cfg.agent.tick_s)
     except (StartupError, BackendFault) as exc:
         fail(str(exc), "kobot-agent", code=1)
-    except (ConfigError, UnknownBackend, ValueError) as exc:
+    except (ConfigError, UnknownBackend, ValueError, StateDirInUse) as exc:
         fail(str(exc), "kobot-agent")
     agent = Agent(cfg, learning)
     runtime = Runtime(
@@ -194,7 +216,6 @@ def main(argv: list[str] | None = None) -> int:
         from kobot_agent.link import LinkError
 
         try:
-            check_state_dir(cfg, state_why)
             runtime.link = open_link(cfg, runtime)
         except (LinkError, ConfigError, OSError) as exc:
             backend.close()
@@ -218,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         if runtime.link is not None:
             runtime.link.close()
         backend.close()
+        if lock is not None:
+            lock.release()
     log.info("stopped after %d ticks (%d overruns), exit %d", runtime.ticks, runtime.overruns, code)
     return code
 

@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 import yaml
 
-from hal.config import apply_overrides, build, field_notes, read_yaml_file, require
+from hal.config import apply_overrides, build, field_notes, range_of, ranged, read_yaml_file, require
 from hal.registry import BACKENDS, settings_class
 from hal.robot import RobotSpec
 from kobot_agent.files import user_state_home
@@ -55,17 +55,11 @@ class AgentSection:
     #: start RUNNING (true) or IDLE, waiting for START over the link (false)
     autostart: bool = True
     #: the control period (s); the paper's kinematics use 0.512
-    tick_s: float = 0.512
+    tick_s: float = ranged(0.512, 0.001, 10, "s")
     #: a status line every this many seconds of robot time, at most one per second of wall time
-    status_every_s: float = 300.0
+    status_every_s: float = ranged(300.0, 0.001, 1e7, "s")
     #: the controller's random seed (null: fresh entropy at every start)
-    seed: int | None = None
-
-    def __post_init__(self) -> None:
-        require(0.001 <= self.tick_s <= 10, "tick_s", self.tick_s, "0.001..10 s")
-        require(self.status_every_s > 0, "status_every_s", self.status_every_s, "> 0")
-        seed = self.seed
-        require(seed is None or 0 <= seed <= 2**64 - 1, "seed", seed, "null or 0..2^64 - 1")
+    seed: int | None = ranged(None, 0, 2**64 - 1)
 
 
 def _hal_section() -> type:
@@ -96,13 +90,12 @@ class LinkSection:
     enabled: bool = False
     #: the address to listen on (0.0.0.0: every interface)
     bind: str = "0.0.0.0"
-    port: int = DEFAULT_PORT
+    port: int = ranged(DEFAULT_PORT, 1, 65535)
     #: the shared fleet key: a regular file owned by the agent's user (or root), no group or other
     #: permission bits (chmod 600)
     key_file: str = "/etc/kobot-agent/fleet.key"
 
     def __post_init__(self) -> None:
-        require(1 <= self.port <= 65535, "port", self.port, "1..65535")
         require(
             bool(self.bind.strip()) and " " not in self.bind, "bind", self.bind, "an address or host name"
         )
@@ -117,11 +110,10 @@ class StateSection:
     #: /var/lib/kobot-agent for root, else $XDG_STATE_HOME/kobot-agent (~/.local/state/kobot-agent)
     dir: str | None = None
     #: save after learning updates at most this often (s)
-    save_every_s: float = 5.0
+    save_every_s: float = ranged(5.0, 0, 86400, "s")
 
     def __post_init__(self) -> None:
         require(self.dir is None or bool(self.dir.strip()), "dir", self.dir, "a directory path or null")
-        require(self.save_every_s >= 0, "save_every_s", self.save_every_s, ">= 0")
 
 
 @dataclass(frozen=True)
@@ -220,8 +212,10 @@ def _emit(obj: Any, lines: list[str], depth: int) -> None:
             lines.append(f"{pad}{f.name}:")
             _emit(value, lines, depth + 1)
             continue
-        if f.name in notes:
-            lines.append(f"{pad}# {notes[f.name]}")
+        rng = range_of(f)
+        note = " ".join(t for t in (notes.get(f.name), rng and f"[{rng.describe()}]") if t)
+        if note:
+            lines.append(f"{pad}# {note}")
         text = yaml.safe_dump(value if not isinstance(value, tuple) else list(value), default_flow_style=True)
         text = text.strip().removesuffix("...").strip()
         lines.append(f"{pad}{f.name}: {text}")

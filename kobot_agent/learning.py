@@ -28,17 +28,30 @@ import numbers
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
+from hal.robot import MARKER_IDS
+from kobot_agent.params import ACTION_ANGLES, ACTION_LENGTHS
+
 if TYPE_CHECKING:
     from kobot_agent.params import ControllerParams
 
 FORMAT = "kobot-learning-state"
 FORMAT_VERSION = 1
-#: the largest epoch a state may hold: every epoch stays an exact float in the schedules
+#: the largest epoch a state may hold: every epoch stays an exact float in the schedules; the
+#: count stops there (no run gets near it: 2^53 actions at one a second is 285 million years)
 MAX_EPOCH = 2**53
 #: marker ids are small non-negative integers (ArUco dictionaries hold at most a few thousand)
-MAX_MARKER_ID = 2**31 - 1
+MAX_MARKER_ID = int(MARKER_IDS.hi)
 #: the error counter's ceiling (LBA resets it after tau_e failures; a bigger one is corruption)
 MAX_ERRORS = 2**31 - 1
+#: a Q-value's magnitude: rewards are -1 (a wall) .. 255 (the cue's peak), so Eq. 2 keeps every
+#: value learned from 0 within [-1, 255]; a bigger one would only come from a file, and is refused
+MAX_Q = 1e6
+#: an LBA vector's magnitude per axis (m): a displacement across an arena of at most 20 m plus
+#: odometry drift is far below; a bigger one (1.7e308 once loaded, then made every target
+#: infinite) is refused at load, and LBA does not learn one
+MAX_VECTOR_M = 1e4
+#: the most actions a state may have: RLA's lengths x angles at their limits (kobot_agent.params)
+MAX_ACTIONS = ACTION_LENGTHS.items[1] * ACTION_ANGLES.items[1]
 #: epsilon is a probability; VDBE's update may round a hair past 1
 EPSILON_SLACK = 1e-9
 _KEYS = frozenset(
@@ -194,16 +207,21 @@ class LearningState:
     # -- the only ways the state changes ------------------------------------------------------
 
     def next_epoch(self) -> int:
-        """One more action chosen (RLA) or learned vector followed (LBA); the new epoch."""
-        if self.epoch >= MAX_EPOCH:
-            raise InvalidUpdate(f"epoch would pass {MAX_EPOCH}")
-        self.epoch += 1
+        """One more action chosen (RLA) or learned vector followed (LBA); the new epoch.
+
+        The count stops at :data:`MAX_EPOCH` (every epoch a state may hold can go on learning).
+        """
+        if self.epoch < MAX_EPOCH:
+            self.epoch += 1
         self.revision += 1
         return self.epoch
 
     def set_q(self, row: int, action: int, value: float) -> None:
-        """Q(row, action) <- value."""
-        self.q[row][action] = _finite_update("q", value)
+        """Q(row, action) <- value (at most :data:`MAX_Q` in magnitude)."""
+        value = _finite_update("q", value)
+        if abs(value) > MAX_Q:
+            raise InvalidUpdate(f"refused to store q = {value!r}: beyond +-{MAX_Q:g}")
+        self.q[row][action] = value
         self.revision += 1
 
     def set_epsilon(self, row: int, value: float) -> None:
@@ -217,6 +235,8 @@ class LearningState:
     def learn_vector(self, marker: int, x: float, y: float) -> None:
         """LBA: landmark ``marker``'s vector to the cue <- (x, y); its error count restarts at 0."""
         vector = (_finite_update("lba vector x", x), _finite_update("lba vector y", y))
+        if max(abs(vector[0]), abs(vector[1])) > MAX_VECTOR_M:
+            raise InvalidUpdate(f"refused to store lba vector {vector!r}: beyond +-{MAX_VECTOR_M:g} m")
         self.lba_vectors[marker] = vector
         self.lba_errors[marker] = 0
         self.revision += 1
@@ -350,32 +370,37 @@ def _parse(data: Any) -> LearningState:
     method = data["method"]
     if type(method) is not str or not 0 < len(method) <= 64 or not method.isprintable():
         raise InvalidState(f"method: got {_show(method)}, expected a method name")
-    ids = tuple(
-        _int(v, "landmark_ids[]", 0, MAX_MARKER_ID) for v in _list(data["landmark_ids"], "landmark_ids")
-    )
+    id_list = _list(data["landmark_ids"], "landmark_ids")
+    if len(id_list) > MARKER_IDS.items[1]:
+        raise InvalidState(f"landmark_ids: {len(id_list)} ids, expected at most {MARKER_IDS.items[1]}")
+    ids = tuple(_int(v, "landmark_ids[]", 0, MAX_MARKER_ID) for v in id_list)
     if len(set(ids)) != len(ids):
         raise InvalidState("landmark_ids: an id appears twice")
+    pairs = _list(data["actions"], "actions")
+    if not 1 <= len(pairs) <= MAX_ACTIONS:
+        raise InvalidState(f"actions: {len(pairs)} actions, expected 1..{MAX_ACTIONS}")
     actions = []
-    for pair in _list(data["actions"], "actions"):
+    for pair in pairs:
         length, angle = _list(pair, "actions[]", 2)
-        length = _num(length, "actions[] length", 0.0, 1e3)
-        if length <= 0.0:
-            raise InvalidState("actions[] length: got 0, expected a length > 0")
-        actions.append((length, _num(angle, "actions[] angle", -360.0, 360.0)))
-    if not actions:
-        raise InvalidState("actions: empty")
+        length = _num(length, "actions[] length", ACTION_LENGTHS.lo, ACTION_LENGTHS.hi)
+        if length <= ACTION_LENGTHS.lo:
+            raise InvalidState(f"actions[] length: got {_show(length)}, expected a length > 0")
+        actions.append((length, _num(angle, "actions[] angle", ACTION_ANGLES.lo, ACTION_ANGLES.hi)))
     m, n = len(ids), len(actions)
     rows = _list(data["q"], "q")
     if len(rows) != m or any(type(row) is not list or len(row) != n for row in rows):
         raise InvalidState(f"learning state's table is not {m} x {n}")
-    q = [[_num(v, "q[][]") for v in row] for row in rows]
+    q = [[_num(v, "q[][]", -MAX_Q, MAX_Q) for v in row] for row in rows]
     epsilon = [_num(v, "epsilon[]", 0.0, 1.0 + EPSILON_SLACK) for v in _list(data["epsilon"], "epsilon", m)]
     epoch = _int(data["epoch"], "epoch", 0, MAX_EPOCH)
     known = frozenset(ids)
     vectors = {}
     for marker, v in _marker_keys(data["lba_vectors"], "lba_vectors", known):
         x, y = _list(v, "lba_vectors[]", 2)
-        vectors[marker] = (_num(x, "lba_vectors[] x"), _num(y, "lba_vectors[] y"))
+        vectors[marker] = (
+            _num(x, "lba_vectors[] x", -MAX_VECTOR_M, MAX_VECTOR_M),
+            _num(y, "lba_vectors[] y", -MAX_VECTOR_M, MAX_VECTOR_M),
+        )
     errors = {
         marker: _int(v, "lba_errors[]", 0, MAX_ERRORS)
         for marker, v in _marker_keys(data["lba_errors"], "lba_errors", known)

@@ -11,10 +11,16 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
-from hal.config import require
+from hal.config import Range, ranged, require
+from hal.robot import MARKER_IDS
 
 PAPER_LENGTHS = (1.25, 2.5, 3.75, 5.0)
 PAPER_ANGLES_DEG = tuple(float(a) for a in range(0, 181, 18))
+#: RLA's action set: at most 32 lengths x 64 angles, so a learning state stays a few MB
+ACTION_LENGTHS = Range(0, 100, "m", lo_open=True, items=(1, 32))
+ACTION_ANGLES = Range(0, 180, "deg", items=(1, 64))
+#: the longest time anything in the controller waits or rests (s): a day
+LONGEST_S = 86400.0
 
 
 @dataclass(frozen=True)
@@ -22,25 +28,17 @@ class BeeclustParams:
     """BEECLUST (docs/model.md §4): wait w = w_max I^2 / (I^2 + c), then escape for escape_s."""
 
     #: the longest wait w_max of Eq. 1 (s)
-    w_max: float = 120.0
+    w_max: float = ranged(120.0, 0, LONGEST_S, "s")
     #: Eq. 1's constant c: the wait is half of w_max at I = sqrt(c)
-    c: float = 5000.0
+    c: float = ranged(5000.0, 0, 1e9, lo_open=True)
     #: after a wait, robots ahead are avoided instead of waited for, for this long (s)
-    escape_s: float = 5.0
+    escape_s: float = ranged(5.0, 0, LONGEST_S, "s")
     #: a robot or obstacle seen strictly within this angle of the heading is "ahead" (deg)
-    ahead_half_angle_deg: float = 90.0
+    ahead_half_angle_deg: float = ranged(90.0, 0, 180, "deg", lo_open=True)
     #: a body closer than this (m) to a side sensor (+-90 deg) touches the robot and counts
     #: as ahead: at a sector's edge (67.5 deg) a gap under 2 r (1 / sin 67.5 deg - 1) = 9.9 mm
     #: blocks the way of a robot of radius r = 0.06 m (docs/model.md §4)
-    touch_m: float = 0.01
-
-    def __post_init__(self) -> None:
-        require(self.w_max >= 0, "w_max", self.w_max, ">= 0")
-        require(self.c > 0, "c", self.c, "> 0")
-        require(self.escape_s >= 0, "escape_s", self.escape_s, ">= 0")
-        require(0 <= self.touch_m <= 0.06, "touch_m", self.touch_m, "0..0.06 m")
-        half = self.ahead_half_angle_deg
-        require(0 < half <= 180, "ahead_half_angle_deg", half, "0 < angle <= 180")
+    touch_m: float = ranged(0.01, 0, 0.06, "m")
 
     def wait_s(self, intensity: float) -> float:
         """Eq. 1: the wait for an encounter at cue intensity ``intensity``."""
@@ -53,15 +51,15 @@ class ActionSet:
     """RLA's displacement vectors a = (l, psi), landmark frame: every length x every angle."""
 
     #: the vectors' lengths l (m)
-    lengths: tuple[float, ...] = PAPER_LENGTHS
+    lengths: tuple[float, ...] = dataclasses.field(default=PAPER_LENGTHS, metadata={"range": ACTION_LENGTHS})
     #: the vectors' angles psi from the landmark's x axis (deg; 90 points straight into the arena)
-    angles_deg: tuple[float, ...] = PAPER_ANGLES_DEG
+    angles_deg: tuple[float, ...] = dataclasses.field(
+        default=PAPER_ANGLES_DEG, metadata={"range": ACTION_ANGLES}
+    )
 
     def __post_init__(self) -> None:
         require(bool(self.lengths), "lengths", self.lengths, "at least one length")
-        require(all(v > 0 for v in self.lengths), "lengths", self.lengths, "lengths > 0")
         require(bool(self.angles_deg), "angles_deg", self.angles_deg, "at least one angle")
-        require(all(0 <= a <= 180 for a in self.angles_deg), "angles_deg", self.angles_deg, "0..180 deg")
 
     def vectors(self) -> list[tuple[float, float]]:
         """(l, psi_rad) per action, lengths outer, angles inner: index = li * n_angles + ai."""
@@ -78,25 +76,18 @@ class RlaParams:
     """RLA (docs/model.md §5): Q-learning per landmark, epsilon-greedy with a schedule."""
 
     #: learning rate of Eq. 2
-    alpha: float = 0.1
+    alpha: float = ranged(0.1, 0, 1, lo_open=True)
     #: epsilon schedule: cyclical (Eq. 5), vdbe (Eq. 3-4) or constant
     schedule: Literal["cyclical", "vdbe", "constant"] = "cyclical"
     #: cyclical amplitude AMP
-    amp: float = 1.0
-    #: cyclical period p (epochs)
-    period: float = 100.0
+    amp: float = ranged(1.0, 0, 1, lo_open=True)
+    #: cyclical period p (epochs; the paper's Fig. 10 goes down to 0.01)
+    period: float = ranged(100.0, 0.001, 1e9, "epochs")
     #: VDBE inverse sensitivity
-    sigma: float = 1.0
+    sigma: float = ranged(1.0, 0, 1e6, lo_open=True)
     #: the constant schedule's epsilon
-    epsilon: float = 0.1
+    epsilon: float = ranged(0.1, 0, 1)
     actions: ActionSet = field(default_factory=ActionSet)
-
-    def __post_init__(self) -> None:
-        require(0 < self.alpha <= 1, "alpha", self.alpha, "0 < alpha <= 1")
-        require(0 < self.amp <= 1, "amp", self.amp, "0 < amp <= 1")
-        require(self.period > 0, "period", self.period, "> 0")
-        require(self.sigma > 0, "sigma", self.sigma, "> 0")
-        require(0 <= self.epsilon <= 1, "epsilon", self.epsilon, "0..1")
 
 
 @dataclass(frozen=True)
@@ -104,25 +95,23 @@ class LbaParams:
     """LBA (docs/model.md §6): forget a learned vector after more than tau_e failures."""
 
     #: error threshold: failures tolerated before a vector is forgotten
-    tau_e: int = 4
+    tau_e: int = ranged(4, 0, 1_000_000)
     #: end a trip once the target's distance is driven (true), instead of driving on towards
     #: it until a robot or an obstacle stops the robot (false: the paper's §4.1)
     stop_at_target: bool = False
 
-    def __post_init__(self) -> None:
-        require(self.tau_e >= 0, "tau_e", self.tau_e, ">= 0")
-
 
 #: the controller's own keys (every other ``controller.<x>`` is a method's section): name, type,
-#: default and meaning
-CORE_FIELDS: tuple[tuple[str, Any, Any, str], ...] = (
-    ("landmark_ids", tuple[int, ...], (0, 1, 2, 3, 4, 5),
+#: default, range and meaning
+CORE_FIELDS: tuple[tuple[str, Any, Any, Range, str], ...] = (
+    ("landmark_ids", tuple[int, ...], (0, 1, 2, 3, 4, 5), MARKER_IDS,
      "the marker ids that are landmarks (RLA's states), in Q-table row order"),
-    ("turn_tolerance_deg", float, 0.5,
+    ("turn_tolerance_deg", float, 0.5, Range(0, 10, "deg", lo_open=True),
      "a turn is done when odometry's heading is this close to its goal (deg); a real drive cannot "
      "finish a turn exactly (whole mm/s wheel speeds leave up to 0.3 deg)"),
-    ("drive_tolerance_m", float, 0.002, "a drive is done when this little of it is left (m)"),
-    ("action_rest_s", float, 5.0,
+    ("drive_tolerance_m", float, 0.002, Range(0, 0.1, "m", lo_open=True),
+     "a drive is done when this little of it is left (m)"),
+    ("action_rest_s", float, 5.0, Range(0, LONGEST_S, "s"),
      "after a landmark action a robot interrupted, the robot walks on this long (after its wait, if "
      "it waits) before it takes another landmark action (s); without it robots jammed at a landmark "
      "retake an action into the jam every few ticks (docs/model.md §5)"),
@@ -132,10 +121,6 @@ CORE_FIELDS: tuple[tuple[str, Any, Any, str], ...] = (
 def _check_core(self: Any) -> None:
     ids = self.landmark_ids
     require(len(set(ids)) == len(ids), "landmark_ids", ids, "distinct ids")
-    turn, drive = self.turn_tolerance_deg, self.drive_tolerance_m
-    require(0 < turn <= 10, "turn_tolerance_deg", turn, "0 < deg <= 10")
-    require(0 < drive <= 0.1, "drive_tolerance_m", drive, "0 < m <= 0.1")
-    require(self.action_rest_s >= 0, "action_rest_s", self.action_rest_s, ">= 0")
 
 
 def _controller_params() -> type:
@@ -150,7 +135,9 @@ def _controller_params() -> type:
 
     doc = "the aggregation method: beeclust, lba or rla, or an installed plugin's name (docs/extending.md)"
     fields: list[Any] = [("method", Literal[names()], field(default="beeclust", metadata={"doc": doc}))]
-    fields += [(n, tp, field(default=d, metadata={"doc": note})) for n, tp, d, note in CORE_FIELDS]
+    fields += [
+        (n, tp, field(default=d, metadata={"doc": note, "range": rng})) for n, tp, d, rng, note in CORE_FIELDS
+    ]
     fields += [(m.name, m.params, field(default_factory=m.params)) for m in registry().values() if m.params]
     cls = dataclasses.make_dataclass(
         "ControllerParams", fields, frozen=True, namespace={"__post_init__": _check_core}

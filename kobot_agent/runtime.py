@@ -302,16 +302,3 @@ class Runtime:
         if extra is not None:
             fields.update(extra())
         log.info("status %s", " ".join(f"{k}={v}" for k, v in fields.items()))
-
-
-def parse_speed(text: str) -> float | None:
-    """``"max"`` -> None (no pacing); otherwise a positive factor of real time."""
-    if text == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"--speed {text!r}: expected a positive number or 'max'")
-    return value

@@ -20,13 +20,15 @@ from hal.cliutil import (
     check_output_file,
     csv_line,
     fail,
+    number,
+    path_arg,
     rounded,
     strict_json,
 )
-from hal.config import ConfigError, parse_override
+from hal.config import ConfigError, parse_override, range_at
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
-from sim_hal.scenario import PRESETS, load_scenario
+from sim_hal.scenario import PRESETS, Scenario, load_scenario
 from sim_hal.swarm import Swarm
 from sim_hal.watch import add_options as add_watch_options
 from sim_hal.watch import plan as plan_watch
@@ -51,6 +53,15 @@ SHORTHANDS = {
 }
 
 
+#: a random seed (numpy's SeedSequence takes any non-negative integer; 64 bits are plenty)
+SEED = number(int, 0, 2**64 - 1)
+
+
+def flag_type(kind: type, flag: str) -> Any:
+    """The argparse type of a shorthand flag: the range of the scenario key it sets."""
+    return number(kind, rng=range_at(Scenario, SHORTHANDS[flag]))
+
+
 def build_parser() -> Parser:
     p = Parser(
         prog="kobot-sim", description="Run one simulated swarm-aggregation experiment.", version=__version__
@@ -59,16 +70,21 @@ def build_parser() -> Parser:
     p.add_argument(
         "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
     )
-    p.add_argument("--robots", type=int, help="swarm size N")
-    p.add_argument("--duration", type=float, help="simulated seconds")
-    p.add_argument("--seed", type=int, default=1, help="random seed (same seed, same run)")
+    p.add_argument("--robots", type=flag_type(int, "robots"), help="swarm size N")
+    p.add_argument("--duration", type=flag_type(float, "duration"), help="simulated seconds")
+    p.add_argument("--seed", type=SEED, default=1, help="random seed (same seed, same run)")
     p.add_argument("--schedule", choices=("cyclical", "vdbe", "constant"), help="RLA epsilon schedule")
-    p.add_argument("--amp", type=float, help="cyclical schedule amplitude AMP")
-    p.add_argument("--period", type=float, help="cyclical schedule period p (epochs)")
-    p.add_argument("--sigma", type=float, help="VDBE inverse sensitivity")
-    p.add_argument("--epsilon", type=float, help="constant schedule epsilon")
-    p.add_argument("--tau-e", dest="tau_e", type=int, help="LBA error threshold")
-    p.add_argument("--noise-deg", dest="noise_deg", type=float, help="odometry noise sigma_n (deg)")
+    p.add_argument("--amp", type=flag_type(float, "amp"), help="cyclical schedule amplitude AMP")
+    p.add_argument("--period", type=flag_type(float, "period"), help="cyclical schedule period p (epochs)")
+    p.add_argument("--sigma", type=flag_type(float, "sigma"), help="VDBE inverse sensitivity")
+    p.add_argument("--epsilon", type=flag_type(float, "epsilon"), help="constant schedule epsilon")
+    p.add_argument("--tau-e", dest="tau_e", type=flag_type(int, "tau_e"), help="LBA error threshold")
+    p.add_argument(
+        "--noise-deg",
+        dest="noise_deg",
+        type=flag_type(float, "noise_deg"),
+        help="odometry noise sigma_n (deg)",
+    )
     p.add_argument(
         "--noise-model",
         dest="noise_model",
@@ -81,8 +97,8 @@ def build_parser() -> Parser:
         "sim.exact=true steps every robot every tick, ignoring the controllers' promises "
         "(slower, bit-identical results)",
     )
-    p.add_argument("--out", type=Path, help="write nas.csv, summary.json (and learning output) here")
-    p.add_argument("--snapshot", type=Path, help="draw the world at the end of the run (PNG)")
+    p.add_argument("--out", type=path_arg, help="write nas.csv, summary.json (and learning output) here")
+    p.add_argument("--snapshot", type=path_arg, help="draw the world at the end of the run (PNG)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     add_watch_options(p)

@@ -13,71 +13,64 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
 
-from hal.config import ConfigError, apply_overrides, build, parse_yaml, read_yaml_file, require
+from hal.config import ConfigError, apply_overrides, build, parse_yaml, ranged, read_yaml_file, require
 from hal.robot import KOBOT, RobotSpec
 from kobot_agent.params import ControllerParams
+from sim_hal.settings import MAX_ROBOTS
 
 PRESETS = ("paper-static", "paper-dynamic", "real-4", "real-6")
+#: the largest arena side (m); 1000 robots at the paper's density need 28 x 57 m
+MAX_ARENA_M = 100.0
+#: the world's neighbour grid (cells of about a robot's reach) may have this many cells (~50 MB)
+MAX_GRID_CELLS = 250_000
+#: NAS samples a run may take (memory: ~80 MB)
+MAX_SAMPLES = 1_000_000
 
 
 @dataclass(frozen=True)
 class ArenaConfig:
     """A rectangle [0, width] x [0, height] (m) walled on all sides."""
 
-    width: float = 2.82
-    height: float = 5.65
-
-    def __post_init__(self) -> None:
-        require(self.width > 0, "width", self.width, "> 0")
-        require(self.height > 0, "height", self.height, "> 0")
+    width: float = ranged(2.82, 0.2, MAX_ARENA_M, "m")
+    height: float = ranged(5.65, 0.2, MAX_ARENA_M, "m")
 
 
 @dataclass(frozen=True)
 class CueConfig:
     """The cue: a circle with a Gaussian intensity profile, optionally moving once."""
 
-    x: float = 1.41
-    y: float = 1.41
-    radius: float = 1.0
+    #: the cue's centre (m; inside the arena)
+    x: float = ranged(1.41, 0, MAX_ARENA_M, "m")
+    y: float = ranged(1.41, 0, MAX_ARENA_M, "m")
+    radius: float = ranged(1.0, 0.001, MAX_ARENA_M, "m")
     #: Gaussian width as a fraction of the radius: I(d) = 255 exp(-d^2 / (2 s^2)), s = f R
-    sigma_fraction: float = 1.0 / 3.0
-    peak: float = 255.0
-    #: where the cue jumps to (null: it never moves)
-    move_to: tuple[float, float] | None = None
+    sigma_fraction: float = ranged(1.0 / 3.0, 0.001, 10)
+    peak: float = ranged(255.0, 0, 255, lo_open=True)
+    #: where the cue jumps to (null: it never moves; inside the arena)
+    move_to: tuple[float, float] | None = ranged(None, 0, MAX_ARENA_M, "m")
     #: when it jumps, as a fraction of the run's duration
-    change_at: float = 0.5
-
-    def __post_init__(self) -> None:
-        require(self.radius > 0, "radius", self.radius, "> 0")
-        require(self.sigma_fraction > 0, "sigma_fraction", self.sigma_fraction, "> 0")
-        require(0 < self.peak <= 255, "peak", self.peak, "0 < peak <= 255")
-        require(0 <= self.change_at <= 1, "change_at", self.change_at, "0..1")
+    change_at: float = ranged(0.5, 0, 1)
 
 
 @dataclass(frozen=True)
 class LandmarkConfig:
     """Markers on the two long walls, ``per_wall`` each, evenly at i / (per_wall + 1)."""
 
-    per_wall: int = 3
-
-    def __post_init__(self) -> None:
-        require(self.per_wall >= 0, "per_wall", self.per_wall, ">= 0")
+    per_wall: int = ranged(3, 0, 100)
 
 
 @dataclass(frozen=True)
 class SensingConfig:
     """What a robot can perceive (docs/model.md §2)."""
 
-    r_col: float = KOBOT.proximity_range_m
-    landmark_range: float = KOBOT.landmark_range_m
-    fov_deg: float = KOBOT.camera_hfov_deg
-    floor_offset: float = 0.03
-
-    def __post_init__(self) -> None:
-        require(self.r_col > 0, "r_col", self.r_col, "> 0")
-        require(self.landmark_range > 0, "landmark_range", self.landmark_range, "> 0")
-        require(0 < self.fov_deg <= 360, "fov_deg", self.fov_deg, "0 < fov <= 360")
-        require(self.floor_offset >= 0, "floor_offset", self.floor_offset, ">= 0")
+    #: the proximity ring's reach (m)
+    r_col: float = ranged(KOBOT.proximity_range_m, 0, 2, "m", lo_open=True)
+    #: landmarks are seen up to this distance (m)
+    landmark_range: float = ranged(KOBOT.landmark_range_m, 0, MAX_ARENA_M, "m", lo_open=True)
+    #: the camera's horizontal field of view (deg)
+    fov_deg: float = ranged(KOBOT.camera_hfov_deg, 0, 360, "deg", lo_open=True)
+    #: the floor sensor's distance ahead of the robot's centre (m)
+    floor_offset: float = ranged(0.03, 0, 0.5, "m")
 
 
 @dataclass(frozen=True)
@@ -89,10 +82,7 @@ class NoiseConfig:
     """
 
     model: Literal["paper", "independent", "drift"] = "paper"
-    sigma_deg: float = 0.0
-
-    def __post_init__(self) -> None:
-        require(0 <= self.sigma_deg <= 180, "sigma_deg", self.sigma_deg, "0..180")
+    sigma_deg: float = ranged(0.0, 0, 180, "deg")
 
     @property
     def sigma_rad(self) -> float:
@@ -103,12 +93,8 @@ class NoiseConfig:
 class NasConfig:
     """NAS sampling: every ``interval_s``; steady state = mean of the last ``steady_samples``."""
 
-    interval_s: float = 10.0
-    steady_samples: int = 100
-
-    def __post_init__(self) -> None:
-        require(self.interval_s > 0, "interval_s", self.interval_s, "> 0")
-        require(self.steady_samples >= 1, "steady_samples", self.steady_samples, ">= 1")
+    interval_s: float = ranged(10.0, 0.001, 1e7, "s")
+    steady_samples: int = ranged(100, 1, MAX_SAMPLES)
 
 
 @dataclass(frozen=True)
@@ -129,9 +115,11 @@ class Scenario:
     """One simulated experiment: the world, the swarm and the controller."""
 
     name: str = "custom"
-    dt: float = 0.512
-    duration: float = 50000.0
-    robots: int = 10
+    #: the tick (s)
+    dt: float = ranged(0.512, 0.001, 10, "s")
+    #: simulated seconds (up to 116 days)
+    duration: float = ranged(50000.0, 0, 1e7, "s")
+    robots: int = ranged(10, 1, MAX_ROBOTS)
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     cue: CueConfig = field(default_factory=CueConfig)
     landmarks: LandmarkConfig = field(default_factory=LandmarkConfig)
@@ -143,9 +131,26 @@ class Scenario:
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
-        require(self.dt > 0, "dt", self.dt, "> 0")
-        require(self.duration >= 0, "duration", self.duration, ">= 0")
-        require(self.robots >= 1, "robots", self.robots, ">= 1")
+        arena, cue = self.arena, self.cue
+        inside = f"inside the {arena.width:g} x {arena.height:g} m arena"
+        require(cue.x <= arena.width and cue.y <= arena.height, "cue", (cue.x, cue.y), f"a centre {inside}")
+        move = cue.move_to
+        ok = move is None or (move[0] <= arena.width and move[1] <= arena.height)
+        require(ok, "cue.move_to", move, f"a point {inside}")
+        reach = 2.0 * self.robot.radius + max(self.sensing.r_col, self.robot.max_speed * self.dt)
+        cells = (arena.width / reach + 3) * (arena.height / reach + 3)
+        grid = (
+            f"at most {MAX_GRID_CELLS} neighbour-grid cells of {reach:.3g} m (2 robot.radius + "
+            f"sensing.r_col), not {cells:.0f}: a smaller arena or bigger robots"
+        )
+        require(cells <= MAX_GRID_CELLS, "arena", (arena.width, arena.height), grid)
+        samples = self.duration / max(self.nas.interval_s, self.dt)
+        require(
+            samples <= MAX_SAMPLES,
+            "nas.interval_s",
+            self.nas.interval_s,
+            f"at most {MAX_SAMPLES} NAS samples over the {self.duration:g} s run (a longer interval)",
+        )
 
     @property
     def change_time(self) -> float | None:

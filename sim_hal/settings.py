@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from hal.config import DOTTED_KEY, ConfigError, require, show
+from hal.config import DOTTED_KEY, ConfigError, ranged, require, show
 
 PREFIX = "hal.sim."
 #: the largest simulated swarm the agent runs (kobot-sim and the benchmarks go to 1000)
@@ -25,17 +25,15 @@ class SimSettings:
 
     #: a scenario preset (paper-static, paper-dynamic, real-4, real-6) or a scenario YAML file
     scenario: str = "paper-static"
-    #: robots in the simulated swarm, this one included (1..1000, and they must fit the arena)
-    robots: int = 10
-    #: the simulated world's random seed (0..2^64 - 1)
-    seed: int = 1
+    #: robots in the simulated swarm, this one included (they must fit the arena)
+    robots: int = ranged(10, 1, MAX_ROBOTS)
+    #: the simulated world's random seed
+    seed: int = ranged(1, 0, 2**64 - 1)
     #: scenario overrides by dotted key, e.g. {arena.width: 4.0}; not robots, dt or controller
     set: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         require(bool(self.scenario.strip()), "scenario", self.scenario, "a preset name or a YAML file")
-        require(1 <= self.robots <= MAX_ROBOTS, "robots", self.robots, f"1..{MAX_ROBOTS}")
-        require(0 <= self.seed <= 2**64 - 1, "seed", self.seed, "0..2^64 - 1")
         for key in self.set:
             if not DOTTED_KEY.fullmatch(key) or len(key) > 200:
                 raise ConfigError(f"set: key {show(key)} is not a dotted scenario key like arena.width")

@@ -8,14 +8,13 @@ observes it, and the animation is drawn after it (sim_hal/animate.py).
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import check_output_file, fail
+from hal.cliutil import check_output_file, fail, number, path_arg
 from sim_hal.record import Observer, Recording, TrajectoryCsv, run_observed, times_between
 from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
@@ -25,17 +24,13 @@ PROG = "kobot-sim"
 DEFAULT_FRAMES = 100
 DEFAULT_FPS = 10.0
 MAX_FPS = 100.0
+#: a GIF frame shows for at most 655.35 s
+MIN_FPS = 0.01
 
 
-def _number(text: str) -> float:
-    """A finite number (argparse type): NaN and infinities are refused."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a finite number")
-    return value
+#: simulated times and intervals the options take (s): a run lasts at most the scenario's 1e7 s
+TIME = number(float, 0, 1e7, "s")
+INTERVAL = number(float, 0, 1e7, "s", lo_open=True)
 
 
 def add_options(p: argparse.ArgumentParser) -> None:
@@ -43,36 +38,39 @@ def add_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("watching the swarm")
     g.add_argument(
         "--trajectory",
-        type=Path,
+        type=path_arg,
         metavar="FILE.csv",
         help="write every robot's true pose and behaviour state (t, robot, x, y, theta, state)",
     )
     g.add_argument(
         "--trajectory-every",
-        type=_number,
+        type=INTERVAL,
         metavar="S",
         help="seconds between trajectory samples (default: the scenario's nas.interval_s, 10 s)",
     )
     g.add_argument(
         "--animate",
-        type=Path,
+        type=path_arg,
         metavar="FILE.gif|FILE.mp4",
         help="draw the run as an animation (.gif needs Pillow, .mp4 the ffmpeg program)",
     )
     g.add_argument(
-        "--animate-from", type=_number, metavar="S", help="first frame's time (s) (default: 0, the start)"
+        "--animate-from", type=TIME, metavar="S", help="first frame's time (s) (default: 0, the start)"
     )
     g.add_argument(
-        "--animate-to", type=_number, metavar="S", help="last frame's time (s) (default: the run's end)"
+        "--animate-to", type=TIME, metavar="S", help="last frame's time (s) (default: the run's end)"
     )
     g.add_argument(
         "--animate-every",
-        type=_number,
+        type=INTERVAL,
         metavar="S",
         help=f"simulated seconds between frames (default: the window / {DEFAULT_FRAMES}, at least one tick)",
     )
     g.add_argument(
-        "--fps", type=_number, metavar="N", help=f"frames per second of playback (default: {DEFAULT_FPS:g})"
+        "--fps",
+        type=number(float, MIN_FPS, MAX_FPS),
+        metavar="N",
+        help=f"frames per second of playback (default: {DEFAULT_FPS:g})",
     )
 
 
@@ -162,9 +160,6 @@ def _frame_times(args: Any, duration: float, dt: float) -> list[float]:
         fail(f"--animate-to {end:g}: after the run's end (duration {duration:g} s)", PROG)
     if start >= end:
         fail(f"--animate-from {start:g}: not before the window's end ({end:g} s)", PROG)
-    fps = DEFAULT_FPS if args.fps is None else args.fps
-    if not 0 < fps <= MAX_FPS:
-        fail(f"--fps {fps:g}: expected a number > 0 and <= {MAX_FPS:g}", PROG)
     every = max((end - start) / DEFAULT_FRAMES, dt) if args.animate_every is None else args.animate_every
     _check_interval("--animate-every", every, dt)
     times = times_between(start, end, every)

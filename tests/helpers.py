@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import importlib.machinery
+import importlib.util
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import TypeVar
+from pathlib import Path
+from types import ModuleType
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -65,3 +72,71 @@ def one_line_exit_2(p: subprocess.CompletedProcess[str], *needles: str) -> str:
     for needle in needles:
         assert needle in lines[0], lines[0]
     return lines[0]
+
+
+# -- the tools ----------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+#: every tool: its console script (or deploy/fleet, a script of its own) and the module behind it
+TOOLS = {
+    "kobot-agent": "kobot_agent.cli",
+    "kobot-sim": "sim_hal.cli",
+    "kobot-hil": "sim_hal.hil.cli",
+    "kobot-fleet": "tools.fleet",
+    "kobot-experiments": "tools.experiments.cli",
+    "kobot-markers": "tools.markers",
+    "kobot-calibrate": "tools.calibrate",
+    "deploy/fleet": None,
+}
+#: the modules ``python -m`` runs for a tool
+MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
+
+
+def command(tool: str) -> list[str]:
+    """The command line that runs ``tool`` (its console script, else ``python -m``)."""
+    if tool == "deploy/fleet":
+        return [sys.executable, str(ROOT / "deploy" / "fleet")]
+    script = BIN / tool
+    return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
+
+
+def tool_module(tool: str, monkeypatch: Any) -> ModuleType:
+    """The module whose ``main(argv)`` is ``tool`` (deploy/fleet loaded from its script)."""
+    if tool != "deploy/fleet":
+        return importlib.import_module(TOOLS[tool])
+    loader = importlib.machinery.SourceFileLoader("deploy_fleet", str(ROOT / "deploy" / "fleet"))
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader("deploy_fleet", loader))
+    monkeypatch.setitem(sys.modules, "deploy_fleet", module)  # its dataclasses look it up
+    loader.exec_module(module)  # a script without the .py suffix
+    return module
+
+
+class Captured(Exception):
+    def __init__(self, parser: argparse.ArgumentParser) -> None:
+        self.parser = parser
+
+
+def parser_of(tool: str, monkeypatch: Any) -> argparse.ArgumentParser:
+    """The parser a tool's main() builds (caught at parse_args, before anything runs)."""
+    module = tool_module(tool, monkeypatch)
+
+    def capture(self: argparse.ArgumentParser, *args: object, **kwargs: object) -> None:
+        raise Captured(self)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", capture)
+    try:
+        module.main([])
+    except Captured as caught:
+        return caught.parser
+    raise AssertionError(f"{tool}: main() did not parse its arguments")
+
+
+def all_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """``parser`` and every subcommand's parser under it."""
+    out = [parser]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out += all_parsers(sub)
+    return out

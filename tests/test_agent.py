@@ -19,13 +19,15 @@ import pytest
 import yaml
 from faultkit import LYING_AGENT, FullDisk
 from helpers import wait_until
+from linkkit import lock_out_attack, session_of
+from linkkit import request as link_request
 
 from hal.commands import STOP
 from hal.frames import CLEAR, DARK_FLOOR, Pose, SensorFrame
 from kobot_agent import store
 from kobot_agent.agent import Agent
 from kobot_agent.config import AgentConfig, load_config
-from kobot_agent.link import decode_frame, encode_frame
+from kobot_agent.link import decode_frame
 from kobot_agent.runtime import Runtime
 from kobot_agent.store import StateStore
 
@@ -171,18 +173,20 @@ def test_wrong_key_junk_and_replays_are_dropped_and_counted_even_across_restarts
             sock.sendto(
                 bytes(rng.randrange(256) for _ in range(rng.randrange(0, 1500))), ("127.0.0.1", robot["port"])
             )
-        datagram = encode_frame(KEY, ord("Q"), "tester", 5, {"cmd": "START", "to": "r1"})
-        sock.sendto(datagram, ("127.0.0.1", robot["port"]))
-        assert sock.recvfrom(2048)[0]  # a signed reply
-        sock.sendto(datagram, ("127.0.0.1", robot["port"]))  # replayed at once
+        address = ("127.0.0.1", robot["port"])
+        datagram = link_request(KEY, session_of(KEY, address, sock), "tester", 5, "START", "r1")
+        sock.sendto(datagram, address)
+        assert decode_frame(KEY, sock.recvfrom(2048)[0]).body["ok"] is True  # a signed reply
+        sock.sendto(datagram, address)  # replayed at once: no reply, nothing runs
+        sock.sendto(datagram[:-1] + bytes([datagram[-1] ^ 1]), address)  # and forged
         code, (status,) = fleet(robot, "status")
         assert code == 0 and status["state"] == "RUNNING"
-        assert status["link_rejected"] >= 202
+        assert status["link_rejected"] >= 201
     finally:
         assert stop(proc)[0] == 0
     proc = start_agent(robot)
     try:
-        sock.sendto(datagram, ("127.0.0.1", robot["port"]))  # replayed after a restart
+        sock.sendto(datagram, ("127.0.0.1", robot["port"]))  # replayed after a restart: a dead session
         with pytest.raises(TimeoutError):
             sock.recvfrom(2048)
         code, (status,) = fleet(robot, "status")
@@ -446,37 +450,41 @@ def test_a_stop_that_cannot_save_says_what_was_lost_and_exits_1(robot):
     assert "Traceback" not in log
 
 
-def test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay(robot):
+def test_a_full_disk_does_not_stop_link_commands_and_their_replays_stay_dead(robot):
+    """Protocol 1 refused state-changing requests while its counter file could not be written;
+    protocol 2 keeps nothing on disk: a RESET-LEARNING runs on a full disk and its replays are dead,
+    now, once the disk frees and after a restart."""
     configure(robot, agent={"autostart": True})
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    address = ("127.0.0.1", robot["port"])
     with FullDisk(robot["state"]) as disk:
         proc = start_agent(robot)
         disk.watch(proc.pid)
         try:
             assert wait_until(lambda: status(robot)["epoch"] > 0, 20, every=0.2)
             disk.fill()
-            body = {"cmd": "RESET-LEARNING", "args": {}, "to": "r1"}
-            captured = encode_frame(KEY, ord("Q"), "op-laptop", time.time_ns(), body)
-            sock.sendto(captured, ("127.0.0.1", robot["port"]))
-            (refused,) = replies(sock, 2.0, want=1)
-            assert refused.body["ok"] is False and "persist" in refused.body["error"]
+            captured = link_request(
+                KEY, session_of(KEY, address, sock), "op-laptop", time.time_ns(), "RESET-LEARNING", "r1"
+            )
+            sock.sendto(captured, address)
+            (done,) = replies(sock, 2.0, want=1)
+            assert done.body["ok"] is True and done.body["epoch"] == 0  # it ran, though saves fail
+            assert wait_until(lambda: status(robot)["epoch"] > 0, 20, every=0.2)  # learning again
             for _ in range(200):  # the captured datagram, replayed
-                sock.sendto(captured, ("127.0.0.1", robot["port"]))
+                sock.sendto(captured, address)
             assert replies(sock, 1.0) == []  # dead at once: no reply, nothing run
-            during = status(robot)  # STATUS changes nothing: answered even now
-            assert during["epoch"] > 0 and during["link_rejected"] >= 201
+            during = status(robot)
+            assert during["epoch"] > 0 and during["last_save_ok"] is False
             disk.clear()
-            status(robot)  # the next fresh request writes every counter held in memory
-            assert "op-laptop" in json.loads((robot["state"] / "link-counters.json").read_text())["senders"]
             for _ in range(20):
-                sock.sendto(captured, ("127.0.0.1", robot["port"]))
+                sock.sendto(captured, address)
             assert replies(sock, 1.0) == []
-            assert status(robot)["epoch"] >= during["epoch"]  # never reset
+            assert status(robot)["epoch"] >= during["epoch"]  # never reset again
         finally:
             code, _, log = stop(proc)
         proc = start_agent(robot)  # and after a restart
         try:
-            sock.sendto(captured, ("127.0.0.1", robot["port"]))
+            sock.sendto(captured, address)
             assert replies(sock, 1.0) == []
             assert status(robot)["epoch"] > 0
         finally:
@@ -484,7 +492,7 @@ def test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay(robot)
             sock.close()
     log = proc.head + log
     assert code == 0 and "Traceback" not in log
-    assert sum("cannot persist replay counters" in line for line in log.splitlines()) == 1, log
+    assert not (robot["state"] / "link-counters.json").exists()
 
 
 def good_generations(robot) -> tuple[bytes, bytes]:
@@ -564,18 +572,18 @@ def test_nan_and_infinity_from_the_backend_never_reach_the_controller_and_are_co
 def test_state_changing_requests_must_name_the_robot(robot):
     proc = start_agent(robot)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    address = ("127.0.0.1", robot["port"])
     try:
+        session = session_of(KEY, address, sock)
         base = time.time_ns()
         for i, (cmd, to) in enumerate([("START", "*"), ("START", "r2"), ("RESET-LEARNING", "*")]):
-            datagram = encode_frame(KEY, ord("Q"), "op", base + i, {"cmd": cmd, "args": {}, "to": to})
-            sock.sendto(datagram, ("127.0.0.1", robot["port"]))
+            sock.sendto(link_request(KEY, session, "op", base + i, cmd, to), address)
             (reply,) = replies(sock, 2.0, want=1)
             assert reply.body["ok"] is False and "r1" in reply.body["error"], reply.body
-        status_any = encode_frame(KEY, ord("Q"), "op", base + 9, {"cmd": "STATUS", "to": "*"})
-        sock.sendto(status_any, ("127.0.0.1", robot["port"]))
+        sock.sendto(link_request(KEY, session, "op", base + 9, "STATUS", "*"), address)
         (reply,) = replies(sock, 2.0, want=1)
         assert reply.body["ok"] is True and reply.body["state"] == "IDLE"  # nothing started
-        # kobot-fleet --robot HOST:PORT asks the robot its id, then addresses START to it
+        # kobot-fleet --robot HOST:PORT asks the robot its id (its hello), then addresses START to it
         code, (row,) = fleet(robot, "start")
         assert code == 0 and row["state"] == "RUNNING" and row["robot"] == "r1"
     finally:
@@ -595,26 +603,43 @@ def test_the_status_line_is_paced_in_wall_time_at_speed_max(robot):
     assert 1 <= lines <= wall + 2, (lines, wall)  # at most one a second; robot time alone: 400
 
 
-def test_a_full_sender_table_still_lets_a_new_operator_in_and_keeps_replays_dead(robot):
-    robot["state"].mkdir()
-    base = time.time_ns() - 10**12
-    senders = {f"filler-{i:04d}": base + i for i in range(1024)}
-    (robot["state"] / "link-counters.json").write_text(
-        json.dumps({"format": "kobot-link-counters", "version": 1, "senders": senders})
-    )
+def test_a_key_holder_at_the_top_counter_locks_no_operator_out(robot):
+    """Issue 26 item 2 and its acceptance: 10^5 authentic STATUS requests from 10^4 sender ids at
+    counter 2^64 - 1 (with protocol 1, 1025 of them evicted the operator and raised the floor to
+    2^64 - 1: no sender got a reply again, across restarts).  Afterwards a new operator's STOP runs,
+    and a request captured before the flood does not, also after a restart."""
     proc = start_agent(robot)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    address = ("127.0.0.1", robot["port"])
     try:
-        assert status(robot)["state"] == "IDLE"  # a 1025th sender is answered
-        old = encode_frame(KEY, ord("Q"), "filler-0000", base, {"cmd": "START", "args": {}, "to": "r1"})
-        sock.sendto(old, ("127.0.0.1", robot["port"]))  # its sender was forgotten: still dead
+        assert fleet(robot, "start", "--sender", "alice@lab")[1][0]["state"] == "RUNNING"
+        captured = link_request(
+            KEY, session_of(KEY, address, sock), "alice@lab", time.time_ns(), "START", "r1"
+        )
+        sock.sendto(captured, address)
+        assert replies(sock, 2.0, want=1)[0].body["state"] == "RUNNING"
+        t0 = time.monotonic()
+        sent, accepted = lock_out_attack(KEY, address, ids=10_000, per_id=10, counter=2**64 - 1)
+        took = time.monotonic() - t0
+        assert sent >= 10**5 and accepted >= 9_500, (sent, accepted, took)
+        code, (stopped,) = fleet(robot, "stop", "--sender", "bob@lab")  # a new operator
+        assert code == 0 and stopped["state"] == "STOPPED", (stopped, took)
+        sock.sendto(captured, address)  # the captured START: dead
         assert replies(sock, 1.0) == []
-        assert status(robot)["state"] == "IDLE"
+        assert status(robot)["state"] == "STOPPED"
+        code, (again,) = fleet(robot, "status", "--sender", "alice@lab")  # and alice herself gets in
+        assert code == 0 and again["ok"] is True
+    finally:
+        stop(proc)
+    proc = start_agent(robot)
+    try:
+        sock.sendto(captured, address)
+        assert replies(sock, 1.0) == []
+        assert status(robot)["state"] == "IDLE"  # nothing started it
+        assert fleet(robot, "stop", "--sender", "mallory-00000")[0] == 0  # every id usable again
     finally:
         stop(proc)
         sock.close()
-    saved = json.loads((robot["state"] / "link-counters.json").read_text())
-    assert len(saved["senders"]) == 1024 and saved["floor"] >= base
 
 
 def test_a_key_path_that_is_a_directory_is_one_line_exit_2(robot):

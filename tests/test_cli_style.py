@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import importlib
-import importlib.machinery
-import importlib.util
 import json
 import os
 import pwd
@@ -21,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import one_line_exit_2
+from helpers import TOOLS, all_parsers, command, one_line_exit_2, parser_of
 
 from hal.cliutil import (
     DefaultsHelpFormatter,
@@ -36,29 +33,6 @@ from kobot_agent import __version__
 from kobot_agent.config import SYSTEM_STATE_DIR, resolve_state_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
-#: every tool: its console script (or deploy/fleet, a script of its own) and the module behind it
-TOOLS = {
-    "kobot-agent": "kobot_agent.cli",
-    "kobot-sim": "sim_hal.cli",
-    "kobot-hil": "sim_hal.hil.cli",
-    "kobot-fleet": "tools.fleet",
-    "kobot-experiments": "tools.experiments.cli",
-    "kobot-markers": "tools.markers",
-    "kobot-calibrate": "tools.calibrate",
-    "deploy/fleet": None,
-}
-#: the modules ``python -m`` runs for a tool
-MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
-
-
-def command(tool: str) -> list[str]:
-    if tool == "deploy/fleet":
-        return [sys.executable, str(ROOT / "deploy" / "fleet")]
-    script = BIN / tool
-    return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
-
-
 # -- --version ----------------------------------------------------------------------------------
 
 
@@ -70,39 +44,6 @@ def test_every_tool_answers_version_with_the_package_version(tool: str) -> None:
 
 
 # -- defaults in --help -------------------------------------------------------------------------
-
-
-class Captured(Exception):
-    def __init__(self, parser: argparse.ArgumentParser) -> None:
-        self.parser = parser
-
-
-def parser_of(tool: str, monkeypatch: pytest.MonkeyPatch) -> argparse.ArgumentParser:
-    """The parser a tool's main() builds (caught at parse_args, before anything runs)."""
-
-    def capture(self: argparse.ArgumentParser, *args: object, **kwargs: object) -> None:
-        raise Captured(self)
-
-    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", capture)
-    if tool == "deploy/fleet":
-        loader = importlib.machinery.SourceFileLoader("deploy_fleet", str(ROOT / "deploy" / "fleet"))
-        module = importlib.util.module_from_spec(importlib.util.spec_from_loader("deploy_fleet", loader))
-        monkeypatch.setitem(sys.modules, "deploy_fleet", module)  # its dataclasses look it up
-        loader.exec_module(module)  # a script without the .py suffix
-    else:
-        module = importlib.import_module(TOOLS[tool])
-    with pytest.raises(Captured) as caught:
-        module.main([])
-    return caught.value.parser
-
-
-def all_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
-    out = [parser]
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for sub in action.choices.values():
-                out += all_parsers(sub)
-    return out
 
 
 @pytest.mark.parametrize("tool", list(TOOLS))
@@ -497,6 +438,15 @@ def test_an_unusable_state_directory_says_where_it_came_from(user_home) -> None:
     argv = [*prefix, *command("kobot-agent"), *args]
     p = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env, cwd=home)
     one_line_exit_2(p, "state.dir:", "from $XDG_STATE_HOME; set state.dir to choose another")
+
+
+def test_a_600_character_state_dir_is_echoed_in_at_most_60(a_file: Path) -> None:
+    """Issue 26 item 10: the refusal echoed all 620 characters (docs/agent.md promises 60)."""
+    long_dir = f"{a_file}/" + "d" * 600  # under a regular file: it cannot be created
+    args = ["--hal", "sim", "--set", "controller.method=rla", "--set", f"state.dir={long_dir}"]
+    p = subprocess.run([*command("kobot-agent"), *args], capture_output=True, text=True, timeout=60)
+    line = one_line_exit_2(p, "state.dir:", "cannot be created")
+    assert len(line) < 200 and "d" * 61 not in line, line
 
 
 # -- seams: one PNG writer, public imports in deploy/fleet, ruff in CI, the README ---------------

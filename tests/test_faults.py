@@ -43,15 +43,15 @@ FAULTS: list[Fault] = [
     Fault(
         "link",
         "a captured request replayed, also after the agent restarts",
-        "dropped as replayed, no reply, nothing runs",
+        "dropped as replayed (or, after a restart, as of a dead session), no reply, nothing runs",
         "tests/test_agent.py::test_wrong_key_junk_and_replays_are_dropped_and_counted_even_across_restarts",
     ),
     Fault(
         "link",
-        "the counter file cannot be written (full disk) when a state-changing request arrives",
-        "refused once with a signed error; 200 replays get no reply and never run, also once the disk "
-        "frees and after a restart; STATUS still answered; one ERROR line",
-        "tests/test_agent.py::test_a_request_refused_for_want_of_disk_is_never_executed_by_a_replay",
+        "a full disk when a state-changing request arrives",
+        "it runs (protocol 2 keeps nothing on disk); 220 replays get no reply and never run, also once "
+        "the disk frees and after a restart",
+        "tests/test_agent.py::test_a_full_disk_does_not_stop_link_commands_and_their_replays_stay_dead",
     ),
     Fault(
         "link",
@@ -61,10 +61,35 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "link",
-        "the 1024-sender table filled by one key holder",
-        "the lowest counter is forgotten behind a persisted floor: a new operator gets in, "
-        "the forgotten sender's old requests stay dead",
-        "tests/test_agent.py::test_a_full_sender_table_still_lets_a_new_operator_in_and_keeps_replays_dead",
+        "a key holder sends 10^5 requests from 10^4 sender ids at counter 2^64 - 1 (issue 26 item 2: "
+        "protocol 1 then answered no sender again, across restarts)",
+        "each full sender table starts a new session: a new operator's STOP runs, the flooding ids work "
+        "again, a captured old request stays dead, also after a restart",
+        "tests/test_agent.py::test_a_key_holder_at_the_top_counter_locks_no_operator_out",
+    ),
+    Fault(
+        "link",
+        "the sender table full (4 senders, in process)",
+        "a new session: the old one's requests are stale, a newcomer and an old sender get in",
+        "tests/test_link.py::test_a_full_sender_table_starts_a_new_session_and_shuts_nobody_out",
+    ),
+    Fault(
+        "link",
+        "a client of link protocol 1 (an old kobot-fleet)",
+        "one signed version-1 error saying to upgrade (at most one a second), nothing runs",
+        "tests/test_link.py::test_a_version_1_client_gets_one_clear_error",
+    ),
+    Fault(
+        "link",
+        "junk of random bytes, of another session, of a replayed counter",
+        "refused by the header before any HMAC is computed",
+        "tests/test_link.py::test_junk_is_refused_by_its_header_before_any_hmac",
+    ),
+    Fault(
+        "link",
+        "a datagram lost on the way (a flood filled the robot's buffer)",
+        "the client sends the same datagram again every 0.25 s; the robot runs it once",
+        "tests/test_link.py::test_a_lost_datagram_is_sent_again_and_the_request_still_answered",
     ),
     Fault(
         "link",
@@ -101,6 +126,12 @@ FAULTS: list[Fault] = [
         "a key file owned by another user (agent; kobot-fleet in tests/test_fleet.py)",
         "one line naming the owner, exit 2",
         "tests/test_agent.py::test_a_key_file_owned_by_another_user_is_refused",
+    ),
+    Fault(
+        "link",
+        "a FIFO as kobot-fleet's --counter-file or as the key file",
+        "one line naming the file and what it is, exit 2, at once",
+        "tests/test_input_files.py::test_a_fifo_as_the_fleet_counter_or_key_file_is_refused",
     ),
     Fault(
         "link",
@@ -151,6 +182,36 @@ FAULTS: list[Fault] = [
         "random and mutated state documents (fuzzed)",
         "a valid state or a clean refusal, never a traceback or a hang",
         "tests/test_faults.py::test_fuzzed_state_files_load_or_are_refused_cleanly",
+    ),
+    Fault(
+        "state files",
+        "two agents on one state directory (a user's default ~/.local/state/kobot-agent)",
+        "the second exits 2 at once naming the first's pid; --show-state needs no lock",
+        "tests/test_state_dir_lock.py::test_a_second_agent_on_a_locked_state_directory_exits_2_at_once_naming_the_holder",
+    ),
+    Fault(
+        "state files",
+        "the agent holding the lock killed with SIGKILL",
+        "the flock dies with it: the next agent starts",
+        "tests/test_state_dir_lock.py::test_a_lock_left_by_an_agent_killed_with_sigkill_does_not_block",
+    ),
+    Fault(
+        "state files",
+        "state.json a symlink to a FIFO (blocked the start) or to /dev/zero (read until MemoryError)",
+        "refused before it is opened, logged, passed over; the next save sets the link aside",
+        "tests/test_input_files.py::test_a_state_file_that_is_a_symlink_to_a_fifo_or_dev_zero_is_passed_over",
+    ),
+    Fault(
+        "state files",
+        "checksummed lba_vectors of 1.7e308 (loaded, then every target -inf: exit 1 at every restart)",
+        "refused by the validator like a bad checksum; the agent runs, twice",
+        "tests/test_ranges.py::test_huge_lba_vectors_are_quarantined_not_followed_into_infinity",
+    ),
+    Fault(
+        "state files",
+        "a checksummed epoch at the allowed maximum (loaded, then refused by the first update)",
+        "the count stops there and learning goes on",
+        "tests/test_ranges.py::test_an_epoch_at_the_maximum_loads_and_learning_goes_on",
     ),
     Fault(
         "state files",
@@ -307,6 +368,33 @@ FAULTS: list[Fault] = [
         "random --set values (fuzzed)",
         "a valid config or one ConfigError line",
         "tests/test_config_fuzz.py::test_random_set_values_load_or_fail_in_one_line",
+    ),
+    Fault(
+        "config",
+        "values accepted that then crashed or hung the run (issue 26 item 4: w_max 1e308, rla.period "
+        "5e-324, cue.radius 1e-300, r_col 1e308, --speed 1e-320, --duration nan, kobot-sim --duration "
+        "1e308, --fps 1e-320, dt 1e-9, arena 1e4 m, 10^6 landmarks, a cue outside the arena, "
+        "--workers/--trials 10^23, --connect-timeout nan, --inventory '', --out '')",
+        "one line naming the key or option and its documented range, exit 2, at once",
+        "tests/test_ranges.py::test_values_that_were_accepted_then_crashed_or_hung_are_one_line_exit_2",
+    ),
+    Fault(
+        "config",
+        "a new config key or tool option that takes a number but declares no range",
+        "the suite fails naming it (and building such a config class is a TypeError)",
+        "tests/test_ranges.py::test_every_number_of_every_config_tree_declares_its_range",
+    ),
+    Fault(
+        "config",
+        "a FIFO or /dev/zero as --config, --scenario or --inventory (blocked forever)",
+        "refused before it is opened, in one line, exit 2",
+        "tests/test_input_files.py::test_a_fifo_as_config_scenario_or_inventory_is_refused_at_once",
+    ),
+    Fault(
+        "config",
+        "a key given twice (a second controller: section turned RLA into BEECLUST, exit 0)",
+        "one line naming the key and both lines, exit 2; in every YAML the project reads",
+        "tests/test_input_files.py::test_a_second_controller_section_is_refused_naming_the_key_and_both_lines",
     ),
     # -- deploy -----------------------------------------------------------------------------
     Fault(
@@ -565,8 +653,7 @@ def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
         calls.append((command, args))
         return {"robot_id": "kobot-01", "state": "IDLE"}
 
-    path = tmp_path_factory.mktemp("link") / "c.json"
-    with LinkServer("127.0.0.1", 0, FUZZ_KEY, path, handler, robot_id="kobot-01") as srv:
+    with LinkServer("127.0.0.1", 0, FUZZ_KEY, handler, robot_id="kobot-01") as srv:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
@@ -585,7 +672,7 @@ def test_fuzzed_authentic_datagrams_through_the_real_server(fuzz_server, body, s
     srv, sock, calls = fuzz_server
     try:
         data_counter = next(_counter)
-        data = encode_frame(FUZZ_KEY, KIND_REQUEST, sender, data_counter, body)
+        data = encode_frame(FUZZ_KEY, KIND_REQUEST, sender, data_counter, body, srv.session)
     except ValueError:  # too big for one datagram: not a frame anyone can send
         return
     before_calls, before_rejected = len(calls), srv.rejected
@@ -602,12 +689,15 @@ def test_fuzzed_authentic_datagrams_through_the_real_server(fuzz_server, body, s
         and cmd in ("START", "STOP", "STATUS", "RESET-LEARNING")
         and (to == "kobot-01" or (to == "*" and cmd not in STATE_CHANGING))
     )
+    # An authentic fresh request with an args object and a string "to" spends its counter: its
+    # exact repeat is a duplicate (a retransmission, for all the robot knows: no reply, nothing
+    # runs, not a rejection); a malformed one spends nothing and its repeat is refused again.
+    spent = isinstance(args, dict) and isinstance(to, str)
     assert len(calls) - before_calls == (1 if valid else 0)  # and never twice
-    assert srv.rejected - before_rejected == (0 if valid else 1) + (1 if replay else 0)
-    # An authentic fresh request with an args object and a string "to" gets exactly one signed
-    # reply answering it; anything else, and the replay, none.  poll() has sent every reply
-    # by now (loopback delivers at once), so whatever is not queued never will be.
-    wanted = 1 if isinstance(args, dict) and isinstance(to, str) else 0
+    assert srv.rejected - before_rejected == (0 if valid else 1) + (1 if replay and not spent else 0)
+    # It gets exactly one signed reply answering it; anything else, and the repeat, none.  poll()
+    # has sent every reply by now (loopback delivers at once), so whatever is not queued never will be.
+    wanted = 1 if spent else 0
     replies, deadline = [], time.monotonic() + 2.0
     while time.monotonic() < deadline:
         try:

@@ -64,7 +64,7 @@ def fleet(tmp_path: Path) -> Iterator[list[tuple[Agent, LinkServer]]]:
     robots = []
     for rid in ("kobot-01", "kobot-02"):
         agent = Agent(rid)
-        srv = LinkServer("127.0.0.1", 0, KEY.encode(), tmp_path / rid / "link.json", agent, robot_id=rid)
+        srv = LinkServer("127.0.0.1", 0, KEY.encode(), agent, robot_id=rid)
         robots.append((agent, srv))
     stop = threading.Event()
 
@@ -179,7 +179,7 @@ def test_wrong_key_gets_no_answer(tmp_path: Path, fleet: list, capsys: pytest.Ca
     os.chmod(wrong, 0o600)
     assert run(wrong, "--timeout", "0.3", "--robot", addr(a), "status") == 1
     assert "no reply" in capsys.readouterr().out
-    assert a.rejections["bad_mac"] == 1
+    assert a.rejections["bad_mac"] >= 1 and a.rejected == a.rejections["bad_mac"]  # its hello, resent
 
 
 def test_bad_usage_exits_2_with_one_line(
@@ -390,4 +390,4 @@ def test_start_to_a_robot_given_by_address_is_addressed_to_the_id_it_names(
     (agent_a, a), (_, b) = fleet
     assert run(key_file, "--json", "--robot", addr(a), "--robot", addr(b), "start") == 0
     assert [r["robot"] for r in last_json(capsys.readouterr().out)] == ["kobot-01", "kobot-02"]
-    assert agent_a.commands == ["STATUS", "START"] and a.rejections["wrong_target"] == 0
+    assert agent_a.commands == ["START"] and a.rejections["wrong_target"] == 0  # named by its hello

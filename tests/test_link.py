@@ -1,4 +1,4 @@
-"""The authenticated UDP link over real sockets on 127.0.0.1 (ephemeral ports)."""
+"""The authenticated UDP link (protocol 2: sessions) over real sockets on 127.0.0.1 (ephemeral ports)."""
 
 from __future__ import annotations
 
@@ -21,17 +21,18 @@ from hypothesis import strategies as st
 from kobot_agent import link
 from kobot_agent.link import (
     COMMANDS,
+    HELLO,
     KIND_REPLY,
     KIND_REQUEST,
     KeyFileError,
     LinkClient,
     LinkServer,
-    LinkStateError,
     LinkTimeout,
     decode_frame,
     encode_frame,
     load_key,
 )
+from kobot_agent.link.client import RESEND_S
 
 KEY = b"fleet-key-for-tests-0123456789ab"
 OTHER_KEY = b"another-key-entirely-0123456789a"
@@ -64,8 +65,8 @@ def robot() -> Robot:
 
 
 @pytest.fixture
-def server(tmp_path: Path, robot: Robot) -> Iterator[LinkServer]:
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot, robot_id="kobot-01") as srv:
+def server(robot: Robot) -> Iterator[LinkServer]:
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as srv:
         yield srv
 
 
@@ -79,15 +80,14 @@ def sock() -> Iterator[socket.socket]:
 
 
 @contextlib.contextmanager
-def polling(*servers: LinkServer) -> Iterator[None]:
-    """Poll the servers on a background thread, as the tick loop would."""
+def polling(*servers: LinkServer, batch: int = 16) -> Iterator[None]:
+    """Poll the servers on a background thread, as the tick loop would (``batch`` per poll)."""
     stop = threading.Event()
 
     def run() -> None:
         while not stop.is_set():
-            for srv in servers:
-                srv.poll()
-            stop.wait(0.002)
+            if not sum(srv.poll(batch) for srv in servers):
+                stop.wait(0.0005 if batch > 16 else 0.002)
 
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
@@ -110,15 +110,26 @@ def drain(srv: LinkServer, expected: int, timeout: float = 2.0) -> int:
 
 
 def request(
-    counter: int, command: str = "STATUS", sender: str = "tester", key: bytes = KEY, **body: Any
+    srv: LinkServer | None,
+    counter: int,
+    command: str = "STATUS",
+    sender: str = "tester",
+    key: bytes = KEY,
+    session: int | None = None,
+    **body: Any,
 ) -> bytes:
-    return encode_frame(
-        key, KIND_REQUEST, sender, counter, {"cmd": command, "args": {}, "to": "kobot-01", **body}
-    )
+    """A request in ``srv``'s current session (or ``session``)."""
+    session = srv.session if session is None else session
+    body = {"cmd": command, "args": {}, "to": "kobot-01", **body}
+    return encode_frame(key, KIND_REQUEST, sender, counter, body, session)
 
 
 def send(s: socket.socket, srv: LinkServer, data: bytes) -> None:
     s.sendto(data, srv.address)
+
+
+def replies(s: socket.socket, n: int) -> list[Any]:
+    return [decode_frame(KEY, s.recv(2048)) for _ in range(n)]
 
 
 # -- round trips --------------------------------------------------------------------------
@@ -127,35 +138,51 @@ def send(s: socket.socket, srv: LinkServer, data: bytes) -> None:
 def test_each_command_round_trips(server: LinkServer, robot: Robot, tmp_path: Path) -> None:
     client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")
     with polling(server):
-        replies = {cmd: client.request(*server.address, cmd, timeout=2.0, to="kobot-01") for cmd in COMMANDS}
+        answers = {cmd: client.request(*server.address, cmd, timeout=2.0, to="kobot-01") for cmd in COMMANDS}
     assert [c for c, _ in robot.calls] == list(COMMANDS)
-    assert all(r["ok"] is True for r in replies.values())
-    status = replies["STATUS"]
+    assert all(r["ok"] is True for r in answers.values())
+    status = answers["STATUS"]
     for field in ("robot_id", "state", "method", "epoch", "link_rejected", "uptime_s", "version"):
         assert field in status
     assert status["state"] == "STOPPED" and status["link_rejected"] == 0
-    assert replies["START"]["state"] == "RUNNING"
+    assert answers["START"]["state"] == "RUNNING"
     assert server.accepted == len(COMMANDS) and server.rejected == 0
+    assert server.hellos == len(COMMANDS)  # each request asked the session first
+    assert client.last_session == server.session
 
 
-def test_reply_is_signed_and_echoes_sender_and_counter(server: LinkServer, sock: socket.socket) -> None:
-    send(sock, server, request(41, sender="echo-me"))
+def test_a_hello_hands_out_the_session_and_changes_nothing(
+    server: LinkServer, robot: Robot, sock: socket.socket
+) -> None:
+    send(sock, server, request(server, 5, "START", session=HELLO))
+    assert drain(server, 1) == 1
+    (frame,) = replies(sock, 1)
+    assert (frame.kind, frame.sender, frame.counter, frame.session) == (
+        KIND_REPLY,
+        "tester",
+        5,
+        server.session,
+    )
+    assert frame.body["ok"] is True and frame.body["hello"] is True and frame.body["robot_id"] == "kobot-01"
+    assert robot.calls == []  # a hello runs nothing, whatever its body says
+    send(sock, server, request(server, 5, "START", session=HELLO))  # its replay: no second answer
+    assert drain(server, 1) == 1 and server.duplicates == 1
+
+
+def test_reply_is_signed_and_echoes_sender_counter_and_session(
+    server: LinkServer, sock: socket.socket
+) -> None:
+    send(sock, server, request(server, 41, sender="echo-me"))
     assert drain(server, 1) == 1
     frame = decode_frame(KEY, sock.recv(2048))
     assert (frame.kind, frame.sender, frame.counter) == (KIND_REPLY, "echo-me", 41)
-    assert frame.body["robot_id"] == "kobot-01"
+    assert frame.session == server.session and frame.body["robot_id"] == "kobot-01"
     with pytest.raises(link.FrameError):
         decode_frame(OTHER_KEY, encode_frame(KEY, KIND_REPLY, "x", 1, frame.body))
 
 
 def test_args_reach_the_handler(server: LinkServer, robot: Robot, sock: socket.socket) -> None:
-    send(
-        sock,
-        server,
-        encode_frame(
-            KEY, KIND_REQUEST, "t", 3, {"cmd": "RESET-LEARNING", "args": {"why": "x"}, "to": "kobot-01"}
-        ),
-    )
+    send(sock, server, request(server, 3, "RESET-LEARNING", args={"why": "x"}))
     drain(server, 1)
     assert robot.calls == [("RESET-LEARNING", {"why": "x"})]
 
@@ -167,58 +194,53 @@ def test_wrong_key_is_rejected_and_counted(server: LinkServer, robot: Robot, tmp
     client = LinkClient(OTHER_KEY, "intruder")
     with polling(server), pytest.raises(LinkTimeout):
         client.request(*server.address, "START", timeout=0.3)
-    assert server.rejections["bad_mac"] == 1 and server.rejected == 1
+    assert server.rejections["bad_mac"] >= 1 and server.rejected == server.rejections["bad_mac"]
     assert robot.calls == []
 
 
-def test_replay_is_rejected_also_after_restart(
-    tmp_path: Path, robot: Robot, server: LinkServer, sock: socket.socket
-) -> None:
-    captured = request(1000, "START")
+def test_replay_is_rejected_also_after_restart(robot: Robot, server: LinkServer, sock: socket.socket) -> None:
+    captured = request(server, 1000, "START")
     send(sock, server, captured)
-    send(sock, server, captured)
-    send(sock, server, request(999, "STOP"))  # older counter, never seen: still stale
+    send(sock, server, captured)  # an exact repeat: a retransmission for all the robot knows
+    send(sock, server, request(server, 999, "STOP"))  # older counter, never seen: still stale
     assert drain(server, 3) == 3
     assert [c for c, _ in robot.calls] == ["START"]
-    assert server.rejections["replayed"] == 2
+    assert server.rejections["replayed"] == 1 and server.duplicates == 1
     server.close()
-
-    restarted = LinkServer("127.0.0.1", 0, KEY, tmp_path / "link-counters.json", robot, robot_id="kobot-01")
-    with restarted:
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as restarted:
+        assert restarted.session != server.session  # a new session: the old one's requests are dead
         send(sock, restarted, captured)
         assert drain(restarted, 1) == 1
-        assert restarted.rejections["replayed"] == 1 and len(robot.calls) == 1
-        send(sock, restarted, request(1001, "STOP"))
+        assert restarted.rejections["stale_session"] == 1 and len(robot.calls) == 1
+        send(sock, restarted, request(restarted, 5, "STOP"))  # the new session starts from scratch
         drain(restarted, 1)
     assert [c for c, _ in robot.calls] == ["START", "STOP"]
-    saved = json.loads((tmp_path / "link-counters.json").read_text())
-    assert saved["senders"] == {"tester": 1001}
+
+
+def test_nothing_is_written_to_disk(tmp_path: Path, robot: Robot, sock: socket.socket, monkeypatch) -> None:
+    """Protocol 2 keeps its counters in memory: a full disk cannot refuse a STOP."""
+    monkeypatch.chdir(tmp_path)
+    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "ignored.json", robot, robot_id="kobot-01") as srv:
+        send(sock, srv, request(srv, 7, "STOP"))
+        assert drain(srv, 1) == 1
+    assert [c for c, _ in robot.calls] == ["STOP"] and list(tmp_path.iterdir()) == []
 
 
 def test_counters_are_per_sender(server: LinkServer, robot: Robot, sock: socket.socket) -> None:
-    send(sock, server, request(50, sender="a"))
-    send(sock, server, request(10, sender="b"))
+    send(sock, server, request(server, 50, sender="a"))
+    send(sock, server, request(server, 10, sender="b"))
     drain(server, 2)
     assert len(robot.calls) == 2 and server.rejected == 0
 
 
-def test_corrupt_counter_state_is_refused(tmp_path: Path, robot: Robot) -> None:
-    state = tmp_path / "link-counters.json"
-    state.write_text('{"format": "kobot-link-counters", "senders": {"a": 5')
-    with pytest.raises(LinkStateError, match="move it aside"):
-        LinkServer("127.0.0.1", 0, KEY, state, robot, robot_id="kobot-01")
-
-
-def test_authentic_but_refused_requests_get_a_signed_error(
-    tmp_path: Path, robot: Robot, sock: socket.socket
-) -> None:
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot, robot_id="kobot-01") as srv:
-        send(sock, srv, request(1, "STATUS", to="kobot-02"))
-        send(sock, srv, request(2, "DANCE"))
-        send(sock, srv, encode_frame(KEY, KIND_REPLY, "tester", 3, {"ok": True}))
-        send(sock, srv, request(4, "STATUS", to="kobot-01"))
+def test_authentic_but_refused_requests_get_a_signed_error(robot: Robot, sock: socket.socket) -> None:
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as srv:
+        send(sock, srv, request(srv, 1, "STATUS", to="kobot-02"))
+        send(sock, srv, request(srv, 2, "DANCE"))
+        send(sock, srv, encode_frame(KEY, KIND_REPLY, "tester", 3, {"ok": True}, srv.session))
+        send(sock, srv, request(srv, 4, "STATUS", to="kobot-01"))
         assert drain(srv, 4) == 4
-        bodies = [decode_frame(KEY, sock.recv(2048)).body for _ in range(3)]
+        bodies = [f.body for f in replies(sock, 3)]
     assert bodies[0]["ok"] is False and "kobot-02" in bodies[0]["error"]
     assert bodies[1]["ok"] is False and "DANCE" in bodies[1]["error"]
     assert bodies[2]["ok"] is True and bodies[2]["link_rejected"] == 3
@@ -228,18 +250,50 @@ def test_authentic_but_refused_requests_get_a_signed_error(
     assert [c for c, _ in robot.calls] == ["STATUS"]
 
 
+def test_a_version_1_client_gets_one_clear_error(robot: Robot, sock: socket.socket) -> None:
+    """An old kobot-fleet (link protocol 1) is told to upgrade instead of timing out in silence.
+
+    The request is built by hand from protocol 1's documented layout (no session field), and
+    the answer is read the same way.
+    """
+    sender = b"op@lab"
+    signed = b"KL\x01Q" + bytes([len(sender)]) + sender + (77).to_bytes(8, "big")
+    signed += b'{"cmd":"STOP","args":{},"to":"kobot-01"}'
+    old = signed + hmac.new(KEY, signed, hashlib.sha256).digest()
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as srv:
+        send(sock, srv, old)
+        send(sock, srv, old)  # at most one answer a second: never an amplifier for replays
+        assert drain(srv, 2) == 2
+        data = sock.recv(2048)
+        with pytest.raises(TimeoutError):
+            sock.settimeout(0.2)
+            sock.recv(2048)
+    assert data[:4] == b"KLR"[:2] + b"\x01R" and data[5 : 5 + len(sender)] == sender
+    assert int.from_bytes(data[5 + len(sender) : 13 + len(sender)], "big") == 77
+    assert hmac.compare_digest(hmac.new(KEY, data[:-32], hashlib.sha256).digest(), data[-32:])
+    body = json.loads(data[13 + len(sender) : -32])
+    assert body["ok"] is False and "link protocol 2" in body["error"] and "upgrade" in body["error"]
+    assert robot.calls == [] and srv.rejections["old_version"] == 2
+
+
 def test_client_ignores_forged_stale_and_reflected_replies(sock: socket.socket) -> None:
-    """A fake robot answers with three bad replies before the good one."""
+    """A fake robot answers the hello, then sends three bad replies before the good one."""
     client = LinkClient(KEY, "op")
 
     def fake_robot() -> None:
         data, addr = sock.recvfrom(2048)
+        hello = decode_frame(KEY, data)
+        sock.sendto(
+            encode_frame(KEY, KIND_REPLY, hello.sender, hello.counter, {"ok": True, "hello": True}, 9), addr
+        )
+        data, addr = sock.recvfrom(2048)
         req = decode_frame(KEY, data)
+        assert req.session == 9
         good = {"ok": True, "state": "IDLE"}
-        sock.sendto(encode_frame(OTHER_KEY, KIND_REPLY, req.sender, req.counter, {"ok": True}), addr)
-        sock.sendto(encode_frame(KEY, KIND_REPLY, req.sender, req.counter - 1, {"ok": True}), addr)
+        sock.sendto(encode_frame(OTHER_KEY, KIND_REPLY, req.sender, req.counter, {"ok": True}, 9), addr)
+        sock.sendto(encode_frame(KEY, KIND_REPLY, req.sender, req.counter - 1, {"ok": True}, 9), addr)
         sock.sendto(data, addr)  # the request reflected back
-        sock.sendto(encode_frame(KEY, KIND_REPLY, req.sender, req.counter, good), addr)
+        sock.sendto(encode_frame(KEY, KIND_REPLY, req.sender, req.counter, good, 9), addr)
 
     thread = threading.Thread(target=fake_robot)
     thread.start()
@@ -247,6 +301,29 @@ def test_client_ignores_forged_stale_and_reflected_replies(sock: socket.socket) 
     thread.join(2.0)
     assert reply == {"ok": True, "state": "IDLE"}
     assert client.ignored_replies == 3
+
+
+def test_a_lost_datagram_is_sent_again_and_the_request_still_answered(sock: socket.socket) -> None:
+    """A robot that drops the first copy of each request (a flood filled its buffer) still answers."""
+    client = LinkClient(KEY, "op")
+    seen: list[int] = []
+
+    def lossy_robot() -> None:
+        for _ in range(4):  # hello, its retransmission, request, its retransmission
+            data, addr = sock.recvfrom(2048)
+            frame = decode_frame(KEY, data)
+            seen.append(frame.counter)
+            if seen.count(frame.counter) == 2:
+                body = {"ok": True, "hello": True} if frame.session == HELLO else {"ok": True}
+                sock.sendto(encode_frame(KEY, KIND_REPLY, frame.sender, frame.counter, body, 3), addr)
+
+    thread = threading.Thread(target=lossy_robot)
+    thread.start()
+    t0 = time.monotonic()
+    assert client.request(*sock.getsockname(), "STATUS", timeout=3.0) == {"ok": True}
+    thread.join(2.0)
+    assert len(seen) == 4 and len(set(seen)) == 2  # the same two datagrams, each sent twice
+    assert time.monotonic() - t0 >= 2 * RESEND_S
 
 
 def test_client_counters_rise_across_restarts(tmp_path: Path) -> None:
@@ -263,7 +340,8 @@ def test_client_counters_rise_across_restarts(tmp_path: Path) -> None:
 
 # -- junk, fuzz, limits -------------------------------------------------------------------
 
-BASE = request(77, "START", sender="victim")
+SESSION = 0x0123456789ABCDEF
+BASE = request(None, 77, "START", sender="victim", session=SESSION)
 
 mutations = st.one_of(
     st.dictionaries(st.integers(0, len(BASE) - 1), st.integers(1, 255), min_size=1, max_size=8).map(
@@ -275,10 +353,9 @@ mutations = st.one_of(
 )
 
 
-def test_mutated_and_random_datagrams_never_crash_and_are_counted(
-    tmp_path: Path, robot: Robot, sock: socket.socket
-) -> None:
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot, robot_id="kobot-01") as srv:
+def test_mutated_and_random_datagrams_never_crash_and_are_counted(robot: Robot, sock: socket.socket) -> None:
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as srv:
+        srv.session = SESSION  # the session BASE was made in
 
         @settings(
             max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
@@ -305,7 +382,13 @@ def test_decode_frame_only_raises_frame_error(data: bytes) -> None:
 def test_oversized_is_dropped_even_when_authentic(
     server: LinkServer, robot: Robot, sock: socket.socket
 ) -> None:
-    head = b"KL" + bytes((1, KIND_REQUEST, 1)) + b"t" + (5).to_bytes(8, "big")
+    head = (
+        b"KL"
+        + bytes((2, KIND_REQUEST, 1))
+        + b"t"
+        + server.session.to_bytes(8, "big")
+        + (5).to_bytes(8, "big")
+    )
     signed = head + json.dumps({"cmd": "START", "args": {"pad": "x" * 1200}}).encode()
     send(sock, server, signed + hmac.new(KEY, signed, hashlib.sha256).digest())
     send(sock, server, b"\0" * 60000)
@@ -336,6 +419,31 @@ def test_junk_flood_poll_is_bounded(server: LinkServer, sock: socket.socket) -> 
     t0 = time.perf_counter()
     assert server.poll() == 0  # empty queue: returns at once, never blocks
     assert time.perf_counter() - t0 < 0.05
+
+
+def test_junk_is_refused_by_its_header_before_any_hmac(
+    server: LinkServer, sock: socket.socket, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Random bytes, another session, a replayed counter: refused without computing a tag."""
+    from kobot_agent.link import server as server_module
+
+    send(sock, server, request(server, 10, sender="known"))
+    assert drain(server, 1) == 1
+    calls = []
+    real = server_module.authentic
+    monkeypatch.setattr(server_module, "authentic", lambda *a: calls.append(1) or real(*a))
+    junk = [
+        os.urandom(100),
+        b"KL\x07" + os.urandom(90),
+        request(server, 11, session=server.session ^ 1),  # an earlier session's request
+        request(server, 9, sender="known"),  # below the known sender's counter
+        encode_frame(KEY, KIND_REPLY, "known", 12, {}, server.session),
+    ]
+    for data in junk:
+        send(sock, server, data)
+    assert drain(server, len(junk)) == len(junk)
+    assert calls == [] and server.rejected == len(junk)
+    assert (server.rejections["stale_session"], server.rejections["replayed"]) == (1, 1)
 
 
 # -- key file -----------------------------------------------------------------------------
@@ -390,99 +498,57 @@ def test_key_file_owned_by_another_user_is_refused(tmp_path: Path) -> None:
         load_key(path)
 
 
-# -- durability, addressing and the sender table ----------------------------------------------
-
-
-def test_a_request_whose_counter_cannot_be_persisted_is_refused_once_and_its_replays_are_dead(
-    tmp_path: Path, robot: Robot, sock: socket.socket, monkeypatch: pytest.MonkeyPatch, caplog
-) -> None:
-    from kobot_agent.link import server as server_module
-
-    real = server_module.write_json_atomic
-
-    def full(*_a: object) -> None:
-        raise OSError(28, "No space left on device")
-
-    with LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", robot, robot_id="kobot-01") as srv:
-        monkeypatch.setattr(server_module, "write_json_atomic", full)
-        captured = request(10, "RESET-LEARNING")
-        for _ in range(50):
-            send(sock, srv, captured)
-        send(sock, srv, request(11, "STATUS"))  # changes nothing: answered all the same
-        assert drain(srv, 51) == 51
-        bodies = [decode_frame(KEY, sock.recv(2048)).body for _ in range(2)]
-        assert bodies[0]["ok"] is False and "persist" in bodies[0]["error"]
-        assert bodies[1]["ok"] is True
-        assert [c for c, _ in robot.calls] == ["STATUS"]
-        assert srv.rejections["replayed"] == 49 and srv.unpersisted
-        monkeypatch.setattr(server_module, "write_json_atomic", real)
-        srv._retry_at = 0.0  # the backoff has passed
-        srv.poll()
-        assert not srv.unpersisted
-        send(sock, srv, captured)
-        assert drain(srv, 1) == 1 and srv.rejections["replayed"] == 50
-    assert json.loads((tmp_path / "c.json").read_text())["senders"] == {"tester": 11}
-    assert sum("cannot persist" in r.getMessage() for r in caplog.records) == 1
-    assert robot.calls == [("STATUS", {})]
+# -- addressing and the sender table ---------------------------------------------------------------
 
 
 @pytest.mark.parametrize("command", ["START", "STOP", "RESET-LEARNING"])
 def test_a_state_changing_request_to_any_robot_is_refused(
     server: LinkServer, robot: Robot, sock: socket.socket, command: str
 ) -> None:
-    send(sock, server, request(5, command, to="*"))
-    send(sock, server, request(6, command, to="kobot-02"))
-    send(sock, server, encode_frame(KEY, KIND_REQUEST, "tester", 7, {"cmd": command}))  # no "to"
+    send(sock, server, request(server, 5, command, to="*"))
+    send(sock, server, request(server, 6, command, to="kobot-02"))
+    send(
+        sock, server, encode_frame(KEY, KIND_REQUEST, "tester", 7, {"cmd": command}, server.session)
+    )  # no "to"
     assert drain(server, 3) == 3
-    bodies = [decode_frame(KEY, sock.recv(2048)).body for _ in range(3)]
+    bodies = [f.body for f in replies(sock, 3)]
     assert all(b["ok"] is False and "kobot-01" in b["error"] for b in bodies)
     assert robot.calls == [] and server.rejections["wrong_target"] == 3
 
 
-def test_the_client_names_an_unnamed_robot_before_changing_it(server: LinkServer, robot: Robot) -> None:
+def test_the_client_names_an_unnamed_robot_by_its_hello(server: LinkServer, robot: Robot) -> None:
     client = LinkClient(KEY, "op")
     with polling(server):
         reply = client.request(*server.address, "START", timeout=2.0)
-    assert reply["ok"] is True and [c for c, _ in robot.calls] == ["STATUS", "START"]
+    assert reply["ok"] is True and [c for c, _ in robot.calls] == ["START"]
 
 
-def test_a_full_sender_table_forgets_the_lowest_counter_behind_a_floor(
-    tmp_path: Path, robot: Robot, sock: socket.socket, monkeypatch: pytest.MonkeyPatch
+def test_a_full_sender_table_starts_a_new_session_and_shuts_nobody_out(
+    robot: Robot, sock: socket.socket, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from kobot_agent.link import server as server_module
 
     monkeypatch.setattr(server_module, "MAX_SENDERS", 4)
-    path = tmp_path / "c.json"
-    with LinkServer("127.0.0.1", 0, KEY, path, robot, robot_id="kobot-01") as srv:
-        for i in range(6):  # six senders, counters 100, 200, ...
-            send(sock, srv, request(100 * (i + 1), sender=f"s{i}"))
-        assert drain(srv, 6) == 6 and len(robot.calls) == 6 and srv.evicted == 2
-        send(sock, srv, request(100, sender="s0"))  # forgotten, but its old counter is still dead
-        send(sock, srv, request(150, sender="newcomer"))  # below the floor: a replay for all we know
-        send(sock, srv, request(10**18, sender="newcomer"))  # a fresh clock-based counter gets in
-        assert drain(srv, 3) == 3
-    assert len(robot.calls) == 7 and srv.rejections["replayed"] == 2
-    saved = json.loads(path.read_text())
-    assert saved["floor"] == 300 and sorted(saved["senders"]) == ["newcomer", "s3", "s4", "s5"]
-    with LinkServer("127.0.0.1", 0, KEY, path, robot, robot_id="kobot-01") as again:  # the floor persists
-        send(sock, again, request(199, sender="s1"))
-        assert drain(again, 1) == 1 and again.rejections["replayed"] == 1
-
-
-@pytest.mark.parametrize(
-    "doc",
-    [
-        {"format": "kobot-link-counters", "version": 1, "senders": {"a": 2**64}},
-        {"format": "kobot-link-counters", "version": 1, "senders": {"a": 5}, "floor": -1},
-        {"format": "kobot-link-counters", "version": 1, "senders": {"bad id": 5}},
-        {"format": "kobot-link-counters", "version": 2, "senders": {}},
-    ],
-)
-def test_a_counter_file_with_impossible_values_is_refused(tmp_path: Path, robot: Robot, doc: dict) -> None:
-    state = tmp_path / "c.json"
-    state.write_text(json.dumps(doc))
-    with pytest.raises(LinkStateError, match="move it aside"):
-        LinkServer("127.0.0.1", 0, KEY, state, robot, robot_id="kobot-01")
+    top = 2**64 - 1
+    with LinkServer("127.0.0.1", 0, KEY, robot, robot_id="kobot-01") as srv:
+        first = srv.session
+        captured = [request(srv, top, sender=f"s{i}") for i in range(4)]  # four senders at the top
+        for data in captured:
+            send(sock, srv, data)
+        assert drain(srv, 4) == 4 and len(robot.calls) == 4
+        replies(sock, 4)
+        send(sock, srv, request(srv, top, "STOP", sender="s4"))  # a fifth: the table is full
+        assert drain(srv, 1) == 1
+        (changed,) = replies(sock, 1)
+        assert changed.body["session_changed"] is True and changed.session == srv.session != first
+        assert len(robot.calls) == 4 and srv.rotations == 1  # the STOP of the old session did not run
+        for data in captured:  # every request of the old session is dead
+            send(sock, srv, data)
+        assert drain(srv, 4) == 4 and srv.rejections["stale_session"] == 4 and len(robot.calls) == 4
+        with polling(srv):  # a newcomer, and s0 itself, get in with any counter
+            assert LinkClient(KEY, "newcomer").request(*srv.address, "STOP", timeout=2.0, to="kobot-01")["ok"]
+            assert LinkClient(KEY, "s0").request(*srv.address, "STATUS", timeout=2.0)["ok"]
+    assert [c for c, _ in robot.calls][-2:] == ["STOP", "STATUS"]
 
 
 def test_client_counters_stop_at_the_wire_limit(tmp_path: Path) -> None:
@@ -508,7 +574,7 @@ def test_a_reply_too_large_for_a_datagram_is_shortened_not_lost(
         return {"ok": True, "state": "RUNNING", "epoch": 7, "hal": hal, "wheels": [0, 0]}
 
     client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")
-    srv = LinkServer("127.0.0.1", 0, KEY, tmp_path / "c.json", handler, robot_id="kobot-01")
+    srv = LinkServer("127.0.0.1", 0, KEY, handler, robot_id="kobot-01")
     with srv, polling(srv), caplog.at_level("DEBUG", logger="kobot_agent.link.server"):
         replies = [client.request(*srv.address, "STATUS", timeout=2.0, to="kobot-01") for _ in range(3)]
     first = replies[0]

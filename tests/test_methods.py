@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hal.config import ranged
 from hal.frames import CLEAR, DARK_FLOOR, Kind, LandmarkSighting, Pose, ProximityReading, SensorFrame
 from hal.robot import RobotSpec
 from kobot_agent.controller import Controller, State, make_controller
@@ -75,6 +76,11 @@ class _Params:
 
 @dataclasses.dataclass(frozen=True)
 class _Frozen:
+    x: int = ranged(1, 0, 10)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Unranged:
     x: int = 1
 
 
@@ -98,6 +104,7 @@ def _method(name: str, **attrs) -> type:
         ("good", _method("good", params_class=dataclasses.dataclass(_Params)), "not a frozen dataclass"),
         ("good", _method("good", params_class=_NoDefault), "fails with its defaults"),
         ("good", _method("good", state_class=int), "lacks empty()"),
+        ("good", _method("good", params_class=_Unranged), "x: a number without a declared range"),
     ],
 )
 def test_a_class_that_does_not_fit_is_refused_with_the_reason(name, cls, why):

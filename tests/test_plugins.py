@@ -201,7 +201,8 @@ def test_a_plugin_section_is_typed_documented_and_checked_and_the_project_docs_d
     help_text = run(plugin, "sim_hal.cli", "--help").stdout
     assert "fixedwait" in help_text and "repeat" in help_text
     table = run(plugin, "tools.docgen", "--method", "fixedwait").stdout
-    assert "| `controller.fixedwait.wait_s` | `10.0` | how long an encounter on the cue waits" in table
+    row = "| `controller.fixedwait.wait_s` | `10.0` | 0..3600 s | how long an encounter on the cue waits"
+    assert row in table
     run(plugin, "tools.docgen", "--check")  # the project's own tables list the built-ins only
 
 

@@ -172,7 +172,8 @@ def test_snapshot_has_a_scale_bar_of_the_length_it_says(swarm: Swarm) -> None:
     assert max(runs) == 100  # 1 m at 100 px per m
     assert not bar[: painter.arena_h].any()  # nothing else is drawn in its colour
     assert Painter(Swarm(load_scenario("real-4"), 1).world, scale).bar_m == 1.0
-    assert Painter(Swarm(load_scenario("real-4", [("arena.width", 1.0)]), 1).world, scale).bar_m == 0.25
+    narrow = load_scenario("real-4", [("arena.width", 1.0), ("cue.x", 0.5)])  # the cue stays inside
+    assert Painter(Swarm(narrow, 1).world, scale).bar_m == 0.25
 
 
 def test_snapshot_shows_time_and_nas_and_differs_only_there(swarm: Swarm) -> None:
@@ -284,17 +285,21 @@ def test_animate_mp4_with_ffmpeg(tmp_path: Path) -> None:
             ["--animate-to 100001", "after the run's end"],
         ),
         (["--animate", "{d}/a.gif", "--animate-from", "100000"], ["--animate-from 100000", "not before"]),
-        (["--animate", "{d}/a.gif", "--animate-from", "-5"], ["--animate-from -5", "before the run's start"]),
+        (["--animate", "{d}/a.gif", "--animate-from", "-5"], ["--animate-from: got '-5'", "0..1e7 s"]),
         (["--animate", "{d}/a.gif", "--animate-from", "50", "--animate-to", "20"], ["not before"]),
         (
             ["--animate", "{d}/a.gif", "--animate-every", "0.1"],
             ["--animate-every 0.1", "shorter than one tick"],
         ),
         (["--animate", "{d}/a.gif", "--animate-every", "1"], ["100001 frames", "(1000)"]),
-        (["--animate", "{d}/a.gif", "--fps", "0"], ["--fps 0"]),
-        (["--animate", "{d}/a.gif", "--fps", "inf"], ["--fps", "finite"]),
-        (["--trajectory", "{d}/t.csv", "--trajectory-every", "0"], ["--trajectory-every 0", "> 0"]),
-        (["--trajectory", "{d}/t.csv", "--trajectory-every", "nan"], ["--trajectory-every", "finite"]),
+        (["--animate", "{d}/a.gif", "--fps", "0"], ["--fps: got '0'", "0.01..100"]),
+        (["--animate", "{d}/a.gif", "--fps", "1e-320"], ["--fps: got '1e-320'", "0.01..100"]),
+        (["--animate", "{d}/a.gif", "--fps", "inf"], ["--fps: got 'inf'"]),
+        (
+            ["--trajectory", "{d}/t.csv", "--trajectory-every", "0"],
+            ["--trajectory-every: got '0'", "(0, 1e7] s"],
+        ),
+        (["--trajectory", "{d}/t.csv", "--trajectory-every", "nan"], ["--trajectory-every: got 'nan'"]),
         (["--trajectory-every", "5"], ["--trajectory-every needs --trajectory"]),
         (["--animate-to", "50"], ["--animate-to needs --animate"]),
         (["--fps", "20"], ["--fps needs --animate"]),

@@ -108,7 +108,8 @@ def test_dynamic_scenario_moves_the_cue_at_half_time():
 
 
 def test_overcrowded_arena_is_refused():
-    sc = load_scenario("paper-static", [("robots", 500), ("arena.width", 1.0), ("arena.height", 1.0)])
+    crowded = [("robots", 500), ("arena.width", 1.0), ("arena.height", 1.0), ("cue.x", 0.5), ("cue.y", 0.5)]
+    sc = load_scenario("paper-static", crowded)
     with pytest.raises(ValueError, match="do not fit"):
         World(sc, np.random.default_rng(0))
 

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, require_module
+from hal.cliutil import Parser, check_output_file, fail, number, path_arg, path_text, require_module
+from hal.config import range_at
 from hal.kobot import cvcompat
-from hal.kobot.settings import SerialSettings
+from hal.kobot.settings import KobotSettings, SerialSettings
 from kobot_agent import __version__
 
 PROG = "kobot-calibrate"
@@ -226,34 +227,51 @@ def build_parser() -> Parser:
     p = Parser(prog=PROG, description="Calibrate the kobot camera or floor IR sensors.", version=__version__)
     sub = p.add_subparsers(dest="what", required=True)
     cam = sub.add_parser("camera", help="intrinsics from chessboard or ChArUco images")
-    cam.add_argument("images", help="folder of calibration images")
+    cam.add_argument("images", type=path_arg, help="folder of calibration images")
     cam.add_argument("--board", choices=("chessboard", "charuco"), default="chessboard", help="board type")
-    cam.add_argument("--cols", type=int, default=9, help="inner corners (chessboard) or squares (ChArUco)")
-    cam.add_argument("--rows", type=int, default=6, help="inner corners (chessboard) or squares (ChArUco)")
-    cam.add_argument("--square-mm", dest="square_mm", type=float, default=25.0, help="square edge (mm)")
+    corners = number(int, 2, 100)
     cam.add_argument(
-        "--marker-mm", dest="marker_mm", type=float, default=18.0, help="ChArUco marker edge (mm)"
+        "--cols", type=corners, default=9, help="inner corners (chessboard) or squares (ChArUco)"
+    )
+    cam.add_argument(
+        "--rows", type=corners, default=6, help="inner corners (chessboard) or squares (ChArUco)"
+    )
+    edge = number(float, 0.1, 1000, "mm")
+    cam.add_argument("--square-mm", dest="square_mm", type=edge, default=25.0, help="square edge (mm)")
+    cam.add_argument(
+        "--marker-mm", dest="marker_mm", type=edge, default=18.0, help="ChArUco marker edge (mm)"
     )
     cam.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco marker dictionary")
     cam.add_argument("--k3", action="store_true", help="also fit the third radial coefficient")
-    cam.add_argument("--out", default="intrinsics.yaml", help="the intrinsics file to write")
+    cam.add_argument("--out", type=path_arg, default="intrinsics.yaml", help="the intrinsics file to write")
     ir = sub.add_parser("ir", help="raw floor and brightest values of the floor IR sensors")
     serial = SerialSettings()  # the same defaults as the agent's hal.kobot.serial
-    ir.add_argument("--port", default=serial.port, help="the microcontroller's serial port")
-    ir.add_argument("--baud", type=int, default=serial.baud, help="serial baud rate")
+    ir.add_argument("--port", type=path_text, default=serial.port, help="the microcontroller's serial port")
+    baud = number(int, rng=range_at(KobotSettings, "serial.baud"))
+    ir.add_argument("--baud", type=baud, default=serial.baud, help="serial baud rate")
+    samples = number(int, 1, 100_000)
     ir.add_argument(
-        "--floor-samples", dest="floor_samples", type=int, default=50, help="reports averaged on the floor"
+        "--floor-samples",
+        dest="floor_samples",
+        type=samples,
+        default=50,
+        help="reports averaged on the floor",
     )
     ir.add_argument(
-        "--bright-samples", dest="bright_samples", type=int, default=50, help="reports averaged on the cue"
+        "--bright-samples",
+        dest="bright_samples",
+        type=samples,
+        default=50,
+        help="reports averaged on the cue",
     )
+    settle = number(float, 0, 60, "s")
     ir.add_argument(
-        "--settle-s", dest="settle_s", type=float, default=0.3, help="ignore reports this long (s)"
+        "--settle-s", dest="settle_s", type=settle, default=0.3, help="ignore reports this long (s)"
     )
     ir.add_argument(
         "--min-contrast",
         dest="min_contrast",
-        type=float,
+        type=number(float, 0, 65535),
         default=20.0,
         help="fewest counts between floor and bright that pass",
     )
@@ -269,13 +287,9 @@ def build_parser() -> Parser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.what == "camera":
-        if min(args.cols, args.rows) < 2 or args.square_mm <= 0:
-            fail("--cols and --rows >= 2 and --square-mm > 0", PROG)
         require_module("cv2", "kobot-calibrate camera", PROG)
         check_output_file(args.out, "--out", PROG)
         return calibrate_camera(args)
-    if min(args.floor_samples, args.bright_samples) < 1 or args.settle_s < 0:
-        fail("--floor-samples and --bright-samples >= 1, --settle-s >= 0", PROG)
     require_module("serial", "kobot-calibrate ir", PROG)
     return calibrate_ir(args)
 

@@ -1,9 +1,12 @@
 """Write the key tables in the docs from the code, so the references cannot drift.
 
-- docs/scenarios.md: every scenario key with its default;
+- docs/scenarios.md: every scenario key with its default and range;
 - docs/kobot-backend.md and docs/agent.md: every ``hal.kobot`` and ``hal.sim`` key with its
-  default and meaning (the ``#:`` comment above the field in its settings dataclass);
-- docs/controller.md: every ``controller`` key of the built-in methods, default and meaning.
+  default, range and meaning (the ``#:`` comment above the field in its settings dataclass);
+- docs/controller.md: every ``controller`` key of the built-in methods, default, range and meaning.
+
+A number's range is the one declared beside its field (``hal.config.ranged``), the one the
+loader checks.
 
 The project's documents list the built-in methods only, whatever plugins are installed; a
 plugin's own table (``controller.<name>.*``, from its parameters dataclass) is printed with
@@ -18,11 +21,12 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hal.config import field_notes, keys, missing, to_dict
+from hal.config import field_notes, keys, missing, range_of, to_dict
 from hal.registry import settings_class
 from kobot_agent.methods.registry import BUILTIN, info
 from kobot_agent.params import ControllerParams
@@ -39,23 +43,36 @@ def _plugin_key(key: str) -> bool:
 
 
 def key_table() -> str:
-    """Every scenario key with its default (the built-in methods' sections only), as a Markdown table."""
+    """Every scenario key with its default and range (the built-in methods' sections only), as a table."""
     data = to_dict(Scenario())
-    rows = ["| key | default |", "| --- | --- |"]
+    ranges = _ranges(Scenario)
+    rows = ["| key | default | range |", "| --- | --- | --- |"]
     for key in keys(Scenario):
         if _plugin_key(key):
             continue
         value = data
         for part in key.split("."):
             value = value[part]
-        rows.append(f"| `{key}` | `{value}` |")
+        rows.append(f"| `{key}` | `{value}` | {ranges.get(key, '')} |")
     return "\n".join(rows)
+
+
+def _ranges(cls: type, prefix: str = "") -> dict[str, str]:
+    """Dotted key -> the declared range's text, for every number of a config tree."""
+    out = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            out |= _ranges(hints[f.name], f"{prefix}{f.name}.")
+        elif (rng := range_of(f)) is not None:
+            out[f"{prefix}{f.name}"] = rng.describe()
+    return out
 
 
 def settings_table(backend: str) -> str:
     """Every key of backend ``backend``'s settings: default (or **required**) and meaning."""
     cls = settings_class(backend)
-    rows = ["| key | default | meaning |", "| --- | --- | --- |"]
+    rows = ["| key | default | range | meaning |", "| --- | --- | --- | --- |"]
     rows += _rows(cls(), "", set(missing(cls())))
     return "\n".join(rows)
 
@@ -66,7 +83,7 @@ def controller_table(methods: tuple[str, ...] | None = None) -> str:
     Given ``methods``, only their sections: ``("fixedwait",)`` is a plugin's own table.
     """
     params = ControllerParams()
-    rows = ["| key | default | meaning |", "| --- | --- | --- |"]
+    rows = ["| key | default | range | meaning |", "| --- | --- | --- | --- |"]
     if methods is None:
         methods = tuple(BUILTIN)
         notes = field_notes(type(params))
@@ -74,14 +91,16 @@ def controller_table(methods: tuple[str, ...] | None = None) -> str:
             value = getattr(params, f.name)
             if not dataclasses.is_dataclass(value):
                 default = _plain(to_dict(value))
-                rows.append(f"| `controller.{f.name}` | `{default}` | {notes.get(f.name, '')} |")
+                rows.append(
+                    f"| `controller.{f.name}` | `{default}` | {_range(f)} | {notes.get(f.name, '')} |"
+                )
     for name in methods:
         section = getattr(params, name, None)
         if section is None:
-            rows.append(f"| `controller.{name}` | | (the method has no parameters) |")
+            rows.append(f"| `controller.{name}` | | | (the method has no parameters) |")
             continue
         note = (type(section).__doc__ or "").strip().splitlines()[0]
-        rows.append(f"| `controller.{name}` | | {note} |")
+        rows.append(f"| `controller.{name}` | | | {note} |")
         rows += _rows(section, f"controller.{name}.", set(missing(section)))
     return "\n".join(rows)
 
@@ -94,12 +113,17 @@ def _rows(obj: Any, prefix: str, required: set[str], inherited: str = "") -> lis
         note = notes.get(f.name, "")
         if dataclasses.is_dataclass(value):
             if note:
-                out.append(f"| `{key}` | | {note} |")
+                out.append(f"| `{key}` | | | {note} |")
             out += _rows(value, f"{key}.", required, note and f"see `{key}`")
             continue
         default = "**required**" if key in required else f"`{_plain(to_dict(value))}`"
-        out.append(f"| `{key}` | {default} | {note or inherited} |")
+        out.append(f"| `{key}` | {default} | {_range(f)} | {note or inherited} |")
     return out
+
+
+def _range(f: dataclasses.Field[Any]) -> str:
+    rng = range_of(f)
+    return rng.describe() if rng is not None else ""
 
 
 def _plain(value: Any) -> str:

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hal.cliutil import Parser, rounded, strict_json
+from hal.cliutil import Parser, number, path_arg, rounded, strict_json
 from kobot_agent import __version__
 from kobot_agent.link import (
     DEFAULT_PORT,
@@ -36,6 +36,8 @@ from kobot_agent.link import (
 from tools.inventory import InventoryError, add_limit_option, limited, load_inventory
 
 COMMANDS = ("start", "stop", "status", "reset-learning")
+#: how long to wait for the replies (s)
+TIMEOUT = number(float, 0, 600, "s", lo_open=True)
 COLUMNS = ("robot", "address", "state", "method", "epoch", "rejected", "uptime", "error")
 
 
@@ -54,8 +56,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         opts = _parser().parse_args(argv)
         key = load_key(opts.key_file)
         targets, names = _targets(opts)
-        if not 0 < opts.timeout <= 600:
-            raise UsageError(f"--timeout {opts.timeout:g}: expected seconds in (0, 600]")
         sender = opts.sender or default_sender()
         if not SENDER_RE.fullmatch(sender):
             raise UsageError(f"--sender {sender!r}: expected 1-64 characters of A-Za-z0-9._@:-")
@@ -89,16 +89,19 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="kobot-fleet", description="Send a signed link command to every robot.", version=__version__
     )
-    p.add_argument("--key-file", required=True, metavar="K", help="fleet key file (mode 0600)")
+    p.add_argument("--key-file", required=True, type=path_arg, metavar="K", help="fleet key file (mode 0600)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--robot", action="append", metavar="HOST:PORT", help="a robot (repeatable)")
-    where.add_argument("--inventory", metavar="FLEET.yaml", help="every robot in the inventory")
+    where.add_argument(
+        "--inventory", type=path_arg, metavar="FLEET.yaml", help="every robot in the inventory"
+    )
     add_limit_option(p)
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="wait for replies (s)")
+    p.add_argument("--timeout", type=TIMEOUT, default=2.0, metavar="S", help="wait for replies (s)")
     p.add_argument("--json", action="store_true", help="one JSON list on the last line of stdout")
     p.add_argument("--sender", help="sender id (default: USER@HOST)")
     p.add_argument(
         "--counter-file",
+        type=path_arg,
         help="persisted counter floor (default: $XDG_STATE_HOME/kobot-fleet/SENDER.counter.json)",
     )
     p.add_argument("command", choices=COMMANDS, help="the link command")
@@ -107,7 +110,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _targets(opts: argparse.Namespace) -> tuple[list[Target], list[str | None]]:
     """(targets, inventory ids or None): inventory requests are addressed to their robot id."""
-    if opts.inventory:
+    if opts.inventory is not None:
         robots = limited(load_inventory(opts.inventory), opts.limit)
         return [Target(r.host, r.link_port, r.id) for r in robots], [r.id for r in robots]
     if opts.limit:

@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, require_module
+from hal.cliutil import Parser, check_output_file, fail, number, path_arg, require_module
 from hal.config import ConfigError
 from hal.png import write_png
+from hal.robot import MARKER_IDS
 from kobot_agent import __version__
 
 PROG = "kobot-markers"
@@ -154,18 +155,19 @@ def build_parser() -> Parser:
 
     lm = LandmarkSettings()  # what the config gives when it does not say
     p = Parser(prog=PROG, description="Write a printable sheet of the landmark markers.", version=__version__)
-    p.add_argument("--config", type=Path, help="agent config to take ids, size and dictionary from")
-    p.add_argument("--ids", type=int, nargs="+", help="marker ids (default: controller.landmark_ids)")
+    p.add_argument("--config", type=path_arg, help="agent config to take ids, size and dictionary from")
+    ids = number(int, MARKER_IDS.lo, MARKER_IDS.hi)
+    p.add_argument("--ids", type=ids, nargs="+", help="marker ids (default: controller.landmark_ids)")
     p.add_argument(
         "--size-mm",
-        type=float,
+        type=number(float, 1, 1000, "mm"),
         help=f"edge of the black square in mm (default: the config's, {lm.marker_length_m * 1000:g})",
     )
     p.add_argument("--dictionary", help=f"ArUco dictionary (default: the config's, {lm.dictionary})")
-    p.add_argument("--dpi", type=float, default=300.0, help="print resolution")
+    p.add_argument("--dpi", type=number(float, 72, 2400), default=300.0, help="print resolution")
     p.add_argument("--paper", choices=sorted(PAPERS_MM), default="a4", help="paper size")
     p.add_argument(
-        "--out", type=Path, default=Path("markers"), help="output path without suffix (OUT.png, OUT.pdf)"
+        "--out", type=path_arg, default=Path("markers"), help="output path without suffix (OUT.png, OUT.pdf)"
     )
     return p
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hal.config import ranged
 from hal.frames import LandmarkSighting
 
 #: Optical frame (x right, y down, z forward) to robot frame (x forward, y left, z up).
@@ -44,11 +45,11 @@ class CameraMount:
     tilted down from horizontal (a rotation about the robot's y axis, as in REP 103).
     """
 
-    x: float = 0.0
-    y: float = 0.0
-    z: float = 0.0
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
+    x: float = ranged(0.0, -1, 1, "m")
+    y: float = ranged(0.0, -1, 1, "m")
+    z: float = ranged(0.0, -1, 1, "m")
+    yaw_deg: float = ranged(0.0, -180, 180, "deg")
+    pitch_deg: float = ranged(0.0, -90, 90, "deg")
 
     def rotation(self) -> np.ndarray:
         """The 3x3 rotation taking optical-frame vectors to robot-frame vectors."""

@@ -11,19 +11,22 @@ ones when the kobot backend is selected.  docs/kobot-backend.md has the table (g
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from hal.config import ConfigError, build, missing, require, required
+from hal.config import ConfigError, Range, build, missing, ranged, require, required
 from hal.kobot.aruco import CameraMount
 from hal.kobot.mcu import McuLinkConfig
-from hal.robot import KOBOT
+from hal.robot import KOBOT, MARKER_IDS
 
 PREFIX = "hal.kobot."
 DIST_LENGTHS = (0, 4, 5, 8, 12, 14)  # the lengths OpenCV accepts for distortion coefficients
 
 Row3 = tuple[float, float, float]
+#: a raw floor IR reading (the MCU reports 16-bit values)
+IR_RAW = Range(0, 65535)
 _MCU = McuLinkConfig()
 
 
@@ -34,22 +37,17 @@ class SerialSettings:
     #: the microcontroller's device (the Pi's UART: /dev/serial0; prefer a /dev/serial/by-id/... path)
     port: str = _MCU.port
     #: bits per second (ignored by USB CDC devices)
-    baud: int = _MCU.baud
+    baud: int = ranged(_MCU.baud, 1, 4_000_000)
     #: sensor data older than this (s) is a fault
-    max_age_s: float = _MCU.max_age
+    max_age_s: float = ranged(_MCU.max_age, 0, 5, "s", lo_open=True)
     #: how long opening the backend waits for the handshake and a first report (s)
-    start_timeout_s: float = 3.0
+    start_timeout_s: float = ranged(3.0, 0, 600, "s", lo_open=True)
     #: an MCU reset, silence or foreign protocol version shorter than this (s) is ridden out with
     #: the motors stopped (0: any such fault ends the agent at once)
-    reconnect_window_s: float = 30.0
+    reconnect_window_s: float = ranged(30.0, 0, 3600, "s")
 
     def __post_init__(self) -> None:
         require(bool(self.port.strip()), "port", self.port, "a device path")
-        require(0 < self.baud <= 4_000_000, "baud", self.baud, "1..4000000")
-        require(0 < self.max_age_s <= 5, "max_age_s", self.max_age_s, "in (0, 5] s")
-        require(0 < self.start_timeout_s <= 600, "start_timeout_s", self.start_timeout_s, "in (0, 600] s")
-        ok = 0 <= self.reconnect_window_s <= 3600
-        require(ok, "reconnect_window_s", self.reconnect_window_s, "0..3600 s")
 
 
 @dataclass(frozen=True)
@@ -60,37 +58,33 @@ class CameraSettings:
     enabled: bool = True
     #: auto (picamera2 if importable, else device 0), picamera2, a device index, /dev/videoN,
     #: a GStreamer pipeline, an image folder or a video file (replayed)
-    source: str | int = "auto"
+    source: str | int = ranged("auto", 0, 63)
     #: a replayed folder or video starts over at its end (false: at its end one warning, no more
     #: frames, and cam_ended=True in the status line)
     loop: bool = False
     #: frame size [width, height] (pixels)
-    size: tuple[int, int] = (320, 240)
+    size: tuple[int, int] = ranged((320, 240), 1, 8192, "pixels")
     #: frame rate asked of the camera (replays are paced at it)
-    fps: float = 30.0
+    fps: float = ranged(30.0, 0, 1000, lo_open=True)
     #: 3x3 camera matrix at camera.size (or calibration; neither: a nominal pinhole of hfov_deg)
-    matrix: tuple[Row3, Row3, Row3] | None = None
+    matrix: tuple[Row3, Row3, Row3] | None = ranged(None, -1e6, 1e6, "pixels")
     #: OpenCV distortion coefficients (none, 4, 5, 8, 12 or 14)
-    distortion: tuple[float, ...] = ()
+    distortion: tuple[float, ...] = ranged((), -1e6, 1e6, items=(0, 14))
     #: intrinsics YAML written by kobot-calibrate camera (rescaled to camera.size); not with matrix
     calibration: str | None = None
     #: with neither matrix nor calibration: a nominal distortion-free pinhole of this horizontal
     #: field of view (deg), with a warning
-    hfov_deg: float = KOBOT.camera_hfov_deg
+    hfov_deg: float = ranged(KOBOT.camera_hfov_deg, 0, 180, "deg", lo_open=True, hi_open=True)
     #: where the camera sits: x, y, z the optical centre in the robot frame (m); yaw_deg the optical
     #: axis turned counter-clockwise from the robot's x axis; pitch_deg tilted down from horizontal
     mount: CameraMount = field(default_factory=CameraMount)
     #: sightings from frames older than this (s) are not used
-    max_age_s: float = 0.5
+    max_age_s: float = ranged(0.5, 0, 60, "s", lo_open=True)
 
     def __post_init__(self) -> None:
-        require(min(self.size) > 0 and max(self.size) <= 8192, "size", self.size, "1..8192 pixels each")
-        require(0 < self.fps <= 1000, "fps", self.fps, "in (0, 1000]")
         require(self.matrix is None or self.calibration is None, "calibration", self.calibration, "not both")
         n = len(self.distortion)
         require(n in DIST_LENGTHS, "distortion", self.distortion, "4, 5, 8, 12 or 14 coefficients")
-        require(0 < self.hfov_deg < 180, "hfov_deg", self.hfov_deg, "in (0, 180)")
-        require(self.max_age_s > 0, "max_age_s", self.max_age_s, "> 0")
 
 
 @dataclass(frozen=True)
@@ -98,19 +92,17 @@ class LandmarkSettings:
     """The ArUco markers that are landmarks."""
 
     #: edge of the markers' black square (m)
-    marker_length_m: float = 0.05
+    marker_length_m: float = ranged(0.05, 0, 1, "m", lo_open=True)
     #: ArUco dictionary
     dictionary: str = "DICT_4X4_50"
     #: marker ids that are landmarks (null: the controller's controller.landmark_ids)
-    ids: tuple[int, ...] | None = None
+    ids: tuple[int, ...] | None = dataclasses.field(default=None, metadata={"range": MARKER_IDS})
     #: markers farther than this (m) from the robot centre are ignored (docs/model.md §8)
-    max_range_m: float = KOBOT.landmark_range_m
+    max_range_m: float = ranged(KOBOT.landmark_range_m, 0, 20, "m", lo_open=True)
 
     def __post_init__(self) -> None:
-        require(self.marker_length_m > 0, "marker_length_m", self.marker_length_m, "> 0")
         ok = self.dictionary.startswith("DICT_")
         require(ok, "dictionary", self.dictionary, "an ArUco dictionary name like DICT_4X4_50")
-        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
 
 
 @dataclass(frozen=True)
@@ -118,17 +110,11 @@ class OdometrySettings:
     """Wheel geometry and the encoders' resolution."""
 
     #: encoder ticks per wheel revolution (required: encoder resolution times gear ratio)
-    ticks_per_rev: float | None = required()
+    ticks_per_rev: float | None = required(Range(0, 1e7, lo_open=True))
     #: wheel separation (m)
-    axle_m: float = KOBOT.axle_m
+    axle_m: float = ranged(KOBOT.axle_m, 0, 1, "m", lo_open=True)
     #: wheel radius (m)
-    wheel_radius_m: float = KOBOT.wheel_radius_m
-
-    def __post_init__(self) -> None:
-        tpr = self.ticks_per_rev
-        require(tpr is None or tpr > 0, "ticks_per_rev", tpr, "> 0")
-        require(self.axle_m > 0, "axle_m", self.axle_m, "> 0")
-        require(self.wheel_radius_m > 0, "wheel_radius_m", self.wheel_radius_m, "> 0")
+    wheel_radius_m: float = ranged(KOBOT.wheel_radius_m, 0, 0.5, "m", lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -136,9 +122,9 @@ class FloorSettings:
     """Floor IR calibration (kobot-calibrate ir): raw values per sensor, front, back, left, right."""
 
     #: raw readings on the plain floor, front, back, left, right (-> 0; required: kobot-calibrate ir)
-    floor: tuple[float, float, float, float] | None = required()
+    floor: tuple[float, float, float, float] | None = required(IR_RAW)
     #: raw readings at the brightest spot of the cue, same order (-> 255; required: kobot-calibrate ir)
-    bright: tuple[float, float, float, float] | None = required()
+    bright: tuple[float, float, float, float] | None = required(IR_RAW)
 
     def __post_init__(self) -> None:
         if self.floor is not None and self.bright is not None:
@@ -151,10 +137,7 @@ class RabSettings:
     """The range-and-bearing ring."""
 
     #: readings beyond this (m) count as nothing (the model's r_col)
-    max_range_m: float = KOBOT.proximity_range_m
-
-    def __post_init__(self) -> None:
-        require(self.max_range_m > 0, "max_range_m", self.max_range_m, "> 0")
+    max_range_m: float = ranged(KOBOT.proximity_range_m, 0, 2, "m", lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -162,11 +145,7 @@ class DriveSettings:
     """Wheel speed limit; commands are scaled down to it, curvature kept."""
 
     #: wheel speed limit (mm/s; the Kobot's top speed), at most 500 (the link's limit)
-    max_wheel_mm_s: float = KOBOT.max_wheel_mm_s
-
-    def __post_init__(self) -> None:
-        ok = 0 < self.max_wheel_mm_s <= 500
-        require(ok, "max_wheel_mm_s", self.max_wheel_mm_s, "in (0, 500] (the link's limit)")
+    max_wheel_mm_s: float = ranged(KOBOT.max_wheel_mm_s, 0, 500, "mm/s", lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -3,13 +3,15 @@
 Every datagram, both ways, is one frame signed with HMAC-SHA256 under the shared fleet
 key (wire format, counter and replay rules: ``docs/link-protocol.md``)::
 
-    "KL" | 0x01 | kind "Q"/"R" | n | sender (n bytes) | counter (u64 BE) | JSON body | tag (32 bytes)
+    "KL" | 0x02 | kind "Q"/"R" | n | sender | session (u64 BE) | counter (u64 BE) | JSON body | tag
 
-A request's counter must exceed the last one accepted from its sender; the server
-persists those counters atomically, so a captured datagram stays dead after a restart.
-A reply echoes the request's sender and counter, which is how the client matches it.
-START, STOP and RESET-LEARNING name the one robot they are for (``to``); only STATUS
-may go to ``"*"``, and the client asks an unnamed robot its id with a STATUS first.
+Link protocol 2: a robot draws a random session at every start and hands it out in the reply
+to a hello (a request with session 0); a request must carry the current session and a counter
+above the last one accepted from its sender in that session, so a captured datagram is dead
+after a restart without anything kept on disk, and a full sender table starts a new session
+instead of shutting anyone out.  A reply echoes the request's sender and counter, which is how
+the client matches it.  START, STOP and RESET-LEARNING name the one robot they are for (``to``);
+only STATUS may go to ``"*"``, and the client names an unnamed robot by its hello's reply.
 
 :class:`LinkServer` sits in the tick loop: a non-blocking socket and a bounded
 :meth:`LinkServer.poll`.  Whatever arrives is dropped and counted by reason, never
@@ -22,6 +24,7 @@ from kobot_agent.link.server import Handler, LinkServer
 from kobot_agent.link.wire import (
     COMMANDS,
     DEFAULT_PORT,
+    HELLO,
     KIND_REPLY,
     KIND_REQUEST,
     MAX_COUNTER,
@@ -29,6 +32,7 @@ from kobot_agent.link.wire import (
     REJECT_REASONS,
     SENDER_RE,
     STATE_CHANGING,
+    VERSION,
     CounterError,
     Frame,
     FrameError,
@@ -45,6 +49,7 @@ from kobot_agent.link.wire import (
 __all__ = [
     "COMMANDS",
     "DEFAULT_PORT",
+    "HELLO",
     "KIND_REPLY",
     "KIND_REQUEST",
     "MAX_COUNTER",
@@ -52,6 +57,7 @@ __all__ = [
     "REJECT_REASONS",
     "SENDER_RE",
     "STATE_CHANGING",
+    "VERSION",
     "CounterError",
     "Frame",
     "FrameError",

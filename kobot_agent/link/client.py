@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import getpass
 import json
@@ -20,6 +21,7 @@ from hal.inputfile import read_input
 from kobot_agent.files import user_state_home, write_json_atomic
 from kobot_agent.link.wire import (
     COMMANDS,
+    HELLO,
     KIND_REPLY,
     KIND_REQUEST,
     MAX_COUNTER,
@@ -28,6 +30,7 @@ from kobot_agent.link.wire import (
     SENDER_RE,
     STATE_CHANGING,
     CounterError,
+    Frame,
     FrameError,
     LinkError,
     LinkTimeout,
@@ -38,6 +41,8 @@ from kobot_agent.link.wire import (
 
 #: a counter file is refused above this size (it holds one small JSON object)
 MAX_COUNTER_FILE = 4096
+#: an unanswered request is sent again (the same datagram) this often (s)
+RESEND_S = 0.25
 
 
 def default_sender() -> str:
@@ -60,7 +65,7 @@ def default_counter_file(sender: str) -> Path:
 
 
 class LinkClient:
-    """The tools' end: signed requests, matched signed replies.
+    """The tools' end: signed requests, matched signed replies (link protocol 2: a hello, then the request).
 
     Counters are ``max(time.time_ns(), floor + 1)`` where ``floor`` is the last counter
     this client used; with ``counter_path`` the floor is persisted (under an flock) before
@@ -82,6 +87,8 @@ class LinkClient:
         self._last = 0
         self._lock = threading.Lock()
         self.ignored_replies = 0
+        #: the session of the last reply matched (informational: a robot's session changes at restart)
+        self.last_session = HELLO
 
     def next_counters(self, n: int = 1) -> range:
         """Reserve ``n`` consecutive fresh counters (persisted first when counter_path is set)."""
@@ -129,85 +136,102 @@ class LinkClient:
         *,
         args: Mapping[str, Any] | None = None,
     ) -> list[dict[str, Any] | LinkError]:
-        """Send to every target at once, wait up to ``timeout`` s; a reply body or an error each.
+        """Send to every target at once, wait up to ``timeout`` s in all; a reply body or an error each.
 
-        A state-changing command to a target addressed to ``"*"`` first asks that robot
-        its id with a STATUS (a robot refuses such a command unless it is named), so it
-        may take up to twice ``timeout``.
+        Each robot is first asked its session (a hello, link protocol 2), then sent the command in
+        that session; a state-changing command to a target addressed to ``"*"`` goes to the id the
+        hello's reply names (a robot refuses such a command unless it is named).  A request still
+        unanswered is sent again (the same datagram) every :data:`RESEND_S` s until the timeout,
+        so a datagram lost to a flood or a busy robot costs a moment, not the request.
         """
         command = command.upper()
         if command not in COMMANDS:
             raise ValueError(f"unknown command {command!r} (known: {', '.join(COMMANDS)})")
-        if command in STATE_CHANGING and any(t.to == "*" for t in targets):
-            return self._named(targets, command, timeout, args)
-        return self._send_all(targets, command, timeout, args)
-
-    def _named(
-        self, targets: Sequence[Target], command: str, timeout: float, args: Mapping[str, Any] | None
-    ) -> list[dict[str, Any] | LinkError]:
-        """``command`` to each target under the id its STATUS reply names."""
-        unnamed = [i for i, t in enumerate(targets) if t.to == "*"]
+        deadline = time.monotonic() + timeout
         results: list[dict[str, Any] | LinkError | None] = [None] * len(targets)
-        named = list(targets)
-        for i, reply in zip(
-            unnamed, self._send_all([targets[i] for i in unnamed], "STATUS", timeout), strict=True
-        ):
-            robot_id = reply.get("robot_id") if isinstance(reply, dict) else None
-            if isinstance(reply, LinkError) or reply.get("ok") is not True:
-                results[i] = reply
-            elif not isinstance(robot_id, str) or not robot_id or robot_id == "*":
-                results[i] = LinkError("the robot's STATUS reply names no robot_id")
-            else:
-                named[i] = targets[i]._replace(to=robot_id)
-        send = [i for i in range(len(targets)) if results[i] is None]
-        for i, reply in zip(
-            send, self._send_all([named[i] for i in send], command, timeout, args), strict=True
-        ):
-            results[i] = reply
-        return [r if r is not None else LinkError("not sent") for r in results]
-
-    def _send_all(
-        self, targets: Sequence[Target], command: str, timeout: float, args: Mapping[str, Any] | None = None
-    ) -> list[dict[str, Any] | LinkError]:
-        results: list[dict[str, Any] | LinkError | None] = [None] * len(targets)
-        pending: dict[int, int] = {}  # counter -> index into targets
-        socks: dict[int, socket.socket] = {}
-        try:
-            for i, (target, counter) in enumerate(
-                zip(targets, self.next_counters(len(targets)), strict=True)
-            ):
-                body = {"cmd": command, "args": dict(args or {}), "to": target.to}
-                data = encode_frame(self._key, KIND_REQUEST, self.sender_id, counter, body)
-                try:
-                    family, sockaddr = _resolve(target.host, target.port)
-                    if family not in socks:
-                        socks[family] = socket.socket(family, socket.SOCK_DGRAM)
-                        socks[family].setblocking(False)
-                    socks[family].sendto(data, sockaddr)
-                except OSError as exc:
-                    results[i] = LinkError(f"cannot send to {target.host}:{target.port}: {exc}")
-                    continue
-                pending[counter] = i
-            deadline = time.monotonic() + timeout
-            while pending and (remaining := deadline - time.monotonic()) > 0:
-                readable, _, _ = select.select(list(socks.values()), [], [], remaining)
+        n = len(targets)
+        counters = self.next_counters(2 * n) if n else range(0)  # a hello and a request per robot
+        pending: dict[int, _Job] = {}  # counter -> what it is
+        with _Sockets() as socks:
+            for i, target in enumerate(targets):
+                job = _Job(i, target, counters[n + i])
+                body = {"cmd": "HELLO", "args": {}, "to": target.to}
+                self._send(socks, job, counters[i], HELLO, body, pending, results)
+            resend = time.monotonic() + RESEND_S
+            while pending and (now := time.monotonic()) < deadline:
+                if now >= resend:  # the same datagrams again: a lost one costs RESEND_S, not the request
+                    for job in pending.values():
+                        with contextlib.suppress(OSError):
+                            job.sock.sendto(job.data, job.sockaddr)
+                    resend = now + RESEND_S
+                readable, _, _ = select.select(socks.all(), [], [], max(0.0, min(deadline, resend) - now))
                 for sock in readable:
-                    self._receive(sock, pending, results)
-        finally:
-            for sock in socks.values():
-                sock.close()
-        for i in pending.values():
-            results[i] = LinkTimeout(f"no reply within {timeout:g} s")
+                    for frame in self._receive(sock, pending):
+                        job = pending.pop(frame.counter)
+                        self._answer(socks, job, frame, command, args, pending, results)
+        for job in pending.values():
+            results[job.index] = LinkTimeout(f"no reply within {timeout:g} s")
         return [r if r is not None else LinkError("not sent") for r in results]
 
-    def _receive(self, sock: socket.socket, pending: dict[int, int], results: list[Any]) -> None:
-        for _ in range(64):  # bounded drain per wake-up
+    def _send(
+        self,
+        socks: _Sockets,
+        job: _Job,
+        counter: int,
+        session: int,
+        body: dict[str, Any],
+        pending: dict[int, _Job],
+        results: list[Any],
+    ) -> None:
+        job.data = encode_frame(self._key, KIND_REQUEST, self.sender_id, counter, body, session)
+        try:
+            job.sock, job.sockaddr = socks.to(job.target)
+            job.sock.sendto(job.data, job.sockaddr)
+        except OSError as exc:
+            results[job.index] = LinkError(f"cannot send to {job.target.host}:{job.target.port}: {exc}")
+            return
+        pending[counter] = job
+
+    def _answer(
+        self,
+        socks: _Sockets,
+        job: _Job,
+        frame: Frame,
+        command: str,
+        args: Mapping[str, Any] | None,
+        pending: dict[int, _Job],
+        results: list[Any],
+    ) -> None:
+        """The next step for ``job`` after ``frame``: its request after the hello, a retry, or done."""
+        body = frame.body
+        if job.stage == "hello":
+            to = job.target.to
+            if command in STATE_CHANGING and to == "*":
+                robot_id = body.get("robot_id")
+                if not isinstance(robot_id, str) or not robot_id or robot_id == "*":
+                    results[job.index] = LinkError("the robot's hello reply names no robot_id")
+                    return
+                to = robot_id
+            job.stage, job.body = "request", {"cmd": command, "args": dict(args or {}), "to": to}
+            self._send(socks, job, job.counter, frame.session, job.body, pending, results)
+        elif body.get("session_changed") is True and job.stage == "request":
+            # the robot started a new session in between (its sender table filled): once more in it
+            job.stage = "again"
+            (counter,) = self.next_counters(1)
+            self._send(socks, job, counter, frame.session, job.body, pending, results)
+        else:
+            results[job.index] = body
+
+    def _receive(self, sock: socket.socket, pending: Mapping[int, Any]) -> list[Frame]:
+        """The replies queued on ``sock`` that answer a pending request (bounded drain)."""
+        out = []
+        for _ in range(64):
             try:
                 data, _addr = sock.recvfrom(MAX_DATAGRAM + 1)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # an ICMP error on some platforms; the timeout will report it
-                return
+                break
             try:
                 frame = decode_frame(self._key, data)
             except FrameError:
@@ -216,7 +240,56 @@ class LinkClient:
             if frame.kind != KIND_REPLY or frame.sender != self.sender_id or frame.counter not in pending:
                 self.ignored_replies += 1  # forged, stale or duplicate
                 continue
-            results[pending.pop(frame.counter)] = frame.body
+            if any(f.counter == frame.counter for f in out):
+                self.ignored_replies += 1
+                continue
+            self.last_session = frame.session
+            out.append(frame)
+        return out
+
+
+@dataclasses.dataclass
+class _Job:
+    """One robot's exchange: a hello, then the request (and once more if the session changed)."""
+
+    index: int
+    target: Target
+    counter: int  # the request's (the hello's comes before it)
+    stage: str = "hello"
+    body: dict[str, Any] = dataclasses.field(default_factory=dict)
+    data: bytes = b""
+    sock: Any = None
+    sockaddr: Any = None
+
+
+class _Sockets:
+    """The client's sockets for one exchange: one per address family, closed at the end."""
+
+    def __init__(self) -> None:
+        self._by_family: dict[int, socket.socket] = {}
+        self._addresses: dict[tuple[str, int], tuple[int, Any]] = {}
+
+    def to(self, target: Target) -> tuple[socket.socket, Any]:
+        """The socket and address to reach ``target`` (resolved once per exchange)."""
+        key = (target.host, target.port)
+        if key not in self._addresses:
+            self._addresses[key] = _resolve(target.host, target.port)
+        family, sockaddr = self._addresses[key]
+        if family not in self._by_family:
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            sock.setblocking(False)
+            self._by_family[family] = sock
+        return self._by_family[family], sockaddr
+
+    def all(self) -> list[socket.socket]:
+        return list(self._by_family.values())
+
+    def __enter__(self) -> _Sockets:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sock in self._by_family.values():
+            sock.close()
 
 
 def _resolve(host: str, port: int) -> tuple[int, Any]:

@@ -1,14 +1,16 @@
 """The link's wire format: constants, errors, the signed frame, the fleet key file.
 
-    "KL" | 0x01 | kind "Q"/"R" | n | sender (n bytes) | counter (u64 BE) | JSON body | tag (32 bytes)
+    "KL" | 0x02 | kind "Q"/"R" | n | sender (n bytes) | session (u64 BE) | counter (u64 BE) | JSON body | tag
 
-The tag is HMAC-SHA256 under the fleet key over everything before it
-(docs/link-protocol.md has every byte).
+The tag (32 bytes) is HMAC-SHA256 under the fleet key over everything before it.  The session
+is the robot's: a random number it draws at every start (and when its sender table fills), handed
+out in the reply to a request with session 0 (a *hello*), so a request recorded in one session is
+dead in every later one (docs/link-protocol.md has every byte).  Version 1 frames (no session)
+are recognised, so an old client gets one clear error instead of silence.
 """
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import json
 import os
@@ -21,36 +23,46 @@ from typing import Any, NamedTuple
 from hal.inputfile import InputFileError, open_input, read_fd
 
 MAGIC = b"KL"
-VERSION = 1
+VERSION = 2
+#: the version before sessions: recognised only to tell its clients to upgrade
+OLD_VERSION = 1
 KIND_REQUEST = ord("Q")
 KIND_REPLY = ord("R")
 TAG_LEN = 32
 MAX_DATAGRAM = 1024
 MAX_SENDER_LEN = 64
-MIN_FRAME = len(MAGIC) + 3 + 1 + 8 + 2 + TAG_LEN  # magic, version, kind, n, sender, counter, "{}", tag
+#: magic, version, kind, n, a 1-byte sender, session, counter, "{}", tag
+MIN_FRAME = len(MAGIC) + 3 + 1 + 8 + 8 + 2 + TAG_LEN
+#: a version-1 frame's minimum (no session)
+MIN_OLD_FRAME = MIN_FRAME - 8
 MAX_COUNTER = 2**64 - 1
+#: a request's session field when the sender does not know the robot's session yet (a hello)
+HELLO = 0
 COMMANDS = ("START", "STOP", "STATUS", "RESET-LEARNING")
 #: commands that change a robot: they must name it in ``to`` (``"*"`` is for STATUS only)
 STATE_CHANGING = ("START", "STOP", "RESET-LEARNING")
 DEFAULT_PORT = 47800
 MIN_KEY_LEN = 16
 MAX_KEY_FILE = 4096
+#: senders a robot remembers per session; one more starts a new session
 MAX_SENDERS = 1024
-#: every reason a server drops a datagram; ``link_rejected`` is their sum
+#: every reason a server drops a datagram; ``link_rejected`` is their sum.  The first seven are
+#: decided from the header alone, before the tag is computed, so junk costs no HMAC.
 REJECT_REASONS = (
     "oversized",
     "truncated",
     "bad_header",
+    "old_version",
+    "not_request",
+    "stale_session",
+    "replayed",
     "bad_mac",
     "malformed",
-    "not_request",
-    "replayed",
-    "persist_failed",
     "wrong_target",
     "bad_command",
 )
 SENDER_RE = re.compile(rf"[A-Za-z0-9._@:-]{{1,{MAX_SENDER_LEN}}}")
-STATE_FORMAT = "kobot-link-counters"
+_SENDER_BYTES = re.compile(rb"[A-Za-z0-9._@:-]+")
 
 
 class LinkError(Exception):
@@ -66,7 +78,8 @@ class CounterError(LinkError):
 
 
 class LinkStateError(LinkError):
-    """A persisted counter file cannot be read; refusing it keeps replays rejected."""
+    """Kept for callers of link protocol 1, whose robots persisted counters; version 2 keeps nothing
+    on disk and never raises it."""
 
 
 class LinkTimeout(LinkError):
@@ -83,12 +96,13 @@ class FrameError(ValueError):
 
 @dataclass(frozen=True)
 class Frame:
-    """A decoded, authenticated frame."""
+    """A decoded, authenticated frame; ``session`` is the robot's (0 in a hello)."""
 
     kind: int
     sender: str
     counter: int
     body: dict[str, Any]
+    session: int = HELLO
 
 
 class Target(NamedTuple):
@@ -141,7 +155,9 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
     return key
 
 
-def encode_frame(key: bytes, kind: int, sender: str, counter: int, body: Mapping[str, Any]) -> bytes:
+def encode_frame(
+    key: bytes, kind: int, sender: str, counter: int, body: Mapping[str, Any], session: int = HELLO
+) -> bytes:
     """One signed frame; ValueError if a field is invalid or it exceeds MAX_DATAGRAM."""
     if kind not in (KIND_REQUEST, KIND_REPLY):
         raise ValueError(f"kind {kind!r}: expected KIND_REQUEST or KIND_REPLY")
@@ -149,39 +165,91 @@ def encode_frame(key: bytes, kind: int, sender: str, counter: int, body: Mapping
         raise ValueError(f"sender {sender!r}: expected 1-{MAX_SENDER_LEN} characters of A-Za-z0-9._@:-")
     if not 1 <= counter <= MAX_COUNTER:
         raise ValueError(f"counter {counter}: expected 1..2**64-1")
+    if not 0 <= session <= MAX_COUNTER:
+        raise ValueError(f"session {session}: expected 0..2**64-1")
     text = json.dumps(dict(body), separators=(",", ":"), allow_nan=False)
     head = MAGIC + bytes((VERSION, kind, len(sender))) + sender.encode("ascii")
-    signed = head + counter.to_bytes(8, "big") + text.encode("ascii")
-    frame = signed + hmac.new(key, signed, hashlib.sha256).digest()
+    signed = head + session.to_bytes(8, "big") + counter.to_bytes(8, "big") + text.encode("ascii")
+    frame = signed + hmac.digest(key, signed, "sha256")
     if len(frame) > MAX_DATAGRAM:
         raise ValueError(f"frame of {len(frame)} bytes exceeds {MAX_DATAGRAM}")
     return frame
 
 
+def screen(data: bytes) -> tuple[int, str, int, int] | str:
+    """What the header alone says: ``(kind, sender, session, counter)``, or why the datagram is refused.
+
+    Checks the size, magic, version, kind, sender and counter, and nothing else: the tag is not
+    computed, so junk is refused for the price of a few comparisons.
+    """
+    size = len(data)
+    if size > MAX_DATAGRAM:
+        return "oversized"
+    if size < MIN_OLD_FRAME:
+        return "truncated"
+    if data[:2] != MAGIC:
+        return "bad_header"
+    version = data[2]
+    if version != VERSION:
+        return "old_version" if version == OLD_VERSION else "bad_header"
+    if size < MIN_FRAME:
+        return "truncated"
+    kind, n = data[3], data[4]
+    if kind not in (KIND_REQUEST, KIND_REPLY) or not 1 <= n <= MAX_SENDER_LEN or 21 + n + 2 + TAG_LEN > size:
+        return "bad_header"
+    sender = data[5 : 5 + n]
+    if not _SENDER_BYTES.fullmatch(sender):
+        return "bad_header"
+    counter = int.from_bytes(data[13 + n : 21 + n], "big")
+    if counter == 0:
+        return "bad_header"
+    return kind, sender.decode("ascii"), int.from_bytes(data[5 + n : 13 + n], "big"), counter
+
+
+def authentic(key: bytes, data: bytes) -> bool:
+    """True when the tag at the end of ``data`` is the HMAC of everything before it."""
+    return hmac.compare_digest(hmac.digest(key, data[:-TAG_LEN], "sha256"), data[-TAG_LEN:])
+
+
+def body_of(data: bytes, n: int) -> dict[str, Any] | None:
+    """The JSON object between the header (sender of ``n`` bytes) and the tag; None if it is not one."""
+    try:
+        body = json.loads(data[21 + n : -TAG_LEN].decode("ascii"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    return body if isinstance(body, dict) else None
+
+
 def decode_frame(key: bytes, data: bytes) -> Frame:
     """Check and parse one datagram; :class:`FrameError` names why it is refused."""
-    if len(data) > MAX_DATAGRAM:
-        raise FrameError("oversized", f"{len(data)} bytes")
-    if len(data) < MIN_FRAME:
-        raise FrameError("truncated", f"{len(data)} bytes")
-    if data[:2] != MAGIC or data[2] != VERSION:
-        raise FrameError("bad_header")
-    signed, tag = data[:-TAG_LEN], data[-TAG_LEN:]
-    if not hmac.compare_digest(hmac.new(key, signed, hashlib.sha256).digest(), tag):
+    head = screen(data)
+    if isinstance(head, str):
+        raise FrameError(head)
+    if not authentic(key, data):
         raise FrameError("bad_mac")
-    # Authentic from here on: a malformed frame is a key holder's bug, still dropped.
-    kind, n = signed[3], signed[4]
-    if kind not in (KIND_REQUEST, KIND_REPLY) or not 1 <= n <= MAX_SENDER_LEN or 5 + n + 8 + 2 > len(signed):
-        raise FrameError("malformed", "header")
-    try:
-        sender = signed[5 : 5 + n].decode("ascii")
-        body = json.loads(signed[13 + n :].decode("ascii"), parse_constant=_no_constant)
-    except (UnicodeDecodeError, ValueError, RecursionError):
-        raise FrameError("malformed", "body") from None
-    counter = int.from_bytes(signed[5 + n : 13 + n], "big")
-    if not SENDER_RE.fullmatch(sender) or counter == 0 or not isinstance(body, dict):
-        raise FrameError("malformed", "fields")
-    return Frame(kind, sender, counter, body)
+    kind, sender, session, counter = head
+    body = body_of(data, len(sender))
+    if body is None:  # authentic from here on: a malformed frame is a key holder's bug, still dropped
+        raise FrameError("malformed", "body")
+    return Frame(kind, sender, counter, body, session)
+
+
+def old_request(key: bytes, data: bytes) -> tuple[str, int] | None:
+    """``(sender, counter)`` of an authentic version-1 request, to answer it with :func:`old_reply`."""
+    n = data[4] if len(data) > 4 else 0
+    if data[3:4] != bytes((KIND_REQUEST,)) or not 1 <= n <= MAX_SENDER_LEN or 13 + n + TAG_LEN > len(data):
+        return None
+    sender = data[5 : 5 + n]
+    if not _SENDER_BYTES.fullmatch(sender) or not authentic(key, data):
+        return None
+    return sender.decode("ascii"), int.from_bytes(data[5 + n : 13 + n], "big")
+
+
+def old_reply(key: bytes, sender: str, counter: int, body: Mapping[str, Any]) -> bytes:
+    """A version-1 reply (what an old client can read), for the error that tells it to upgrade."""
+    head = MAGIC + bytes((OLD_VERSION, KIND_REPLY, len(sender))) + sender.encode("ascii")
+    signed = head + counter.to_bytes(8, "big") + json.dumps(dict(body), separators=(",", ":")).encode("ascii")
+    return signed + hmac.digest(key, signed, "sha256")
 
 
 def _no_constant(name: str) -> Any:

@@ -17,7 +17,7 @@ import numpy as np
 
 from hal.frames import SensorFrame
 from hal.geometry import frame_to_robot, polar, robot_to_frame
-from kobot_agent.learning import LearningState
+from kobot_agent.learning import MAX_VECTOR_M, LearningState
 from kobot_agent.methods.base import Decision, Method, Outcome, RandomTurn, Target
 from kobot_agent.params import LbaParams
 
@@ -68,7 +68,9 @@ class Lba(Method):
         marker, lx, ly = self.tracking
         self.tracking = None
         pose = frame.odometry
-        self.state.learn_vector(marker, pose.x - lx, pose.y - ly)
+        dx, dy = pose.x - lx, pose.y - ly
+        if max(abs(dx), abs(dy)) <= MAX_VECTOR_M:  # farther is odometry gone astray: not learned
+            self.state.learn_vector(marker, dx, dy)
 
     def finish(self, outcome: Outcome, frame: SensorFrame, max_intensity: float, now: float) -> float | None:
         """A trip ended: 1 when it sensed the cue on the way (its error count restarts), else 0."""

@@ -24,6 +24,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hal.config import unranged
 from kobot_agent.methods.base import Method
 from kobot_agent.params import CORE_FIELDS
 
@@ -88,6 +89,12 @@ def _check(name: str, cls: Any, origin: str) -> MethodInfo:
             params()
         except Exception as exc:
             raise ValueError(f"{origin}.params_class() fails with its defaults ({exc})") from None
+        bare = unranged(params)
+        if bare:  # accepted means runnable: every number says what the method can honour
+            raise ValueError(
+                f"{origin}.params_class: {', '.join(bare)}: a number without a declared range "
+                "(hal.config.ranged)"
+            )
     state = cls.state_class
     if state is not None and not all(hasattr(state, a) for a in ("empty", "from_dict", "to_dict")):
         raise ValueError(f"{origin}.state_class lacks empty(), from_dict() or to_dict()")

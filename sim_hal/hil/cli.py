@@ -2,16 +2,29 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
-from hal.cliutil import Parser, add_set_option, fail
-from hal.config import ConfigError, parse_override
+from hal.cliutil import Parser, add_set_option, fail, number
+from hal.config import ConfigError, parse_override, range_at, show
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
-from sim_hal.cli import print_summary
+from sim_hal.cli import SEED, print_summary
 from sim_hal.hil.run import MCUS, HilRun
-from sim_hal.scenario import PRESETS, load_scenario
+from sim_hal.scenario import PRESETS, Scenario, load_scenario
+
+
+def camera_size(text: str) -> tuple[int, int]:
+    """``WxH`` (argparse type), each side 32..4096 pixels."""
+    w, sep, h = text.partition("x")
+    side = number(int, 32, 4096)
+    try:
+        if not sep:
+            raise argparse.ArgumentTypeError("")
+        return side(w), side(h)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"got {show(text)}, expected WxH, each 32..4096 pixels") from None
 
 
 def build_parser() -> Parser:
@@ -21,22 +34,29 @@ def build_parser() -> Parser:
         version=__version__,
     )
     p.add_argument("--scenario", default="paper-static", help=f"preset ({', '.join(PRESETS)}) or a YAML file")
+    robots = number(int, rng=range_at(Scenario, "robots"))
     p.add_argument(
-        "--robots", type=int, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
+        "--robots", type=robots, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
     )
-    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds")
-    p.add_argument("--seed", type=int, default=1, help="random seed")
+    duration = number(float, rng=range_at(Scenario, "duration"))
+    p.add_argument("--duration", type=duration, default=300.0, help="simulated seconds")
+    p.add_argument("--seed", type=SEED, default=1, help="random seed")
     p.add_argument(
         "--method", choices=method_names(), help="aggregation method (built-in or installed plugin)"
     )
     p.add_argument(
         "--noise-deg",
         dest="noise_deg",
-        type=float,
+        type=number(float, rng=range_at(Scenario, "noise.sigma_deg")),
         help="odometry noise sigma_n (deg; default: the scenario's)",
     )
     add_set_option(p, "override any scenario or controller parameter by dotted key")
-    p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
+    p.add_argument(
+        "--camera-size",
+        default="320x240",
+        type=camera_size,
+        help="emulated camera resolution WxH (32..4096 each)",
+    )
     p.add_argument(
         "--mcu",
         choices=MCUS,
@@ -67,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides += [parse_override(text) for text in args.overrides]
         scenario = load_scenario(args.scenario, overrides)
-        w, _, h = args.camera_size.partition("x")
-        size = (int(w), int(h))
+        size = args.camera_size
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-hil")
     if args.firmware is not None and args.mcu != "firmware":

@@ -25,10 +25,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail
-from hal.config import ConfigError
+from hal.cliutil import Parser, add_set_option, fail, number, path_arg
+from hal.config import ConfigError, range_at
 from hal.inputfile import read_input
 from kobot_agent import __version__
+from sim_hal.scenario import Scenario
 from tools.experiments import grids
 from tools.experiments.export import write_csv
 from tools.experiments.progress import Progress
@@ -50,28 +51,28 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--out",
-        type=Path,
+        type=path_arg,
         default=Path("out/experiments"),
         metavar="DIR",
         help="output directory (default: out/experiments)",
     )
     p.add_argument(
         "--workers",
-        type=int,
+        type=number(int, 1, 1024),
         default=os.cpu_count() or 1,
         metavar="N",
         help="parallel runs (default: all cores)",
     )
     p.add_argument(
         "--trials",
-        type=int,
+        type=number(int, 1, 10_000),
         default=None,
         metavar="N",
         help=f"seeded trials per point (default: {grids.FULL_TRIALS}; {grids.QUICK_TRIALS} with --quick)",
     )
     p.add_argument(
         "--seed-base",
-        type=int,
+        type=number(int, 0, 2**63 - 1),
         default=0,
         metavar="K",
         help="trial t uses seed K + t, to calibrate on seeds a report does not use (default: 0)",
@@ -85,7 +86,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the run cache")
     p.add_argument(
-        "--cache", type=Path, default=None, metavar="DIR", help="cache directory (default: OUT/cache)"
+        "--cache", type=path_arg, default=None, metavar="DIR", help="cache directory (default: OUT/cache)"
     )
     p.add_argument(
         "--code-version",
@@ -96,7 +97,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--notes",
-        type=Path,
+        type=path_arg,
         default=None,
         metavar="FILE.md",
         help="append this Markdown file to REPORT.md as its notes (the reading of this run's claims); "
@@ -114,7 +115,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     s.add_argument(
         "--duration",
-        type=float,
+        type=number(float, 0, range_at(Scenario, "duration").hi, "s", lo_open=True),
         default=None,
         metavar="S",
         help="simulated seconds per run (default: the scenario's)",
@@ -123,10 +124,6 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--scenario", default=None, metavar="NAME", help=f"preset or YAML file (default: {grids.STATIC})"
     )
     args = p.parse_args(argv)
-    if args.workers < 1 or (args.trials is not None and args.trials < 1):
-        p.error("--workers and --trials must be at least 1")
-    if args.seed_base < 0:
-        p.error("--seed-base must be at least 0")
     if args.scheduler and args.executor != "dask":
         p.error("--scheduler needs --executor dask")
     if args.experiment == "sweep":
@@ -134,8 +131,6 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
             p.error("sweep needs --methods A,B,...")
         if args.quick:
             p.error("--quick is for the paper's grids; a sweep takes --trials and --duration")
-        if args.duration is not None and args.duration <= 0:
-            p.error("--duration must be positive")
     else:
         given = [
             f"--{n.replace('overrides', 'set')}" for n in SWEEP_ONLY if getattr(args, n) not in (None, [])
