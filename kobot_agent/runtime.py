@@ -7,7 +7,8 @@ sleep.  Between ticks it waits in ``select`` on the command link and a signal
 wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
 
 Every tick: count overruns, save the learning state when it changed (at most
-every ``save_every_s``), feed the systemd watchdog.  Any exception from the HAL
+every ``save_every_s``), feed the systemd watchdog (also while waiting for the next tick, so a
+tick longer than ``WatchdogSec`` does not get a healthy agent killed).  Any exception from the HAL
 or the controller stops the motors first, is logged, and ``run`` returns 1.
 
 A failed save is never taken for a saved state: the state stays unsaved, the save
@@ -265,9 +266,13 @@ class Runtime:
                 deadline = self.clock()  # far behind: do not try to catch up
         watch = [self._wake_r] if link is None else [self._wake_r, link.fileno()]
         while not self._stop:
-            delay = deadline - self.clock()
+            now = self.clock()
+            delay = deadline - now
             if delay <= 0.0:
                 break
+            if self._watchdog_every is not None:  # a tick may be longer than WatchdogSec: feed it here too
+                self._feed_watchdog(now)
+                delay = min(delay, self._last_watchdog + self._watchdog_every - now)
             ready, _, _ = select.select(watch, [], [], delay)
             if self._wake_r in ready:
                 with contextlib.suppress(OSError):

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+from hal.config import range_at
 from kobot_agent import notify
+from kobot_agent.config import AgentConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,6 +78,52 @@ def test_watchdog_interval(monkeypatch: pytest.MonkeyPatch) -> None:
     for bad in ("0", "-5", "ten", ""):
         monkeypatch.setenv("WATCHDOG_USEC", bad)
         assert notify.watchdog_interval() is None
+
+
+def unit_watchdog_s() -> float:
+    """The unit's WatchdogSec= (deploy/kobot-agent.service), in seconds."""
+    text = (ROOT / "deploy" / "kobot-agent.service").read_text()
+    (value,) = re.findall(r"^WatchdogSec=(\d+)s$", text, re.M)
+    return float(value)
+
+
+def test_the_watchdog_is_fed_while_a_long_tick_waits(tmp_path: Path) -> None:
+    """Issue 26 item 8: with the longest tick the config allows and the unit's WatchdogSec, the
+    agent fed the watchdog once per tick, so systemd would have killed a healthy agent; it is now
+    fed every third of WatchdogSec while the loop waits."""
+    watchdog = unit_watchdog_s()
+    tick = range_at(AgentConfig, "agent.tick_s").hi
+    assert tick >= watchdog  # the case of the issue: a tick as long as the watchdog or longer
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(1.0)
+    env = {**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": str(int(watchdog * 1e6))}
+    env.pop("WATCHDOG_PID", None)
+    argv = [sys.executable, "-m", "kobot_agent.cli", "--hal", "sim", "--set", f"agent.tick_s={tick}"]
+    proc = subprocess.Popen(argv, env=env, stderr=subprocess.DEVNULL)
+    fed: list[float] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                message = sock.recv(4096).decode()
+            except TimeoutError:
+                continue
+            if message == "READY=1":
+                ready = time.monotonic()
+                deadline = ready + 1.3 * watchdog  # past the first watchdog timeout
+            elif message == "WATCHDOG=1":
+                fed.append(time.monotonic())
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    gaps = [b - a for a, b in zip([ready, *fed], [*fed, deadline], strict=True)]
+    # every third of WatchdogSec by design; half of it leaves room for a loaded machine
+    assert len(fed) >= 3 and max(gaps) < watchdog / 2, (watchdog, [round(g, 2) for g in gaps])
 
 
 LOGGER = """
