@@ -235,8 +235,11 @@ install_unit() { # the unit for this prefix, etc dir, user and link port; enable
     local dest=$UNIT_DIR/$UNIT_NAME rendered
     [ -f "$UNIT" ] || die "no unit file $UNIT (--unit FILE)"
     rendered=$(mktemp)
-    # every value substituted here passed check_dir_var / check_user_var / the port check
-    local edits=(-e "s|/opt/kobot-agent/|$PREFIX/|g" -e "s|/etc/kobot-agent/|$ETC/|g")
+    # Every value substituted here passed check_dir_var / check_user_var / the port check.  The two
+    # paths go through placeholders (% is not allowed in them), so a prefix that itself contains
+    # /etc/kobot-agent/ is not rewritten a second time by the etc substitution.
+    local edits=(-e "s|/opt/kobot-agent/|%%KOBOT_PREFIX%%/|g" -e "s|/etc/kobot-agent/|%%KOBOT_ETC%%/|g")
+    edits+=(-e "s|%%KOBOT_PREFIX%%|$PREFIX|g" -e "s|%%KOBOT_ETC%%|$ETC|g")
     edits+=(-e "s|^User=kobot\$|User=$SERVICE_USER|" -e "s|^Group=kobot\$|Group=$SERVICE_GROUP|")
     if [ -n "$LINK_PORT" ]; then
         edits+=(-e "s|^SocketBindAllow=udp:[0-9]*\$|SocketBindAllow=udp:$LINK_PORT|")
@@ -245,6 +248,12 @@ install_unit() { # the unit for this prefix, etc dir, user and link port; enable
     if [ "$(grep -c -e "^User=$SERVICE_USER\$" -e "^Group=$SERVICE_GROUP\$" "$rendered")" != 2 ]; then
         rm -f "$rendered"
         die "$UNIT: no User=kobot and Group=kobot lines to render for $SERVICE_USER"
+    fi
+    local exec_start
+    exec_start=$(sed -n 's/^ExecStart=\([^ ]*\).*/\1/p' "$rendered")
+    if [ -z "$exec_start" ] || [ ! -x "$exec_start" ]; then
+        rm -f "$rendered"
+        die "the unit's ExecStart names ${exec_start:-nothing}, which is not an executable here (--unit $UNIT)"
     fi
     if cmp -s "$rendered" "$dest"; then
         result unit unchanged

@@ -263,6 +263,30 @@ def test_install_sh_refuses_a_path_the_unit_would_misread(
     assert not (root / bad).exists() and not (root / "unit").exists()
 
 
+def test_install_sh_renders_a_prefix_holding_the_etc_path_once_and_checks_exec_start(
+    tmp_path: Path, wheels: dict[str, Path]
+) -> None:
+    """Issue 26 item 7: a prefix containing /etc/kobot-agent/ was substituted twice (the second sed
+    expression rewrote the prefix the first had put in), so ExecStart named a path that did not
+    exist, and install.sh exited 0.  Now the unit is rendered in one pass and an ExecStart that
+    names no executable fails the install."""
+    root = tmp_path / "r"
+    root.mkdir()
+    prefix, etc = root / "etc" / "kobot-agent" / "opt", root / "etc" / "kobot-agent" / "etc"
+    env = _fresh(root, KOBOT_PREFIX=str(prefix), KOBOT_ETC=str(etc))
+    unit = ROOT / "deploy" / "kobot-agent.service"
+    install_sh(env, "install", "--wheel", wheels[V1], "--unit", unit)
+    rendered = (root / "unit" / "kobot-agent.service").read_text()
+    (exec_start,) = re.findall(r"^ExecStart=(.*)$", rendered, re.M)
+    assert exec_start == f"{prefix}/current/bin/kobot-agent --config {etc}/config.yaml"
+    assert os.access(exec_start.split()[0], os.X_OK)
+    broken = tmp_path / "broken.service"  # a unit whose ExecStart the prefix does not reach
+    broken.write_text(unit.read_text().replace("/opt/kobot-agent/current/bin/", "/nonexistent/bin/"))
+    out = install_sh(env, "install", "--wheel", wheels[V1], "--unit", broken, ok=False)
+    assert "ExecStart" in out["stderr"] and "/nonexistent/bin/kobot-agent" in out["stderr"], out["stderr"]
+    assert (root / "unit" / "kobot-agent.service").read_text() == rendered  # the good unit stays
+
+
 def test_install_sh_keeps_the_service_user_key_owner_and_unit_consistent(
     tmp_path: Path, wheels: dict[str, Path]
 ) -> None:
@@ -862,11 +886,24 @@ def test_failed_health_check_rolls_that_robot_back_while_the_other_succeeds(
     assert (answers["robot-a"]["version"], answers["robot-b"]["version"]) == (V2, V1)
 
 
+def ensure_running(rig: Rig, wheels: dict[str, Path], rid: str) -> None:
+    """``rid`` has a release and an active agent (deployed here when a test runs on a fresh rig:
+    alone, or after a test that left the robot otherwise; issue 26 item 10)."""
+    robot = rig.robots[rid]
+    active = subprocess.run(["sh", str(robot.run / "service.sh"), "is-active"], timeout=30).returncode == 0
+    if active and (robot.prefix / "current").exists():
+        return
+    args = ["--key-file", rig.key_file, "--wheel", wheels[V1], "--force"]
+    code, rows, out = rig.fleet(rig.inventory([rid]), "deploy", *args)
+    assert code == 0 and rows[0]["result"] == "ok", out
+
+
 @needs_ssh
 @needs_root
 def test_a_running_agent_blocks_the_deploy_unless_forced(
     rig: Rig, wheels: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
+    ensure_running(rig, wheels, "robot-a")
     port = rig.robots["robot-a"].link_port
     counter = ["--counter-file", str(rig.tmp / "pytest.counter.json")]
     kobot_fleet(
@@ -899,6 +936,7 @@ def test_an_active_agent_that_does_not_answer_status_blocks_the_deploy_unless_fo
     rig: Rig, wheels: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Issue 12 item 7: no STATUS answer (here: the operator's key is another one) is not "idle"."""
+    ensure_running(rig, wheels, "robot-a")
     port = rig.robots["robot-a"].link_port
     counter = ["--counter-file", str(rig.tmp / "pytest.counter.json"), "--sender", "pytest@rig"]
     kobot_fleet(["--key-file", str(rig.key_file), *counter, "--robot", f"127.0.0.1:{port}", "start"])
@@ -929,8 +967,8 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
         state = dest / rid / "state"
         learning = json.loads((state / "state.json").read_text())
         assert learning["format"] == "kobot-agent-state-file"
-        counters = json.loads((state / "link-counters.json").read_text())
-        assert counters["format"] == "kobot-link-counters" and counters["senders"]
+        assert not (state / "link-counters.json").exists()  # link protocol 2 keeps nothing on disk
+        assert (state / "agent.lock").read_text().strip().isdigit()  # the agent's lock, with its pid
         assert f"robot={rid}" in (dest / rid / "agent.log").read_text()
 
 
