@@ -507,6 +507,29 @@ def test_frame_faults_are_logged_at_once_then_at_most_every_fault_log_every(
     assert sum(counts) == 30  # what was held back is summed up, nothing is lost
 
 
+def test_a_held_back_rejection_line_breaks_down_everything_it_counts(
+    emulator: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Issue 26 item 10: the line summing what a throttle window held back gave its total, but the
+    breakdown of the last increment only ("8 frames rejected (bad CRC 0, malformed 1, ...)")."""
+    caplog.set_level(logging.WARNING, logger="hal.kobot.mcu")
+    with McuLink(config(emulator, fault_log_every=0.8)) as lk:
+        emulator.inject_corrupt()  # the first line, at once
+        assert wait_until(lambda: lk.stats().crc_errors == 1, 1.0)
+        for _ in range(5):  # then, within the window, five of one kind and three of another
+            emulator.inject_corrupt()
+            time.sleep(0.01)
+        for _ in range(3):
+            emulator.inject(b"\x02\x01\x00")  # a COBS frame of one byte: too short for a header
+            time.sleep(0.01)
+        assert wait_until(lambda: lk.stats().crc_errors == 6, 1.0)
+        time.sleep(1.0)
+    lines = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+    assert len(lines) == 2, lines
+    assert "1 frame rejected (bad CRC 1, malformed 0," in lines[0]
+    assert "8 frames rejected (bad CRC 5, malformed 3, unknown type or version 0)" in lines[1], lines[1]
+
+
 def test_a_host_reconnect_starts_a_new_session_without_counting_loss(mcu_kind: str, motors: Motors) -> None:
     with make_mcu(mcu_kind, Robot(), motors) as mcu:
         for _ in range(3):  # three agents in a row, each with its sequence numbers from 0

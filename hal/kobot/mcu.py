@@ -21,7 +21,7 @@ import os
 import select
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -107,24 +107,42 @@ class _LinkDown(Exception):
 
 
 class _Throttled:
-    """A log line at once, then at most one per ``every`` seconds summing what came meanwhile."""
+    """A log line at once, then at most one per ``every`` seconds summing what came meanwhile.
 
-    def __init__(self, every: float, emit: Callable[[int, str], None]) -> None:
-        self.every, self.emit = every, emit
+    ``describe(parts)``, when given, writes the line's breakdown from the per-kind counts
+    summed over the whole window (``add(..., parts=...)``), not from the last one alone.
+    """
+
+    def __init__(
+        self,
+        every: float,
+        emit: Callable[[int, str], None],
+        describe: Callable[[list[int]], str] | None = None,
+    ) -> None:
+        self.every, self.emit, self.describe = every, emit, describe
         self.pending = 0
         self.detail = ""
+        self.parts: list[int] = []
         self._next = -math.inf
 
-    def add(self, now: float, count: int, detail: str) -> None:
+    def add(self, now: float, count: int, detail: str = "", parts: Sequence[int] = ()) -> None:
         self.pending += count
         self.detail = detail
+        self.parts = [a + b for a, b in zip(self.parts or [0] * len(parts), parts, strict=True)]
         self.flush(now)
 
     def flush(self, now: float) -> None:
         if self.pending and now >= self._next:
-            self.emit(self.pending, self.detail)
+            detail = self.describe(self.parts) if self.describe is not None else self.detail
+            self.emit(self.pending, detail)
             self.pending = 0
+            self.parts = []
             self._next = now + self.every
+
+
+def _rejected_detail(parts: list[int]) -> str:
+    crc, malformed, unsupported = parts
+    return f"bad CRC {crc}, malformed {malformed}, unknown type or version {unsupported}"
 
 
 class McuLink:
@@ -162,7 +180,7 @@ class McuLink:
         self._fragment = False  # a frame went out short: the next one starts with 0x00
         every = self.config.fault_log_every
         self._rejected = (0, 0, 0)
-        self._reject_log = _Throttled(every, self._log_rejected)
+        self._reject_log = _Throttled(every, self._log_rejected, _rejected_detail)
         self._error_logs: dict[int, _Throttled] = {}
 
     # ------------------------------------------------------------------ public API
@@ -435,8 +453,7 @@ class McuLink:
         if counts != self._rejected:
             new = [a - b for a, b in zip(counts, self._rejected, strict=True)]
             self._rejected = counts
-            detail = f"bad CRC {new[0]}, malformed {new[1]}, unknown type or version {new[2]}"
-            self._reject_log.add(now, sum(new), detail)
+            self._reject_log.add(now, sum(new), parts=new)
         elif self._reject_log.pending:
             self._reject_log.flush(now)
         for throttle in self._error_logs.values():
