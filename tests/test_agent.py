@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import logging
@@ -640,6 +641,60 @@ def test_a_key_holder_at_the_top_counter_locks_no_operator_out(robot):
     finally:
         stop(proc)
         sock.close()
+
+
+#: a junk flood at a fixed rate, in its own process: datagrams with the robot's header as an
+#: eavesdropper copies it (magic, version, kind, a sender, the current session) and a random tag,
+#: so each one costs the robot an HMAC; paced in 1 ms slices (benchmarks/bench_link_flood.py)
+FLOOD = """
+import os, socket, sys, time
+port, rate, seconds, session = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+head = b"KL" + bytes((2, ord("Q"), 8)) + b"eavesdrp" + session.to_bytes(8, "big")
+frames = [head + os.urandom(8) + b'{"cmd":"STOP","to":"r1"}' + os.urandom(32) for _ in range(256)]
+sent, start = 0, time.monotonic()
+while (now := time.monotonic()) < start + seconds:
+    while sent < int((now - start) * rate):
+        sock.sendto(frames[sent & 255], ("127.0.0.1", port))
+        sent += 1
+    time.sleep(0.001)
+print(sent)
+"""
+
+
+def test_operator_requests_win_over_a_10000_per_second_junk_flood(robot):
+    """Issue 26 item 9: at about 73 000 junk datagrams/s the agent drained ~32 000/s and 5 of 20
+    operator requests went unanswered.  Junk is now refused by its header before any HMAC where it
+    can be, an HMAC costs half what it did, and a client sends an unanswered datagram again every
+    0.1 s, so a datagram lost to a full buffer costs a moment, not the request.  Here: 10 000/s of
+    the costliest junk (a copied header in the current session) for 5 s; every STATUS is answered.
+    Where the threshold lies is benchmarks/bench_link_flood.py's (docs/reliability.md)."""
+    from kobot_agent.link import LinkClient, LinkError
+
+    proc = start_agent(robot)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        session = session_of(KEY, ("127.0.0.1", robot["port"]), sock)
+        rate, seconds = 10_000, 5.0
+        flood = subprocess.Popen(
+            [sys.executable, "-c", FLOOD, str(robot["port"]), str(rate), str(seconds), str(session)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        client = LinkClient(KEY, "operator@lab")
+        answered, asked, t0 = 0, 0, time.monotonic()
+        while time.monotonic() - t0 < seconds - 0.5:
+            asked += 1
+            with contextlib.suppress(LinkError):
+                answered += client.request("127.0.0.1", robot["port"], "STATUS", timeout=2.0)["ok"] is True
+            time.sleep(0.2)
+        sent = int(flood.communicate(timeout=60)[0])
+        drained = status(robot)["link_rejected"]
+    finally:
+        stop(proc)
+        sock.close()
+    assert sent >= 0.9 * rate * seconds, sent  # the flood really ran at its rate
+    assert asked >= 15 and answered == asked, (answered, asked, sent, drained)
 
 
 def test_a_key_path_that_is_a_directory_is_one_line_exit_2(robot):

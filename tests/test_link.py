@@ -132,6 +132,31 @@ def replies(s: socket.socket, n: int) -> list[Any]:
     return [decode_frame(KEY, s.recv(2048)) for _ in range(n)]
 
 
+# -- the documented layout, decoded independently ------------------------------------------------------
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "link-protocol.md"
+
+
+def test_the_documented_example_decodes_by_the_documented_table() -> None:
+    """docs/link-protocol.md's hex dump, read field by field as its table says (hashlib and
+    int.from_bytes, not decode_frame), and the project's encoder makes the same bytes."""
+    text = DOC.read_text()
+    dump = text[text.index("### Example") :].split("```")[1]
+    data = bytes(int(h, 16) for line in dump.strip().splitlines() for h in line[6:53].split())
+    key = b"0123456789abcdef0123456789abcdef"
+    assert len(data) == 101 and data[:2] == b"KL" and data[2] == 2 and data[3] == ord("Q")
+    n = data[4]
+    sender = data[5 : 5 + n].decode("ascii")
+    session = int.from_bytes(data[5 + n : 13 + n], "big")
+    counter = int.from_bytes(data[13 + n : 21 + n], "big")
+    body = json.loads(data[21 + n : -32])
+    assert (sender, session, counter) == ("op@lab", 0x1D0C5E55A0B1C2D3, 1765500000000000000)
+    assert body == {"cmd": "STATUS", "args": {}, "to": "kobot-01"}
+    assert hmac.compare_digest(hmac.new(key, data[:-32], hashlib.sha256).digest(), data[-32:])
+    assert data[-32:].hex().startswith("4dd79128") and "4dd79128" in text
+    assert encode_frame(key, KIND_REQUEST, sender, counter, body, session) == data
+
+
 # -- round trips --------------------------------------------------------------------------
 
 
@@ -371,6 +396,15 @@ def test_mutated_and_random_datagrams_never_crash_and_are_counted(robot: Robot, 
         assert robot.calls == [] and srv.accepted == 0
 
 
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(key=st.binary(min_size=1, max_size=200), data=st.binary(max_size=1100))
+def test_the_servers_hmac_is_hmac_sha256(key: bytes, data: bytes) -> None:
+    """The server's precomputed-pad HMAC (wire.Mac) against the standard library's."""
+    from kobot_agent.link.wire import Mac
+
+    assert Mac(key).tag(data) == hmac.new(key, data, hashlib.sha256).digest()
+
+
 @settings(max_examples=500, deadline=None)
 @given(data=st.binary(max_size=1200))
 def test_decode_frame_only_raises_frame_error(data: bytes) -> None:
@@ -425,13 +459,13 @@ def test_junk_is_refused_by_its_header_before_any_hmac(
     server: LinkServer, sock: socket.socket, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Random bytes, another session, a replayed counter: refused without computing a tag."""
-    from kobot_agent.link import server as server_module
+    from kobot_agent.link.wire import Mac
 
     send(sock, server, request(server, 10, sender="known"))
     assert drain(server, 1) == 1
     calls = []
-    real = server_module.authentic
-    monkeypatch.setattr(server_module, "authentic", lambda *a: calls.append(1) or real(*a))
+    real = Mac.verify
+    monkeypatch.setattr(Mac, "verify", lambda *a: calls.append(1) or real(*a))
     junk = [
         os.urandom(100),
         b"KL\x07" + os.urandom(90),

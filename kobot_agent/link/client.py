@@ -41,8 +41,9 @@ from kobot_agent.link.wire import (
 
 #: a counter file is refused above this size (it holds one small JSON object)
 MAX_COUNTER_FILE = 4096
-#: an unanswered request is sent again (the same datagram) this often (s)
-RESEND_S = 0.25
+#: an unanswered request is sent again (the same datagram) this often (s): a datagram lost to a
+#: flood or a full buffer costs this much, not the request
+RESEND_S = 0.1
 
 
 def default_sender() -> str:
@@ -187,7 +188,7 @@ class LinkClient:
         try:
             job.sock, job.sockaddr = socks.to(job.target)
             job.sock.sendto(job.data, job.sockaddr)
-        except OSError as exc:
+        except (OSError, UnicodeError) as exc:  # UnicodeError: a host name IDNA cannot encode
             results[job.index] = LinkError(f"cannot send to {job.target.host}:{job.target.port}: {exc}")
             return
         pending[counter] = job

@@ -35,7 +35,7 @@ from kobot_agent.link.wire import (
     REJECT_REASONS,
     STATE_CHANGING,
     Frame,
-    authentic,
+    Mac,
     body_of,
     encode_frame,
     old_reply,
@@ -92,6 +92,7 @@ class LinkServer:
         if not isinstance(robot_id, str) or not robot_id:
             raise ValueError("the link needs this robot's id")
         self._key = key
+        self._mac = Mac(key)
         self._handler = handler
         self._robot_id = robot_id
         self._clock = clock
@@ -196,7 +197,7 @@ class LinkServer:
             else:
                 self._reject("replayed", addr, sender, counter)
             return
-        if not authentic(self._key, data):
+        if not self._mac.verify(data):
             self._reject("bad_mac", addr)
             return
         body = body_of(data, len(sender))

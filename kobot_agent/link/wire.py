@@ -11,6 +11,7 @@ are recognised, so an old client gets one clear error instead of silence.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import os
@@ -209,6 +210,34 @@ def screen(data: bytes) -> tuple[int, str, int, int] | str:
 def authentic(key: bytes, data: bytes) -> bool:
     """True when the tag at the end of ``data`` is the HMAC of everything before it."""
     return hmac.compare_digest(hmac.digest(key, data[:-TAG_LEN], "sha256"), data[-TAG_LEN:])
+
+
+class Mac:
+    """HMAC-SHA256 under one key with its padded key blocks hashed once (RFC 2104).
+
+    What a server checks for every datagram that passes the header: copying two SHA-256 states
+    is about half the cost of ``hmac.digest``, which hashes the key pads anew each time, so junk
+    with a valid-looking header drains twice as fast.
+    """
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) > 64:  # SHA-256's block: a longer key is hashed first
+            key = hashlib.sha256(key).digest()
+        block = key.ljust(64, b"\0")
+        self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in block))
+        self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in block))
+
+    def tag(self, data: bytes | memoryview) -> bytes:
+        """The HMAC of ``data``."""
+        inner = self._inner.copy()
+        inner.update(data)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.digest()
+
+    def verify(self, data: bytes) -> bool:
+        """True when the last TAG_LEN bytes of ``data`` are the HMAC of the rest."""
+        return hmac.compare_digest(self.tag(memoryview(data)[:-TAG_LEN]), data[-TAG_LEN:])
 
 
 def body_of(data: bytes, n: int) -> dict[str, Any] | None:
