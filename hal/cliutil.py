@@ -16,13 +16,14 @@ import importlib
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, NoReturn
 
-from hal.config import MAX_STRING, Range, show
+from hal.config import MAX_ECHO, MAX_STRING, Range, show
 
 EXIT_USAGE = 2
 
@@ -65,7 +66,17 @@ class Parser(argparse.ArgumentParser):
             self.add_argument("--version", action="version", version=text, help="print the version and exit")
 
     def error(self, message: str) -> NoReturn:
-        fail(message, self.prog)
+        fail(shortened(message), self.prog)
+
+
+#: argparse quotes the value it refuses ("invalid choice: '...'"): at most this much of it
+_QUOTED = re.compile("'([^']{" + str(MAX_ECHO) + "})[^']+'")
+
+
+def shortened(message: str) -> str:
+    """An argparse message with every value it quotes cut to MAX_ECHO characters (a 5000-character
+    --hal value made a 5000-character error line)."""
+    return _QUOTED.sub(r"'\1...'", message)
 
 
 def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
@@ -78,8 +89,13 @@ def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
 def fail(message: str, prog: str | None = None, code: int = EXIT_USAGE) -> NoReturn:
     """Print ``prog: error: message`` (one line) to stderr and exit with ``code``."""
     prog = prog or (sys.argv[0].rsplit("/", 1)[-1] if sys.argv else "kobot")
-    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    print(f"{prog}: error: {one_line(message)}", file=sys.stderr)
     raise SystemExit(code)
+
+
+def one_line(message: object) -> str:
+    """``message`` on one line: every run of whitespace (newlines, carriage returns) one space."""
+    return " ".join(str(message).split())
 
 
 # -- typed options: every number has a range, every path is a path ----------------------------
@@ -131,10 +147,19 @@ def path_arg(text: str) -> Path:
     return Path(path_text(text))
 
 
+#: the longest file name a Linux file system takes (NAME_MAX)
+NAME_MAX = 255
+
+
 def path_text(text: str) -> str:
     """:func:`path_arg`, kept as text (for a device path a library wants as a string)."""
-    if not text.strip() or "\x00" in text or len(text) > MAX_STRING:
-        raise argparse.ArgumentTypeError(f"got {show(text)}, expected a file or folder name")
+    too_long = len(text) > MAX_STRING or any(
+        len(part.encode(errors="replace")) > NAME_MAX for part in text.split("/")
+    )
+    if not text.strip() or too_long or any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise argparse.ArgumentTypeError(
+            f"got {show(text)}, expected a file or folder name (no control characters)"
+        )
     return text
 
 
@@ -209,8 +234,12 @@ def check_output_file(path: str | os.PathLike[str], flag: str, prog: str) -> Non
     not a directory.  The file itself is neither created nor touched.
     """
     path = Path(path)
-    if path.is_dir():
-        fail(f"{flag} {path}: is a directory, expected a file name", prog)
+    try:
+        is_dir = path.is_dir()
+    except OSError as exc:  # a name too long, a loop of symlinks
+        fail(f"{flag} {show(str(path))}: {_reason(exc)}", prog)
+    if is_dir:
+        fail(f"{flag} {show(str(path))}: is a directory, expected a file name", prog)
     try:
         _probe_dir(path.parent if str(path.parent) else Path("."))
     except OSError as exc:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
 
-from hal.config import ConfigError, apply_overrides, build, parse_yaml, ranged, read_yaml_file, require
+from hal.config import ConfigError, apply_overrides, build, parse_yaml, ranged, read_yaml_file, require, show
 from hal.robot import KOBOT, RobotSpec
 from kobot_agent.params import ControllerParams
 from sim_hal.settings import MAX_ROBOTS
@@ -163,7 +163,7 @@ class Scenario:
 def preset_data(name: str) -> dict[str, Any]:
     """A shipped preset's YAML as data."""
     if name not in PRESETS:
-        raise ConfigError(f"unknown scenario {name!r} (known: {', '.join(PRESETS)})")
+        raise ConfigError(f"unknown scenario {show(name)} (known: {', '.join(PRESETS)})")
     text = resources.files("sim_hal").joinpath("scenarios", f"{name}.yaml").read_text()
     data = parse_yaml(text, f"scenario {name}") or {}
     data.setdefault("name", name)
@@ -177,5 +177,5 @@ def load_scenario(name_or_path: str, overrides: Iterable[tuple[str, Any]] = ()) 
     elif name_or_path.endswith((".yaml", ".yml")):
         data = read_yaml_file(name_or_path, "scenario file")
     else:
-        raise ConfigError(f"unknown scenario {name_or_path!r} (known: {', '.join(PRESETS)})")
+        raise ConfigError(f"unknown scenario {show(name_or_path)} (known: {', '.join(PRESETS)})")
     return build(Scenario, apply_overrides(data, overrides))

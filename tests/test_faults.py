@@ -87,6 +87,14 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "link",
+        "a junk flood of 10 000 datagrams/s copying the robot's header (issue 26 item 9: at ~73 000/s "
+        "5 of 20 operator requests went unanswered)",
+        "every operator STATUS answered; the threshold is measured by benchmarks/bench_link_flood.py "
+        "(docs/reliability.md), the physical e-stop is the last line of defence",
+        "tests/test_agent.py::test_operator_requests_win_over_a_10000_per_second_junk_flood",
+    ),
+    Fault(
+        "link",
         "a datagram lost on the way (a flood filled the robot's buffer)",
         "the client sends the same datagram again every 0.25 s; the robot runs it once",
         "tests/test_link.py::test_a_lost_datagram_is_sent_again_and_the_request_still_answered",
@@ -215,6 +223,12 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "state files",
+        "learning states drawn from the validator's accepted set (property)",
+        "each loads, runs a few hundred ticks, saves and loads again",
+        "tests/test_properties.py::test_learning_states_the_validator_accepts_load_and_run",
+    ),
+    Fault(
+        "state files",
         "a method stores NaN or infinity",
         "refused at the update (InvalidUpdate), the state unchanged",
         "tests/test_learning.py::test_a_nan_reward_is_refused_at_the_update_not_at_save_time",
@@ -308,6 +322,12 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "serial",
+        "rejected frames of several kinds within one log window",
+        "the held-back line breaks down every kind it counts (it gave the last increment's only)",
+        "tests/test_mcu_link.py::test_a_held_back_rejection_line_breaks_down_everything_it_counts",
+    ),
+    Fault(
+        "serial",
         "a host that does not read",
         "the MCU never blocks (firmware core and emulator)",
         "tests/test_mcu_link.py::test_the_mcu_never_waits_for_a_host_that_does_not_read",
@@ -392,6 +412,24 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "config",
+        "configs drawn from every key's documented range (property)",
+        "each runs a few hundred ticks on the sim backend, or is one ConfigError line",
+        "tests/test_properties.py::test_configs_drawn_from_the_documented_ranges_run",
+    ),
+    Fault(
+        "config",
+        "hostile values for every option of every tool (property)",
+        "a one-line exit 2, or a run, within a time bound",
+        "tests/test_properties.py::test_hostile_values_for_every_option_are_one_line_exit_2_or_run",
+    ),
+    Fault(
+        "config",
+        "a 600-character state.dir that cannot be created (620 characters echoed)",
+        "one line echoing at most 60 of them, exit 2",
+        "tests/test_cli_style.py::test_a_600_character_state_dir_is_echoed_in_at_most_60",
+    ),
+    Fault(
+        "config",
         "a key given twice (a second controller: section turned RLA into BEECLUST, exit 0)",
         "one line naming the key and both lines, exit 2; in every YAML the project reads",
         "tests/test_input_files.py::test_a_second_controller_section_is_refused_naming_the_key_and_both_lines",
@@ -442,6 +480,12 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "deploy",
+        "a deploy to a RUNNING robot (the test once passed only after the tests before it)",
+        "refused with the reason unless --force; the test deploys its robot itself when run alone",
+        "tests/test_deploy.py::test_a_running_agent_blocks_the_deploy_unless_forced",
+    ),
+    Fault(
+        "deploy",
         "a RUNNING robot that does not answer STATUS (wrong key, lost datagrams)",
         "its deploy is refused with the reason unless --force",
         "tests/test_deploy.py::test_an_active_agent_that_does_not_answer_status_blocks_the_deploy_unless_forced",
@@ -451,6 +495,12 @@ FAULTS: list[Fault] = [
         'an install prefix containing & % " $, a space or a backslash',
         "install.sh refuses it in one line",
         "tests/test_deploy.py::test_install_sh_refuses_a_path_the_unit_would_misread",
+    ),
+    Fault(
+        "deploy",
+        "a KOBOT_PREFIX containing /etc/kobot-agent/ (substituted twice: ExecStart named no file, exit 0)",
+        "the unit rendered in one pass; an ExecStart that is not an executable fails the install",
+        "tests/test_deploy.py::test_install_sh_renders_a_prefix_holding_the_etc_path_once_and_checks_exec_start",
     ),
     Fault(
         "deploy",
@@ -500,6 +550,12 @@ FAULTS: list[Fault] = [
         "systemd's watchdog",
         "READY=1, then WATCHDOG=1 every third of WatchdogSec, STOPPING=1",
         "tests/test_agent.py::test_agent_tells_systemd_ready_and_feeds_the_watchdog",
+    ),
+    Fault(
+        "unit",
+        "a tick as long as the unit's WatchdogSec (agent.tick_s=10: fed once a tick, systemd would kill it)",
+        "fed every third of WatchdogSec while the loop waits",
+        "tests/test_notify.py::test_the_watchdog_is_fed_while_a_long_tick_waits",
     ),
 ]
 

@@ -19,7 +19,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hal.cliutil import Parser, number, path_arg, rounded, strict_json
+from hal.cliutil import Parser, number, one_line, path_arg, rounded, shortened, strict_json
+from hal.config import show
 from kobot_agent import __version__
 from kobot_agent.link import (
     DEFAULT_PORT,
@@ -47,7 +48,7 @@ class UsageError(Exception):
 
 class _Parser(Parser):
     def error(self, message: str) -> Any:  # one line, no usage dump, no SystemExit
-        raise UsageError(message)
+        raise UsageError(shortened(message))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -58,21 +59,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         targets, names = _targets(opts)
         sender = opts.sender or default_sender()
         if not SENDER_RE.fullmatch(sender):
-            raise UsageError(f"--sender {sender!r}: expected 1-64 characters of A-Za-z0-9._@:-")
+            raise UsageError(f"--sender {show(sender)}: expected 1-64 characters of A-Za-z0-9._@:-")
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except (UsageError, KeyFileError, InventoryError) as exc:
-        print(f"kobot-fleet: error: {exc}", file=sys.stderr)
+        print(f"kobot-fleet: error: {one_line(exc)}", file=sys.stderr)
         return 2
     counter_file = opts.counter_file or default_counter_file(sender)
     try:
         client = LinkClient(key, sender, counter_file)
         results = client.request_many(targets, opts.command, opts.timeout)
     except CounterError as exc:  # the counter file or the sender id needs the operator's hand
-        print(f"kobot-fleet: error: {exc}", file=sys.stderr)
+        print(f"kobot-fleet: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except (LinkError, OSError) as exc:
-        print(f"kobot-fleet: error: {exc}", file=sys.stderr)
+        print(f"kobot-fleet: error: {one_line(exc)}", file=sys.stderr)
         return 1
     rows = rounded([_row(name, t, r) for name, t, r in zip(names, targets, results, strict=True)])
     if opts.json:
@@ -120,10 +121,10 @@ def _targets(opts: argparse.Namespace) -> tuple[list[Target], list[str | None]]:
 
 
 def _parse_robot(text: str) -> Target:
-    m = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\](?::(\d+))?|([^\s:\[\]]+)(?::(\d+))?", text)
+    m = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\](?::(\d+))?|([A-Za-z0-9._-]+)(?::(\d+))?", text)
     port = int((m.group(2) or m.group(4) or DEFAULT_PORT) if m else 0)
     if not m or not 1 <= port <= 65535:
-        raise UsageError(f"--robot {text!r}: expected HOST:PORT (or [IPV6]:PORT), port 1..65535")
+        raise UsageError(f"--robot {show(text)}: expected HOST:PORT (or [IPV6]:PORT), port 1..65535")
     return Target(m.group(1) or m.group(3), port)
 
 

@@ -35,6 +35,8 @@ DEFAULTS: dict[str, Any] = {
 #: keys whose mapping is merged key by key with the one in ``defaults:`` (the entry's keys win)
 MERGED = ("config", "install_env")
 ENV_RE = re.compile(r"[A-Z_][A-Z0-9_]*")
+#: a host name or IPv4 address (letters, digits, . - _), or an IPv6 address, bracketed or not
+HOST_RE = re.compile(r"[A-Za-z0-9._-]{1,253}|\[?[0-9A-Fa-f:.]{2,45}\]?")
 SSH_OPTION_RE = re.compile(r"[A-Za-z][A-Za-z0-9]*[= ]\S.*")
 ENTRY_KEYS = ("id", "host", *DEFAULTS)
 
@@ -140,7 +142,7 @@ def _entry(where: str, entry: Any, base: Mapping[str, Any]) -> Robot:
         if key not in ENTRY_KEYS:
             raise InventoryError(f"{where}: {key}: unknown key (known: {', '.join(ENTRY_KEYS)})")
     host = entry.get("host")
-    if not isinstance(host, str) or not host or any(c.isspace() for c in host):
+    if not isinstance(host, str) or not HOST_RE.fullmatch(host):
         raise InventoryError(f"{where}: host: got {show(host)}, expected a host name or address")
     values = {k: _check(where, k, entry[k]) if k in entry else v for k, v in base.items()}
     for key in MERGED:

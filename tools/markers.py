@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hal.cliutil import Parser, check_output_file, fail, number, path_arg, require_module
-from hal.config import ConfigError
+from hal.config import ConfigError, show
 from hal.png import write_png
 from hal.robot import MARKER_IDS
 from kobot_agent import __version__
@@ -193,9 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pages = render_pages(ids, size_mm, dictionary, args.dpi, args.paper)
     except (AttributeError, ValueError) as exc:  # unknown dictionary, id out of range, too big
-        fail(f"{dictionary}, ids {ids}, {size_mm} mm: {exc}", PROG)
+        fail(f"{show(dictionary)}, ids {show(ids)}, {size_mm:g} mm: {show(str(exc))}", PROG)
     except Exception as exc:  # cv2.error: an id the dictionary does not have
-        fail(f"{dictionary}, ids {ids}: {' '.join(str(exc).split())[:200]}", PROG)
+        fail(f"{show(dictionary)}, ids {show(ids)}: {' '.join(str(exc).split())[:200]}", PROG)
     names = [out.with_suffix(".png") if i == 0 else Path(f"{out}-{i + 1}.png") for i in range(len(pages))]
     for name, page in zip(names, pages, strict=True):
         write_png(name, page, args.dpi)

@@ -24,7 +24,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hal.config import unranged
+from hal.config import show, unranged
 from kobot_agent.methods.base import Method
 from kobot_agent.params import CORE_FIELDS
 
@@ -148,7 +148,7 @@ def info(name: str) -> MethodInfo:
     found = registry().get(name)
     if found is None:
         why = f"; {name!r} is installed but failed to load: {_failed[name]}" if name in _failed else ""
-        raise UnknownMethod(f"unknown method {name!r} (known: {', '.join(names())}){why}")
+        raise UnknownMethod(f"unknown method {show(name)} (known: {', '.join(names())}){why}")
     return found
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hal.config import ConfigError, parse_override
+from hal.config import ConfigError, parse_override, show
 from tools.experiments import grids
 from tools.experiments.export import RUN_COLUMNS, rounded
 from tools.experiments.grids import Run
@@ -81,7 +81,7 @@ def parse_set(text: str) -> tuple[str, list[Any]]:
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key or not raw.strip():
-        raise ConfigError(f"--set {text!r}: expected KEY=V1,V2,...")
+        raise ConfigError(f"--set {show(text)}: expected KEY=V1,V2,...")
     if key in RESERVED:
         raise ConfigError(f"--set {key}: set it with {RESERVED[key]}")
     return key, [parse_override(f"{key}={v.strip()}")[1] for v in split_values(raw)]
