@@ -6,6 +6,7 @@ import argparse
 import importlib
 import importlib.machinery
 import importlib.util
+import os
 import subprocess
 import sys
 import threading
@@ -16,6 +17,17 @@ from types import ModuleType
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+
+def provided(available: bool, reason: str, env: str) -> bool:
+    """Whether an optional part of a test can run: False when not ``available`` (the test goes on
+    without it), but a failure naming ``reason`` when ``env`` is "1" (.ci/run provides the thing)."""
+    if not available and os.environ.get(env) == "1":
+        import pytest
+
+        pytest.fail(f"{reason}, but {env}=1 (.ci/run provides it)", pytrace=False)
+    return available
+
 
 #: A thread or process that did not run for this long is stalled (a blocked write, a deadlock),
 #: not merely late: timing checks that add the measured lateness to their bound require less.
@@ -82,21 +94,26 @@ BIN = Path(sys.executable).parent
 TOOLS = {
     "kobot-agent": "kobot_agent.cli",
     "kobot-sim": "sim_hal.cli",
+    "kobot-sim serve": "sim_hal.serve.cli",
     "kobot-hil": "sim_hal.hil.cli",
     "kobot-fleet": "tools.fleet",
     "kobot-experiments": "tools.experiments.cli",
     "kobot-markers": "tools.markers",
     "kobot-calibrate": "tools.calibrate",
+    "kobot-arena": "tools.arena.cli",
+    "kobot-deploy": "tools.deploy",
     "deploy/fleet": None,
 }
 #: the modules ``python -m`` runs for a tool
-MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
+MAIN_MODULES = {"kobot-hil": "sim_hal.hil", "kobot-arena": "tools.arena"}
 
 
 def command(tool: str) -> list[str]:
     """The command line that runs ``tool`` (its console script, else ``python -m``)."""
     if tool == "deploy/fleet":
         return [sys.executable, str(ROOT / "deploy" / "fleet")]
+    if tool == "kobot-sim serve":  # a subcommand
+        return [*command("kobot-sim"), "serve"]
     script = BIN / tool
     return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
 

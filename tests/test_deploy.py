@@ -42,6 +42,8 @@ import numpy
 import pytest
 import yaml
 
+from kobot_agent.methods.base import Outcome
+from kobot_agent.trace import TraceFile, TraceRow
 from tools.fleet import main as kobot_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,9 +55,10 @@ BUILD_IGNORE = shutil.ignore_patterns(
     ".git", ".venv", "build", "dist", "collected", "*.egg-info", "__pycache__", ".*cache", ".hypothesis"
 )
 
-needs_ssh = pytest.mark.skipif(
-    not (SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
-    reason="needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+needs_ssh = pytest.mark.needs(
+    bool(SSHD.exists() and shutil.which("ssh") and shutil.which("ssh-keygen") and shutil.which("rsync")),
+    "needs openssh-server, openssh-client and rsync (.ci/run installs them)",
+    "KOBOT_REQUIRE_SSHD",
 )
 needs_root = pytest.mark.skipif(
     os.geteuid() != 0, reason="deploy/fleet runs install.sh with sudo for non-root logins"
@@ -431,6 +434,23 @@ CALIBRATION = {
 def dry_run(inventory: Path, *args: str) -> subprocess.CompletedProcess[str]:
     argv = [sys.executable, str(FLEET), "--inventory", str(inventory), "deploy", "--dry-run", *args]
     return subprocess.run(argv, capture_output=True, text=True, timeout=60)
+
+
+def test_dry_run_reports_every_problem_of_a_robot_not_only_the_first(tmp_path: Path) -> None:
+    """Issue 27 finding 6: a robot with a typo, a bad value and a missing calibration key: all three."""
+    broken = {k: v for k, v in CALIBRATION.items() if "ticks" not in k}
+    broken |= {"hal.kobot.serial.prot": "/dev/serial0", "hal.kobot.floor.bright": "bright"}
+    inventory = tmp_path / "FLEET.yaml"
+    inventory.write_text(
+        yaml.safe_dump({"robots": [{"id": "kobot-01", "host": "192.0.2.1", "config": broken}]})
+    )
+    proc = dry_run(inventory)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    invalid = [line.strip() for line in proc.stdout.splitlines() if "INVALID" in line]
+    assert len(invalid) == 3, proc.stdout
+    assert any("hal.kobot.serial.prot: unknown key" in line for line in invalid)
+    assert any("hal.kobot.floor.bright" in line for line in invalid)
+    assert any("hal.kobot.odometry.ticks_per_rev: missing" in line for line in invalid)
 
 
 def test_dry_run_names_every_robot_with_an_invalid_config_and_exits_non_zero(tmp_path: Path) -> None:
@@ -960,6 +980,12 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
     inventory = rig.inventory(["robot-a", "robot-b"])
     code, rows, out = rig.fleet(inventory, "restart", "--key-file", rig.key_file)
     assert code == 0 and [r["version"] for r in rows] == [V2, V1], out
+    # robot-a's runs left a rotated trace, written by the agent's own writer (the rig's agents
+    # idle at real-time speed, where an RLA robot takes a minute or more per action)
+    trace = TraceFile(rig.robots["robot-a"].state / "trace.csv", 4096, "robot-a")
+    for i in range(150):
+        assert trace.append(TraceRow(float(i), i + 1, 3, i % 44, 0.5, Outcome.WALL, -1.0))
+    trace.close()
     dest = tmp_path / "collected"
     code, rows, out = rig.fleet(inventory, "collect", "--dest", dest)
     assert code == 0, out
@@ -970,6 +996,13 @@ def test_restart_then_collect_pulls_state_and_logs(rig: Rig, tmp_path: Path) -> 
         assert not (state / "link-counters.json").exists()  # link protocol 2 keeps nothing on disk
         assert (state / "agent.lock").read_text().strip().isdigit()  # the agent's lock, with its pid
         assert f"robot={rid}" in (dest / rid / "agent.log").read_text()
+    collected, messages = dest / "robot-a" / "state", {r["robot"]: r["message"] for r in rows}
+    names = ("trace.csv", "trace.csv.1")
+    for name in names:
+        assert (collected / name).read_bytes() == (rig.robots["robot-a"].state / name).read_bytes()
+    lines = sum(len((collected / name).read_text().splitlines()) - 1 for name in names)
+    assert f"trace: {lines} rows in trace.csv, trace.csv.1" in messages["robot-a"], rows
+    assert ("trace:" in messages["robot-b"]) == (dest / "robot-b" / "state" / "trace.csv").exists()
 
 
 @needs_ssh
@@ -1090,3 +1123,40 @@ def test_a_robot_deployed_without_hal_backend_runs_the_kobot_backend(
         assert (answer["version"], answer["backend"], answer["state"]) == (V2, "kobot", "IDLE")
         code, rows, out = rig.fleet(inventory, "status", "--key-file", rig.key_file)
         assert code == 0 and " kobot " in rows[0]["agent"], out
+
+
+@needs_ssh
+@needs_root
+def test_the_rehearsal_pages_deploy_puts_the_robots_in_one_world(rig: Rig, tmp_path: Path) -> None:
+    """docs/rehearsal.md's last section, its commands as written: deploy/fleet deploys this checkout
+    to the sshd robots with hal.sim.world in their config; they join one world server (whose first
+    tick waits for both, while each answers the health check's STATUS) and kobot-fleet runs them."""
+    from world_rig import ServerProcess
+
+    text = (ROOT / "docs" / "rehearsal.md").read_text().split("## Deploying to the same robots")[1]
+    (block,) = re.findall(r"```sh\n(.*?)```", text, re.S)
+    server = ServerProcess("--robots", "2", "--method", "rla", "--speed", "10")
+    try:
+        config = {rid: {"hal.sim.world": server.url} for rid in ("robot-a", "robot-b")}
+        inventory = rig.inventory(["robot-a", "robot-b"], config)
+        lines = [line for line in block.strip().splitlines() if line.strip()]
+        assert [line.split()[0] for line in lines] == ["deploy/fleet", "kobot-fleet", "kobot-fleet"]
+        env = {**os.environ, "XDG_STATE_HOME": str(rig.tmp / "xdg")}
+        env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
+        outputs = []
+        for line in lines:
+            line = line.replace("FLEET-ssh.yaml", str(inventory)).replace("fleet.key", str(rig.key_file))
+            if line.startswith("deploy/fleet"):
+                line = line.replace("deploy/fleet", f"{sys.executable} deploy/fleet", 1)
+            p = subprocess.run(
+                ["bash", "-c", line], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240
+            )
+            assert p.returncode == 0, (line, p.stdout[-3000:], p.stderr[-3000:])
+            outputs.append(p.stdout)
+        joined = {server.wait_event("joined")["id"] for _ in range(2)}
+        assert joined == {"robot-a", "robot-b"}
+        server.wait_event("started")
+        status = outputs[-1]
+        assert status.count("RUNNING") == 2, status
+    finally:
+        server.stop()

@@ -450,16 +450,26 @@ def base_argv(tool: str, files: dict[str, Path], port: int, out: Path) -> list[s
         "kobot-markers": ["--ids", "0", "1", "--out", str(out / "markers")],
         "kobot-calibrate": ["camera", str(files["tmp"] / "images"), "--out", str(out / "i.yaml")],
         "deploy/fleet": ["--inventory", str(files["inventory"]), "--dry-run"],
+        "kobot-deploy": ["--inventory", str(files["inventory"]), "--dry-run"],
+        "kobot-sim serve": ["--listen", "127.0.0.1:0", "--print-agent-config"],
+        "kobot-arena": [
+            *("validate-steady", "--seeds", "100..100", "--scenarios", "real-4", "--methods", "beeclust"),
+            *("--workers", "1"),
+        ],
     }[tool]
 
 
 #: positional words the base command lines end with (after the options)
-TAIL = {"kobot-fleet": ["status"], "deploy/fleet": ["status"]}
+TAIL = {"kobot-fleet": ["status"], "deploy/fleet": ["status"], "kobot-deploy": ["status"]}
+#: the subcommand whose options are drawn, for a tool that has them
+SUBCOMMAND = {"kobot-calibrate": "camera", "kobot-arena": "validate-steady"}
 
 
 def options(tool: str, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, Any]]:
-    """Every option of ``tool`` that takes a value (kobot-calibrate: its camera subcommand's)."""
-    parser = all_parsers(parser_of(tool, monkeypatch))[1 if tool == "kobot-calibrate" else 0]
+    """Every option of ``tool`` that takes a value (of its :data:`SUBCOMMAND`, if it has one)."""
+    parsers = all_parsers(parser_of(tool, monkeypatch))
+    sub = SUBCOMMAND.get(tool)
+    parser = next(p for p in parsers if p.prog.endswith(f" {sub}")) if sub else parsers[0]
     return [
         (a.option_strings[-1], a)
         for a in parser._actions
@@ -474,6 +484,7 @@ WORK: dict[str, dict[str, Any]] = {
     "kobot-agent": {"--duration": lambda v: v <= 200, "--speed": lambda v: v is None or v >= 1},
     "kobot-sim": {"--duration": lambda v: v <= 200},
     "kobot-hil": {"--duration": lambda v: v <= 30, "--robots": lambda v: v <= 50},
+    "kobot-arena": {"--workers": lambda v: v <= 2},
     "kobot-experiments": {
         "--trials": lambda v: v <= 2,
         "--duration": lambda v: v <= 200,
@@ -483,7 +494,7 @@ WORK: dict[str, dict[str, Any]] = {
 
 #: exit statuses beside 0 and 2 that mean "ran, and a robot failed", not a crash: kobot-fleet when a
 #: robot does not answer (a --robot the value names), deploy/fleet's dry run with an invalid config
-ALLOWED = {"kobot-fleet": (1, 2), "deploy/fleet": (1, 2)}
+ALLOWED = {"kobot-fleet": (1, 2), "deploy/fleet": (1, 2), "kobot-deploy": (1, 2)}
 
 
 def hostile_values(files: dict[str, Path]) -> st.SearchStrategy[str]:

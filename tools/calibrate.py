@@ -29,7 +29,16 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, number, path_arg, path_text, require_module
+from hal.cliutil import (
+    Parser,
+    check_output_file,
+    fail,
+    interruptible,
+    number,
+    path_arg,
+    path_text,
+    require_module,
+)
 from hal.config import range_at
 from hal.kobot import cvcompat
 from hal.kobot.settings import KobotSettings, SerialSettings
@@ -284,6 +293,7 @@ def build_parser() -> Parser:
     return p
 
 
+@interruptible("kobot-calibrate")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.what == "camera":

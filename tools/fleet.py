@@ -19,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hal.cliutil import Parser, number, one_line, path_arg, rounded, shortened, strict_json
+from hal.cliutil import Parser, interruptible, number, one_line, path_arg, rounded, shortened, strict_json
 from hal.config import show
 from kobot_agent import __version__
 from kobot_agent.link import (
@@ -51,6 +51,7 @@ class _Parser(Parser):
         raise UsageError(shortened(message))
 
 
+@interruptible("kobot-fleet")
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (``kobot-fleet = tools.fleet:main``); returns the exit status."""
     try:
