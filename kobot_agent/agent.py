@@ -158,8 +158,8 @@ class Agent:
             "epsilon": None if math.isnan(epsilon) else round(epsilon, 4),
             "trace_rows": meter.trace_rows,
         }
-        # only while trace.csv cannot be written: a kobot robot's STATUS is close to the
-        # datagram's 1024 bytes (docs/link-protocol.md), so nothing is sent that says nothing
+        # only while trace.csv cannot be written: a kobot robot's widest STATUS is 1885 of the
+        # datagram's 2048 bytes (docs/link-protocol.md), so nothing is sent that says nothing
         if self.trace is not None and self.trace.error is not None:
             body["trace_error"] = self.trace.error
         return body

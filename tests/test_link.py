@@ -423,13 +423,13 @@ def test_oversized_is_dropped_even_when_authentic(
         + server.session.to_bytes(8, "big")
         + (5).to_bytes(8, "big")
     )
-    signed = head + json.dumps({"cmd": "START", "args": {"pad": "x" * 1200}}).encode()
+    signed = head + json.dumps({"cmd": "START", "args": {"pad": "x" * 2100}}).encode()
     send(sock, server, signed + hmac.new(KEY, signed, hashlib.sha256).digest())
     send(sock, server, b"\0" * 60000)
     assert drain(server, 2) == 2
     assert server.rejections["oversized"] == 2 and robot.calls == []
     with pytest.raises(ValueError, match="exceeds"):
-        encode_frame(KEY, KIND_REQUEST, "t", 5, {"pad": "x" * 1200})
+        encode_frame(KEY, KIND_REQUEST, "t", 5, {"pad": "x" * 2100})
 
 
 def test_junk_flood_poll_is_bounded(server: LinkServer, sock: socket.socket) -> None:
@@ -600,11 +600,11 @@ def test_client_counters_stop_at_the_wire_limit(tmp_path: Path) -> None:
 def test_a_reply_too_large_for_a_datagram_is_shortened_not_lost(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    """A STATUS after a long fault message once exceeded 1024 bytes and became a bare error."""
+    """A STATUS after a long fault message once exceeded the datagram and became a bare error."""
     fault = "could not open port /dev/serial/by-id/usb-Arduino_0043_95735353130351F0E1C1-if00: " * 3
 
     def handler(command: str, args: dict[str, Any]) -> dict[str, Any]:
-        hal = {"mcu_state": "fault", "last_fault": fault, "serial": {f"c{i}": 10**9 for i in range(60)}}
+        hal = {"mcu_state": "fault", "last_fault": fault, "serial": {f"c{i}": 10**9 for i in range(120)}}
         return {"ok": True, "state": "RUNNING", "epoch": 7, "hal": hal, "wheels": [0, 0]}
 
     client = LinkClient(KEY, "op@bench", tmp_path / "client-counter.json")

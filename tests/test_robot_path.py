@@ -243,3 +243,99 @@ def test_a_looping_replay_camera_keeps_delivering(backend) -> None:
     assert wait_until(lambda: backend.camera.frames > 7, 3.0)
     assert backend.diagnostics()["cam_ended"] is False
     assert backend.camera.source.loops >= 2
+
+
+#: the widest JSON form of each STATUS value a robot on the kobot backend can send: a counter of
+#: 10 digits (a year of 300 events a second), a duration or sum of 7 digits and a sign, 3 decimals;
+#: the bounded ones at their bound
+WIDE_INT, WIDE_FLOAT = 9_999_999_999, -9_999_999.123
+WIDE = {
+    "epoch": 2**53,  # MAX_EPOCH
+    "epsilon": 1.0001,  # 1 + EPSILON_SLACK, at 4 decimals
+    "intensity": 65535.0,  # the mean of four 16-bit floor values, at 1 decimal
+    "lease_remaining_s": 3599.999,
+    "reconnect_window_s": 3599.999,
+    "wheels_mm_s": [-9999, -9999],
+    "mcu_firmware": "255.255.255",
+    "mcu_state": "closed",
+    "last_fault": "f" * 120,  # fault messages are cut to 120 characters for STATUS
+    "last_mcu_error": "e" * 120,
+    # a /dev/serial/by-id path is about 80 characters; a longer port name is the operator's choice
+    "mcu_port": "/dev/serial/by-id/usb-" + "X" * 78,
+    "behaviour": "DRIVE",
+    "state": "STOPPED",
+    "trace_error": "OSError: " + "t" * 160,  # Trace._failed's longest reason
+}
+#: a robot 30 days up (5 million ticks of 0.512 s, 2.6 million s) with ordinary ids and counts
+LONG_RUN = {
+    "int": 999_999_999,
+    "float": 2_592_000.123,
+    "robot_id": "kobot-01",
+    "sender": "operator@lab-station",
+}
+
+
+def widest(value: object, key: str = "", ints: int = WIDE_INT, floats: float = WIDE_FLOAT) -> object:
+    """``value`` at its widest JSON form (:data:`WIDE`, else ``ints`` and ``floats``), same type."""
+    if key in WIDE:
+        return WIDE[key]
+    if isinstance(value, bool) or value is None:
+        return value
+    if isinstance(value, int):
+        return ints
+    if isinstance(value, float):
+        return floats
+    if isinstance(value, dict):
+        return {k: widest(v, k, ints, floats) for k, v in value.items()}
+    if isinstance(value, list):
+        return [widest(v, "", ints, floats) for v in value]
+    return value
+
+
+@pytest.fixture
+def kobot_status(backend, tmp_path) -> dict:
+    """A STATUS body from a robot on the kobot backend: the real backend's report, an RLA agent
+    RUNNING under a lease, a failing trace; every key a reply can carry."""
+    from kobot_agent.agent import Agent
+    from kobot_agent.config import load_config
+    from kobot_agent.runtime import Runtime
+
+    cfg = load_config(
+        None,
+        [
+            ("hal.backend", "kobot"),
+            *((f"hal.kobot.{k}", v) for k, v in flatten(kobot_settings("/dev/null", tmp_path)).items()),
+            ("controller.method", "rla"),
+            ("state.dir", str(tmp_path / "state")),
+        ],
+    )
+    runtime = Runtime(backend, Agent(cfg), np.random.default_rng(1), cfg.agent.tick_s, speed=None)
+    runtime.handle("START", {"lease_s": 3600.0})
+    runtime.intensity = 0.5
+    body = runtime.handle("STATUS", {"lease_s": 3600.0})
+    assert {"mcu_port", "last_fault", "last_mcu_error", "serial", "camera"} <= set(body["hal"]), body
+    body.update(last_save_ok=False, last_reward=-0.5, epsilon=0.5, link_rejected=0, ok=True, trace_error="")
+    return body
+
+
+def test_a_long_run_status_reply_on_the_kobot_backend_fits_a_datagram_whole(kobot_status) -> None:
+    """30 days up, in a fault with every message at its longest: the whole STATUS fits, with room."""
+    from kobot_agent.link.wire import KIND_REPLY, MAX_DATAGRAM, encode_frame
+
+    body = widest(kobot_status, ints=LONG_RUN["int"], floats=LONG_RUN["float"])
+    body["robot_id"] = LONG_RUN["robot_id"]
+    frame = encode_frame(b"k" * 32, KIND_REPLY, LONG_RUN["sender"], 2**64 - 1, body, 2**64 - 1)
+    print(f"a long run's STATUS reply: {len(frame)} of {MAX_DATAGRAM} bytes")
+    assert len(frame) <= MAX_DATAGRAM - 200  # room for a few more fields
+
+
+def test_the_widest_status_reply_on_the_kobot_backend_fits_a_datagram_whole(kobot_status) -> None:
+    """Every value at its widest and 64-character robot and sender ids: still one datagram, whole
+    (nothing ``shortened``); the margin is quoted in docs/link-protocol.md."""
+    from kobot_agent.link.wire import KIND_REPLY, MAX_DATAGRAM, MAX_SENDER_LEN, encode_frame
+
+    body = widest(kobot_status)
+    body["robot_id"] = "r" * 64
+    frame = encode_frame(b"k" * 32, KIND_REPLY, "s" * MAX_SENDER_LEN, 2**64 - 1, body, 2**64 - 1)
+    print(f"the widest STATUS reply: {len(frame)} of {MAX_DATAGRAM} bytes")
+    assert len(frame) <= MAX_DATAGRAM

@@ -30,7 +30,9 @@ OLD_VERSION = 1
 KIND_REQUEST = ord("Q")
 KIND_REPLY = ord("R")
 TAG_LEN = 32
-MAX_DATAGRAM = 1024
+#: a datagram's largest size, either way (protocol 1: 1024, which a kobot robot's STATUS nearly
+#: filled): the widest STATUS a kobot robot can send is 1885 bytes (tests/test_robot_path.py)
+MAX_DATAGRAM = 2048
 MAX_SENDER_LEN = 64
 #: magic, version, kind, n, a 1-byte sender, session, counter, "{}", tag
 MIN_FRAME = len(MAGIC) + 3 + 1 + 8 + 8 + 2 + TAG_LEN
