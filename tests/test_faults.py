@@ -113,6 +113,13 @@ FAULTS: list[Fault] = [
     ),
     Fault(
         "link",
+        "a kobot robot's widest STATUS (64-character ids, every fault message at its longest, the run "
+        "lease and the station's fields: protocol 1's 1024 bytes no longer held it)",
+        "one 2048-byte datagram of protocol 2 holds it whole: 1885 bytes, measured from the real backend",
+        "tests/test_robot_path.py::test_the_widest_status_reply_on_the_kobot_backend_fits_a_datagram_whole",
+    ),
+    Fault(
+        "link",
         "authentic datagrams with arbitrary bodies (fuzzed)",
         "answered or dropped and counted; the handler runs only for a valid, addressed command",
         "tests/test_faults.py::test_fuzzed_authentic_datagrams_through_the_real_server",
