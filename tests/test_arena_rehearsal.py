@@ -72,6 +72,8 @@ def test_the_stations_nas_matches_the_world_servers_ground_truth(tmp_path: Path,
     agents: list[subprocess.Popen] = []
     robots = []
     try:
+        listening = server.stderr.readline()  # the agents join a world that is there
+        assert "listening on" in listening, listening + server.stderr.read()[-2000:]
         for k in range(1, 5):
             rid, port = f"kobot-{k:02d}", free_port()
             cfg = {

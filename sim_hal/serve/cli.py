@@ -162,10 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         if mocap is not None:
             mocap.close()
         fail(str(exc), PROG)
-    _note(
-        f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {args.speed or 'max'})",
-        args,
-    )
+    shown = "max" if speed is None else f"{speed:g}"
+    _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {shown})", args)
     emit({"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping})
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(
