@@ -191,7 +191,7 @@ def test_an_interrupted_sweep_ends_in_one_line_and_leaves_no_process(tmp_path: P
 
 
 def test_kobot_sim_ends_in_one_line_on_sigterm(tmp_path: Path) -> None:
-    argv = [*_tool("kobot-sim"), "--duration", "100000000", "--set", "sim.kernel=python"]
+    argv = [*_tool("kobot-sim"), "--duration", "10000000", "--set", "sim.kernel=python"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = proc.stderr.readline()  # the first progress line: the run (and its handler) is on
