@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.config import ConfigError, require
+from hal.config import ConfigError, ranged, require
 from hal.geometry import wrap_angle
 from hal.kobot.settings import DIST_LENGTHS, LandmarkSettings
 from kobot_agent.params import ControllerParams
@@ -76,45 +76,45 @@ class OverheadSettings:
     #: landmarks' (a 5x5 dictionary never shares a pattern with the landmarks' 4x4 ones)
     dictionary: str = "DICT_5X5_100"
     #: robot-top marker ids [first, last]: a robot's is its inventory mocap_id
-    robot_ids: tuple[int, int] = (1, 63)
+    robot_ids: tuple[int, int] = ranged((1, 63), 0, 999)
     #: the corner markers' ids, lying at corner_points_m in that order
-    corner_ids: tuple[int, int, int, int] = (96, 97, 98, 99)
+    corner_ids: tuple[int, int, int, int] = ranged((96, 97, 98, 99), 0, 999)
     #: edge of the robot-top markers' black square (m): 6.5 cm with a one-module white border
     #: fits a Kobot's 12 cm top
-    robot_marker_m: float = 0.065
+    robot_marker_m: float = ranged(0.065, 0.005, 1, "m")
     #: edge of the corner markers' black square (m)
-    corner_marker_m: float = 0.10
+    corner_marker_m: float = ranged(0.10, 0.005, 1, "m")
     #: height of the robot-top markers above the floor the corner markers lie on (m): measure it
-    marker_height_m: float = 0.10
+    marker_height_m: float = ranged(0.10, 0, 2, "m")
     #: the arena's width (x) and height (y) (m)
-    arena_m: tuple[float, float] = (2.8, 2.8)
+    arena_m: tuple[float, float] = ranged((2.8, 2.8), 0.2, 100, "m")
     #: the corner markers' centres in the arena frame (m), in corner_ids' order; null: each
     #: corner_offset_m outside its corner, diagonally, starting at (0, 0) and going round
     #: counter-clockwise: (-d, -d), (W + d, -d), (W + d, H + d), (-d, H + d)
-    corner_points_m: tuple[Point, Point, Point, Point] | None = None
+    corner_points_m: tuple[Point, Point, Point, Point] | None = ranged(None, -100, 100, "m")
     #: how far outside the arena's corners the corner markers lie, along x and along y (m);
     #: outside, so that no robot ever covers one
-    corner_offset_m: float = 0.15
+    corner_offset_m: float = ranged(0.15, 0, 10, "m")
     #: the robot's heading from its marker's printed up direction (deg, counter-clockwise)
-    heading_offset_deg: float = 0.0
+    heading_offset_deg: float = ranged(0.0, -360, 360, "deg")
     #: frame size asked of a camera device [width, height] (pixels)
-    size: tuple[int, int] = (1280, 960)
+    size: tuple[int, int] = ranged((1280, 960), 32, 8192, "px")
     #: frame rate asked of a camera device, and an image folder's (a video has its own)
-    fps: float = 30.0
+    fps: float = ranged(30.0, 0, 1000, lo_open=True)
     #: intrinsics YAML of this camera, written by kobot-calibrate camera (rescaled to the frames)
     calibration: str | None = None
     #: 3x3 camera matrix at `size`, instead of a calibration file
-    matrix: tuple[Row3, Row3, Row3] | None = None
+    matrix: tuple[Row3, Row3, Row3] | None = ranged(None, -1e6, 1e6)
     #: OpenCV distortion coefficients with matrix (none, 4, 5, 8, 12 or 14)
-    distortion: tuple[float, ...] = ()
+    distortion: tuple[float, ...] = ranged((), -1e3, 1e3, items=(0, 14))
     #: with neither calibration nor matrix: a distortion-free pinhole of this horizontal field of
     #: view (deg), with a warning; a wide lens then misplaces robots by centimetres
-    hfov_deg: float = 80.0
+    hfov_deg: float = ranged(80.0, 1, 179, "deg")
     #: the landmarks' dictionary (hal.kobot.landmarks.dictionary), whose markers the ones above
     #: must not repeat
     landmark_dictionary: str = _LANDMARKS.dictionary
     #: the landmarks' ids (controller.landmark_ids)
-    landmark_ids: tuple[int, ...] = ControllerParams().landmark_ids
+    landmark_ids: tuple[int, ...] = ranged(ControllerParams().landmark_ids, 0, 2**31 - 1)
 
     def __post_init__(self) -> None:
         first, last = self.robot_ids
