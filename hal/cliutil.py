@@ -1,6 +1,8 @@
 """Command-line plumbing shared by the console scripts: one command-line style for every tool.
 
 - :class:`Parser`: one-line errors with exit 2, every default shown in ``--help``, ``--version``;
+- :func:`number`, :func:`path_arg`: argparse types for every number (a documented range, the
+  same :class:`hal.config.Range` the config keys declare, shown in ``--help``) and every path;
 - :func:`require_module`: a missing optional dependency refused in one line naming the fix;
 - :func:`check_output_file`, :func:`check_output_dir`: an unwritable output refused before work;
 - :func:`strict_json`, :func:`rounded`, :func:`csv_number`: numbers as a user reads them (no NaN
@@ -17,12 +19,15 @@ import importlib
 import json
 import math
 import os
+import re
 import signal
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
+
+from hal.config import MAX_ECHO, MAX_STRING, Range, show
 
 EXIT_USAGE = 2
 F = TypeVar("F", bound=Callable[..., int])
@@ -38,7 +43,7 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         default = action.default
-        if (
+        if not (
             not action.option_strings
             or default is None
             or default is argparse.SUPPRESS
@@ -46,8 +51,11 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
             or default == []
             or "default" in text.lower()
         ):
-            return action.help
-        return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+            text = f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+        rng = getattr(action.type, "range", None)
+        if isinstance(rng, Range):  # every number shows its range, declared beside the option
+            text = f"{text} [{rng.describe()}]" if text else f"[{rng.describe()}]"
+        return text or action.help
 
 
 class Parser(argparse.ArgumentParser):
@@ -63,7 +71,17 @@ class Parser(argparse.ArgumentParser):
             self.add_argument("--version", action="version", version=text, help="print the version and exit")
 
     def error(self, message: str) -> NoReturn:
-        fail(message, self.prog)
+        fail(shortened(message), self.prog)
+
+
+#: argparse quotes the value it refuses ("invalid choice: '...'"): at most this much of it
+_QUOTED = re.compile("'([^']{" + str(MAX_ECHO) + "})[^']+'")
+
+
+def shortened(message: str) -> str:
+    """An argparse message with every value it quotes cut to MAX_ECHO characters (a 5000-character
+    --hal value made a 5000-character error line)."""
+    return _QUOTED.sub(r"'\1...'", message)
 
 
 def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
@@ -76,8 +94,78 @@ def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
 def fail(message: str, prog: str | None = None, code: int = EXIT_USAGE) -> NoReturn:
     """Print ``prog: error: message`` (one line) to stderr and exit with ``code``."""
     prog = prog or (sys.argv[0].rsplit("/", 1)[-1] if sys.argv else "kobot")
-    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    print(f"{prog}: error: {one_line(message)}", file=sys.stderr)
     raise SystemExit(code)
+
+
+def one_line(message: object) -> str:
+    """``message`` on one line: every run of whitespace (newlines, carriage returns) one space."""
+    return " ".join(str(message).split())
+
+
+# -- typed options: every number has a range, every path is a path ----------------------------
+
+
+def number(
+    kind: type,
+    lo: float | None = None,
+    hi: float | None = None,
+    unit: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    rng: Range | None = None,
+    words: Mapping[str, Any] | None = None,
+) -> Callable[[str], Any]:
+    """An argparse ``type``: an ``int`` or a finite ``float`` within its documented range.
+
+    The range is ``lo``..``hi`` in ``unit`` (either end open), or ``rng`` (a config key's own,
+    :func:`hal.config.range_at`, so a flag that sets a key checks what the key checks);
+    ``words`` are accepted as they are (``{"max": None}``).  ``--help`` shows the range; a value
+    outside it is one line naming the option, exit 2.
+    """
+    if rng is None:
+        if lo is None or hi is None:
+            raise TypeError("number() needs lo and hi, or rng")
+        rng = Range(lo, hi, unit, lo_open, hi_open)
+    what = "an integer" if kind is int else "a number"
+    extra = "".join(f" or {word!r}" for word in words or ())
+
+    def parse(text: str) -> Any:
+        if words and text in words:
+            return words[text]
+        try:
+            value = kind(text) if kind is int else float(text)
+        except (ValueError, OverflowError):
+            value = None
+        if value is None or (kind is float and not math.isfinite(value)) or not rng.holds(value):
+            raise argparse.ArgumentTypeError(f"got {show(text)}, expected {what} in {rng.describe()}{extra}")
+        return value
+
+    parse.range = rng  # type: ignore[attr-defined]
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def path_arg(text: str) -> Path:
+    """An argparse ``type`` for a file or folder name: not empty, no NUL, at most 4096 characters."""
+    return Path(path_text(text))
+
+
+#: the longest file name a Linux file system takes (NAME_MAX)
+NAME_MAX = 255
+
+
+def path_text(text: str) -> str:
+    """:func:`path_arg`, kept as text (for a device path a library wants as a string)."""
+    too_long = len(text) > MAX_STRING or any(
+        len(part.encode(errors="replace")) > NAME_MAX for part in text.split("/")
+    )
+    if not text.strip() or too_long or any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise argparse.ArgumentTypeError(
+            f"got {show(text)}, expected a file or folder name (no control characters)"
+        )
+    return text
 
 
 # -- interrupts -------------------------------------------------------------------------------
@@ -204,8 +292,12 @@ def check_output_file(path: str | os.PathLike[str], flag: str, prog: str) -> Non
     not a directory.  The file itself is neither created nor touched.
     """
     path = Path(path)
-    if path.is_dir():
-        fail(f"{flag} {path}: is a directory, expected a file name", prog)
+    try:
+        is_dir = path.is_dir()
+    except OSError as exc:  # a name too long, a loop of symlinks
+        fail(f"{flag} {show(str(path))}: {_reason(exc)}", prog)
+    if is_dir:
+        fail(f"{flag} {show(str(path))}: is a directory, expected a file name", prog)
     try:
         _probe_dir(path.parent if str(path.parent) else Path("."))
     except OSError as exc:

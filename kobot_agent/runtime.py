@@ -7,8 +7,9 @@ sleep.  Between ticks it waits in ``select`` on the command link and a signal
 wake-up pipe, so commands are answered at once and SIGTERM ends the wait.
 
 Every tick: count overruns, save the learning state when it changed (at most
-every ``save_every_s``), feed the systemd watchdog (also while a backend waits inside ``read``
-for its world: ``set_wait_hook``).  Any exception from the HAL
+every ``save_every_s``), feed the systemd watchdog (also while waiting for the next tick, so a
+tick longer than ``WatchdogSec`` does not get a healthy agent killed, and while a backend waits
+inside ``read`` for its world: ``set_wait_hook``).  Any exception from the HAL
 or the controller stops the motors first, is logged, and ``run`` returns 1.
 
 A failed save is never taken for a saved state: the state stays unsaved, the save
@@ -357,9 +358,13 @@ class Runtime:
                 deadline = self.clock()  # far behind: do not try to catch up
         watch = [self._wake_r] if link is None else [self._wake_r, link.fileno()]
         while not self._stop:
-            delay = deadline - self.clock()
+            now = self.clock()
+            delay = deadline - now
             if delay <= 0.0:
                 break
+            if self._watchdog_every is not None:  # a tick may be longer than WatchdogSec: feed it here too
+                self._feed_watchdog(now)
+                delay = min(delay, self._last_watchdog + self._watchdog_every - now)
             ready, _, _ = select.select(watch, [], [], delay)
             if self._wake_r in ready:
                 with contextlib.suppress(OSError):
@@ -404,16 +409,3 @@ class Runtime:
         if extra is not None:
             fields.update(extra())
         log.info("status %s", " ".join(f"{k}={v}" for k, v in fields.items()))
-
-
-def parse_speed(text: str) -> float | None:
-    """``"max"`` -> None (no pacing); otherwise a positive factor of real time."""
-    if text == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"--speed {text!r}: expected a positive number or 'max'")
-    return value

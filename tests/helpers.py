@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import importlib.machinery
+import importlib.util
 import os
 import re
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
 from datetime import datetime
-from typing import TypeVar
+from pathlib import Path
+from types import ModuleType
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -88,3 +95,76 @@ def lease_expiry(log: str) -> tuple[datetime, float]:
     late = re.search(r"\(([0-9.]+) s past its end\)", lines[0])
     assert late is not None, lines[0]
     return datetime.fromisoformat(lines[0].split()[0]), float(late.group(1))
+
+
+# -- the tools ----------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+#: every tool: its console script (or deploy/fleet, a script of its own) and the module behind it
+TOOLS = {
+    "kobot-agent": "kobot_agent.cli",
+    "kobot-sim": "sim_hal.cli",
+    "kobot-sim serve": "sim_hal.serve.cli",
+    "kobot-hil": "sim_hal.hil.cli",
+    "kobot-fleet": "tools.fleet",
+    "kobot-experiments": "tools.experiments.cli",
+    "kobot-markers": "tools.markers",
+    "kobot-calibrate": "tools.calibrate",
+    "kobot-arena": "tools.arena.cli",
+    "kobot-deploy": "tools.deploy",
+    "deploy/fleet": None,
+}
+#: the modules ``python -m`` runs for a tool
+MAIN_MODULES = {"kobot-hil": "sim_hal.hil", "kobot-arena": "tools.arena"}
+
+
+def command(tool: str) -> list[str]:
+    """The command line that runs ``tool`` (its console script, else ``python -m``)."""
+    if tool == "deploy/fleet":
+        return [sys.executable, str(ROOT / "deploy" / "fleet")]
+    if tool == "kobot-sim serve":  # a subcommand
+        return [*command("kobot-sim"), "serve"]
+    script = BIN / tool
+    return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
+
+
+def tool_module(tool: str, monkeypatch: Any) -> ModuleType:
+    """The module whose ``main(argv)`` is ``tool`` (deploy/fleet loaded from its script)."""
+    if tool != "deploy/fleet":
+        return importlib.import_module(TOOLS[tool])
+    loader = importlib.machinery.SourceFileLoader("deploy_fleet", str(ROOT / "deploy" / "fleet"))
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader("deploy_fleet", loader))
+    monkeypatch.setitem(sys.modules, "deploy_fleet", module)  # its dataclasses look it up
+    loader.exec_module(module)  # a script without the .py suffix
+    return module
+
+
+class Captured(Exception):
+    def __init__(self, parser: argparse.ArgumentParser) -> None:
+        self.parser = parser
+
+
+def parser_of(tool: str, monkeypatch: Any) -> argparse.ArgumentParser:
+    """The parser a tool's main() builds (caught at parse_args, before anything runs)."""
+    module = tool_module(tool, monkeypatch)
+
+    def capture(self: argparse.ArgumentParser, *args: object, **kwargs: object) -> None:
+        raise Captured(self)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", capture)
+    try:
+        module.main([])
+    except Captured as caught:
+        return caught.parser
+    raise AssertionError(f"{tool}: main() did not parse its arguments")
+
+
+def all_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """``parser`` and every subcommand's parser under it."""
+    out = [parser]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out += all_parsers(sub)
+    return out

@@ -141,7 +141,7 @@ def test_the_server_streams_every_slots_true_pose_at_the_mocap_rate(tmp_path: Pa
     [
         (["--listen", "nowhere"], "--listen 'nowhere': expected HOST:PORT"),
         (["--listen", "0.0.0.0:0"], "--allow-remote"),
-        (["--speed", "0"], "--speed '0'"),
+        (["--speed", "0"], "--speed: got '0'"),
         (["--stepping", "realtime"], "needs a finite --speed"),
         (["--agents", "11"], "agents 11: expected 0..10"),
         (["--ids", "a,a"], "distinct robot ids"),

@@ -43,7 +43,7 @@ from typing import Any
 
 import yaml
 
-from hal.cliutil import Parser, interruptible
+from hal.cliutil import Parser, interruptible, number, one_line, path_arg, shortened
 from hal.config import ConfigError, apply_overrides, to_dict
 from kobot_agent import __version__ as PROJECT_VERSION
 from kobot_agent.config import SYSTEM_STATE_DIR, AgentConfig, load_config
@@ -114,7 +114,7 @@ class StepFailed(Exception):
 
 class _Parser(Parser):
     def error(self, message: str) -> Any:
-        raise UsageError(message)
+        raise UsageError(shortened(message))
 
 
 # --- talking to one robot -------------------------------------------------------------------
@@ -765,18 +765,20 @@ def parser(prog: str = PROG, checkout: Path | None = None) -> argparse.ArgumentP
         description="Deploy and manage kobot-agent on robots over SSH.",
         version=PROJECT_VERSION,
     )
-    p.add_argument("--inventory", required=True, metavar="FLEET.yaml", help="the fleet inventory")
+    p.add_argument(
+        "--inventory", required=True, type=path_arg, metavar="FLEET.yaml", help="the fleet inventory"
+    )
     p.add_argument("command", choices=COMMANDS, help="what to do on every selected robot")
     add_limit_option(p)
-    p.add_argument("--parallel", type=int, default=4, metavar="N", help="robots at a time")
+    p.add_argument("--parallel", type=number(int, 1, 64), default=4, metavar="N", help="robots at a time")
     p.add_argument("--dry-run", action="store_true", help="print the plan; build, copy and connect nothing")
     p.add_argument("--force", action="store_true", help="deploy even where the agent is RUNNING")
-    p.add_argument("--key-file", type=Path, metavar="K", help="fleet key (required for deploy)")
+    p.add_argument("--key-file", type=path_arg, metavar="K", help="fleet key (required for deploy)")
     what = p.add_mutually_exclusive_group()
-    what.add_argument("--wheel", type=Path, help="deploy this wheel instead of building one")
+    what.add_argument("--wheel", type=path_arg, help="deploy this wheel instead of building one")
     what.add_argument(
         "--source",
-        type=Path,
+        type=path_arg,
         default=checkout,
         help="build the wheel from this tree (default: the checkout; installed, give this or --wheel)",
     )
@@ -785,10 +787,14 @@ def parser(prog: str = PROG, checkout: Path | None = None) -> argparse.ArgumentP
     p.add_argument(
         "--transfer", choices=("auto", "rsync", "scp"), default="auto", help="copy with (auto: rsync if any)"
     )
-    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S", help="ssh connect timeout")
-    p.add_argument("--health-timeout", type=float, default=30.0, metavar="S", help="wait for a healthy agent")
-    p.add_argument("--min-free-mb", type=int, default=200, metavar="MB", help="free disk a robot needs")
-    p.add_argument("--dest", default="collected", help="collect: local folder")
+    seconds = number(float, 0, 3600, "s", lo_open=True)
+    p.add_argument("--connect-timeout", type=seconds, default=10.0, metavar="S", help="ssh connect timeout")
+    p.add_argument(
+        "--health-timeout", type=seconds, default=30.0, metavar="S", help="wait for a healthy agent"
+    )
+    megabytes = number(int, 0, 10**7, "MB")
+    p.add_argument("--min-free-mb", type=megabytes, default=200, metavar="MB", help="free disk a robot needs")
+    p.add_argument("--dest", type=path_arg, default="collected", help="collect: local folder")
     p.add_argument("--json", action="store_true", help="also one JSON list of the rows on the last line")
     return p
 
@@ -807,8 +813,6 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG, checkout: Path | N
         opts.prog = prog
         robots = load_inventory(opts.inventory)
         robots = limited(robots, opts.limit)
-        if opts.parallel < 1 or opts.health_timeout <= 0:
-            raise UsageError("--parallel and --health-timeout must be positive")
         if opts.transfer == "auto":
             opts.transfer = "rsync" if shutil.which("rsync") else "scp"
         for robot in robots:
@@ -823,7 +827,7 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG, checkout: Path | N
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except (UsageError, InventoryError, KeyFileError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     if opts.dry_run:
         wheel = str(opts.wheel) if opts.wheel else f"built from {opts.source} (pip wheel --no-deps)"
@@ -840,7 +844,7 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG, checkout: Path | N
             try:
                 ctx.wheel = opts.wheel.resolve() if opts.wheel else build_wheel(opts.source, Path(tmp))
             except UsageError as exc:
-                print(f"{prog}: error: {exc}", file=sys.stderr)
+                print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
                 return 1
             ctx.version = wheel_version(ctx.wheel)
             print(f"{prog}: deploying {ctx.wheel.name} to {len(robots)} robots", file=sys.stderr)

@@ -37,9 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from hal.cliutil import Parser, check_output_file, fail, interruptible, require_module
-from hal.config import ConfigError
+from hal.cliutil import Parser, check_output_file, fail, interruptible, number, path_arg, require_module
+from hal.config import ConfigError, show
 from hal.png import write_png
+from hal.robot import MARKER_IDS
 from kobot_agent import __version__
 
 PROG = "kobot-markers"
@@ -210,23 +211,23 @@ def build_parser() -> Parser:
         "camera's four floor markers)",
     )
     p.add_argument(
-        "--config", type=Path, help="landmarks: agent config to take ids, size and dictionary from"
+        "--config", type=path_arg, help="landmarks: agent config to take ids, size and dictionary from"
     )
     p.add_argument(
         "--arena-config",
-        type=Path,
+        type=path_arg,
         help="robots, corners: kobot-arena's config file (its overhead section: ids, size, dictionary)",
     )
     p.add_argument(
         "--ids",
-        type=int,
+        type=number(int, MARKER_IDS.lo, MARKER_IDS.hi),
         nargs="+",
         help="marker ids (default: controller.landmark_ids; robots: the first ten of overhead.robot_ids; "
         "corners: overhead.corner_ids)",
     )
     p.add_argument(
         "--size-mm",
-        type=float,
+        type=number(float, 1, 1000, "mm"),
         help=f"edge of the black square in mm (default: the config's, {lm.marker_length_m * 1000:g} for "
         "landmarks, overhead.robot_marker_m or overhead.corner_marker_m)",
     )
@@ -234,10 +235,10 @@ def build_parser() -> Parser:
         "--dictionary",
         help=f"ArUco dictionary (default: the config's, {lm.dictionary} for landmarks, overhead.dictionary)",
     )
-    p.add_argument("--dpi", type=float, default=300.0, help="print resolution")
+    p.add_argument("--dpi", type=number(float, 72, 2400), default=300.0, help="print resolution")
     p.add_argument("--paper", choices=sorted(PAPERS_MM), default="a4", help="paper size")
     p.add_argument(
-        "--out", type=Path, default=Path("markers"), help="output path without suffix (OUT.png, OUT.pdf)"
+        "--out", type=path_arg, default=Path("markers"), help="output path without suffix (OUT.png, OUT.pdf)"
     )
     return p
 
@@ -293,9 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pages = render_pages(ids, size_mm, dictionary, args.dpi, args.paper, **layout)
     except (AttributeError, ValueError) as exc:  # unknown dictionary, id out of range, too big
-        fail(f"{dictionary}, ids {ids}, {size_mm} mm: {exc}", PROG)
+        fail(f"{show(dictionary)}, ids {show(ids)}, {size_mm:g} mm: {show(str(exc))}", PROG)
     except Exception as exc:  # cv2.error: an id the dictionary does not have
-        fail(f"{dictionary}, ids {ids}: {' '.join(str(exc).split())[:200]}", PROG)
+        fail(f"{show(dictionary)}, ids {show(ids)}: {' '.join(str(exc).split())[:200]}", PROG)
     names = [out.with_suffix(".png") if i == 0 else Path(f"{out}-{i + 1}.png") for i in range(len(pages))]
     for name, page in zip(names, pages, strict=True):
         write_png(name, page, args.dpi)

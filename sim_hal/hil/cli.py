@@ -2,21 +2,33 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, add_set_option, fail, interruptible
-from hal.config import ConfigError, parse_override
+from hal.cliutil import Parser, add_set_option, fail, interruptible, number, path_arg
+from hal.config import ConfigError, parse_override, range_at, show
 from hal.rundir import claim
 from kobot_agent import __version__
 from kobot_agent.config import ROBOT_ID
 from kobot_agent.methods.registry import names as method_names
 from sim_hal import kernel, provenance
-from sim_hal.cli import OUT_FILES, print_summary, write_outputs
+from sim_hal.cli import OUT_FILES, SEED, print_summary, write_outputs
 from sim_hal.hil.run import MCUS, HilRun
-from sim_hal.scenario import PRESETS, load_scenario
+from sim_hal.scenario import PRESETS, Scenario, load_scenario
+
+
+def camera_size(text: str) -> tuple[int, int]:
+    """``WxH`` (argparse type), each side 32..4096 pixels."""
+    w, sep, h = text.partition("x")
+    side = number(int, 32, 4096)
+    try:
+        if not sep:
+            raise argparse.ArgumentTypeError("")
+        return side(w), side(h)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"got {show(text)}, expected WxH, each 32..4096 pixels") from None
 
 
 def build_parser() -> Parser:
@@ -26,13 +38,15 @@ def build_parser() -> Parser:
         version=__version__,
     )
     p.add_argument("--scenario", help=f"preset ({', '.join(PRESETS)}) or a YAML file (default: paper-static)")
+    robots = number(int, rng=range_at(Scenario, "robots"))
     p.add_argument(
-        "--robots", type=int, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
+        "--robots", type=robots, help="swarm size N (robot 0 on the kobot path; default: the scenario's)"
     )
+    duration = number(float, rng=range_at(Scenario, "duration"))
     p.add_argument(
-        "--duration", type=float, help="simulated seconds (default: 300; with --world: until the run ends)"
+        "--duration", type=duration, help="simulated seconds (default: 300; with --world: until the run ends)"
     )
-    p.add_argument("--seed", type=int, help="random seed (default: 1)")
+    p.add_argument("--seed", type=SEED, help="random seed (default: 1)")
     p.add_argument(
         "--world",
         metavar="tcp://HOST:PORT",
@@ -45,11 +59,16 @@ def build_parser() -> Parser:
     p.add_argument(
         "--noise-deg",
         dest="noise_deg",
-        type=float,
+        type=number(float, rng=range_at(Scenario, "noise.sigma_deg")),
         help="odometry noise sigma_n (deg; default: the scenario's)",
     )
     add_set_option(p, "override any scenario or controller parameter by dotted key")
-    p.add_argument("--camera-size", default="320x240", help="emulated camera resolution WxH")
+    p.add_argument(
+        "--camera-size",
+        default="320x240",
+        type=camera_size,
+        help="emulated camera resolution WxH (32..4096 each)",
+    )
     p.add_argument(
         "--mcu",
         choices=MCUS,
@@ -65,7 +84,7 @@ def build_parser() -> Parser:
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument(
         "--out",
-        type=Path,
+        type=path_arg,
         help="write kobot-sim's files (nas.csv, summary.json, world.json, run.yaml, scenario.yaml) here",
     )
     p.add_argument("--force", action="store_true", help="replace an earlier run's files in --out")
@@ -92,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides += [parse_override(text) for text in args.overrides]
         scenario = load_scenario(args.scenario or "paper-static", overrides)
-        size = _size(args)
+        size = args.camera_size
     except (ConfigError, ValueError) as exc:
         fail(str(exc), "kobot-hil")
     _check_firmware(args)
@@ -123,11 +142,6 @@ def main(argv: list[str] | None = None) -> int:
     return _run(run, scenario.duration, progress, args, start)
 
 
-def _size(args: Any) -> tuple[int, int]:
-    w, _, h = args.camera_size.partition("x")
-    return int(w), int(h)
-
-
 def _check_firmware(args: Any) -> None:
     if args.firmware is not None and args.mcu != "firmware":
         fail("--firmware needs --mcu firmware", "kobot-hil")
@@ -149,7 +163,7 @@ def _main_world(args: Any) -> int:
         fail("--world needs --id ID (1-64 characters of A-Za-z0-9._-)", "kobot-hil")
     try:
         parse_world_url(args.world)
-        size = _size(args)
+        size = args.camera_size
     except ValueError as exc:
         fail(f"--world: {exc}" if "--" not in str(exc) else str(exc), "kobot-hil")
     _check_firmware(args)
@@ -191,7 +205,7 @@ def _run(run: HilRun, duration: float | None, progress: Any, args: Any, start: f
         scenario, seed = run.swarm.scenario, run.swarm.seed
         provenance.describe_run(
             args.out, scenario, prog="kobot-hil", argv=args.argv, kernel=summary["kernel"], seed=seed,
-            extra={"mcu": args.mcu, "camera_size": list(_size(args)), "camera_fov_deg": run.camera_fov_deg},
+            extra={"mcu": args.mcu, "camera_size": [*args.camera_size], "camera_fov_deg": run.camera_fov_deg},
         )  # fmt: skip
         write_outputs(args.out, run.swarm, {**summary, "parameters": provenance.parameters(scenario)})
     print_summary(summary, args.json)

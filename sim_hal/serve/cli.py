@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hal.cliutil import Parser, add_set_option, check_output_dir, fail, strict_json
-from hal.config import ConfigError, parse_override, to_dict
+from hal.cliutil import Parser, add_set_option, check_output_dir, fail, number, path_arg, strict_json
+from hal.config import ConfigError, parse_override, range_at, to_dict
 from kobot_agent import __version__
 from kobot_agent.methods.registry import names as method_names
-from sim_hal.cli import NAS_COLUMNS, print_summary, write_csv, write_learning
+from sim_hal.cli import NAS_COLUMNS, SEED, print_summary, write_csv, write_learning
 from sim_hal.scenario import PRESETS, Scenario, load_scenario
 from sim_hal.serve.server import STEPPINGS, TickView, WorldServer
 from sim_hal.serve.wire import DEFAULT_PORT
@@ -33,6 +33,8 @@ PROG = "kobot-sim serve"
 #: series.csv: nas.csv's samples with the server's own figures at the same instants
 SERIES_COLUMNS = ("t", "nas", "robots_in_world", "connected", "late_commands", "overruns", "wall_s")
 SHORTHANDS = {"method": "controller.method", "robots": "robots", "duration": "duration"}
+#: the numeric shorthands' types: their scenario keys' ranges
+SHORTHAND_TYPES = ((int, "robots"), (float, "duration"))
 _LISTEN = re.compile(r"(?:\[([0-9A-Fa-f:.]+)\]|([^\s:\[\]]+)):(\d{1,5})")
 
 
@@ -49,11 +51,12 @@ def build_parser() -> Parser:
         choices=method_names(),
         help="the scenario's method, the peers' and --print-agent-config's (sets controller.method)",
     )
-    p.add_argument("--robots", type=int, help="robot slots N (sets robots; default: the scenario's)")
+    robots, duration = (number(kind, rng=range_at(Scenario, key)) for kind, key in SHORTHAND_TYPES)
+    p.add_argument("--robots", type=robots, help="robot slots N (sets robots; default: the scenario's)")
     p.add_argument(
-        "--duration", type=float, help="simulated seconds (sets duration; default: the scenario's)"
+        "--duration", type=duration, help="simulated seconds (sets duration; default: the scenario's)"
     )
-    p.add_argument("--seed", type=int, default=1, help="random seed (same seed, same join order: same run)")
+    p.add_argument("--seed", type=SEED, default=1, help="random seed (same seed, same join order: same run)")
     add_set_option(p, "override any scenario or controller parameter by dotted key (docs/scenarios.md)")
     p.add_argument(
         "--listen", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT", help="TCP address (port 0: any)"
@@ -61,7 +64,12 @@ def build_parser() -> Parser:
     p.add_argument(
         "--allow-remote", action="store_true", help="allow a --listen or --web address beyond loopback"
     )
-    p.add_argument("--speed", default="max", help="times real time, or 'max' (as fast as the robots answer)")
+    p.add_argument(
+        "--speed",
+        type=number(float, 0.001, 1e6, words={"max": None}),
+        default="max",
+        help="times real time, or 'max' (as fast as the robots answer)",
+    )
     p.add_argument(
         "--stepping",
         choices=STEPPINGS,
@@ -71,20 +79,36 @@ def build_parser() -> Parser:
     p.add_argument("--peers", action="store_true", help="slots without a robot are simulated peers, not idle")
     p.add_argument(
         "--agents",
-        type=int,
+        type=number(int, 0, range_at(Scenario, "robots").hi),
         help="the first tick waits until this many robots have joined (default: N, with --peers 0)",
     )
     p.add_argument("--ids", help="ID,ID,...: the robot ids that may join, in slot order (default: any)")
     p.add_argument("--mocap", metavar="URL", help="stream true poses as NatNet: natnet://HOST:PORT")
     p.add_argument(
-        "--mocap-rate", type=float, default=120.0, metavar="HZ", help="NatNet frames per wall second"
+        "--mocap-rate",
+        type=number(float, 0, 1000, "Hz", lo_open=True),
+        default=120.0,
+        metavar="HZ",
+        help="NatNet frames per wall second",
     )
-    p.add_argument("--mocap-noise-m", type=float, default=0.0, metavar="M", help="NatNet position jitter (m)")
     p.add_argument(
-        "--mocap-dropout", type=float, default=0.0, metavar="P", help="probability a body is sent untracked"
+        "--mocap-noise-m",
+        type=number(float, 0, 1, "m"),
+        default=0.0,
+        metavar="M",
+        help="NatNet position jitter (m)",
     )
     p.add_argument(
-        "--out", type=Path, help="write nas.csv, series.csv, summary.json, world.json (and peers' learning)"
+        "--mocap-dropout",
+        type=number(float, 0, 1),
+        default=0.0,
+        metavar="P",
+        help="probability a body is sent untracked",
+    )
+    p.add_argument(
+        "--out",
+        type=path_arg,
+        help="write nas.csv, series.csv, summary.json, world.json (and peers' learning)",
     )
     p.add_argument("--json", action="store_true", help="events as JSON lines on stdout, the summary last")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -105,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides = [(k, getattr(args, f)) for f, k in SHORTHANDS.items() if getattr(args, f) is not None]
         scenario = load_scenario(args.scenario, overrides + [parse_override(t) for t in args.overrides])
         host, port = parse_listen(args.listen)
-        speed = parse_speed(args.speed)
+        speed = args.speed
         ids = tuple(i.strip() for i in args.ids.split(",")) if args.ids else ()
     except (ConfigError, ValueError) as exc:
         fail(str(exc), PROG)
@@ -138,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         if mocap is not None:
             mocap.close()
         fail(str(exc), PROG)
-    _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {args.speed})", args)
+    shown = "max" if speed is None else f"{speed:g}"
+    _note(f"listening on {server.url} ({len(server.slots)} slots, {stepping}, speed {shown})", args)
     listening = {"event": "listening", "url": server.url, "robots": len(server.slots), "stepping": stepping}
     if mocap is not None:  # where a NatNet client sends NAT_CONNECT (data port - 1 unless that was taken)
         listening["mocap"] = {"url": args.mocap, "command_port": mocap.command_port}
@@ -192,18 +217,6 @@ def parse_listen(text: str) -> tuple[str, int]:
     if not m or int(m.group(3)) > 65535:
         raise ValueError(f"--listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:{DEFAULT_PORT}")
     return m.group(1) or m.group(2), int(m.group(3))
-
-
-def parse_speed(text: str) -> float | None:
-    if text == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"--speed {text!r}: expected a positive number or 'max'")
-    return value
 
 
 def _host(host: str) -> str:

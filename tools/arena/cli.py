@@ -24,9 +24,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hal.cliutil import Parser, fail, strict_json
-from hal.config import ConfigError, build, parse_override
+from hal.cliutil import Parser, fail, number, path_arg, strict_json
+from hal.config import ConfigError, build, parse_override, range_at, show
 from kobot_agent import __version__
+from tools.arena.config import StationConfig
 from tools.inventory import InventoryError, add_limit_option, limited, load_inventory
 
 PROG = "kobot-arena"
@@ -46,7 +47,7 @@ def build_parser() -> Parser:
         _experiment_options(q, control=q is run)
     cal = sub.add_parser("calibrate", help="fit the tracker -> arena transform from bodies at known points")
     cal.add_argument("--source", metavar="URL", help="pose source (default: the config's source)")
-    cal.add_argument("--config", type=Path, metavar="FILE", help="station config file (source, up)")
+    cal.add_argument("--config", type=path_arg, metavar="FILE", help="station config file (source, up)")
     cal.add_argument("--up", choices=("y", "z"), help="the tracker's up axis (default: the config's, y)")
     cal.add_argument(
         "--point",
@@ -55,21 +56,33 @@ def build_parser() -> Parser:
         metavar="BODY=X,Y",
         help="a rigid body (its id, or a robot id of --inventory) at arena point X,Y m (two or more)",
     )
-    cal.add_argument("--inventory", type=Path, metavar="FLEET.yaml", help="to name bodies by robot id")
-    cal.add_argument("--seconds", type=float, default=3.0, metavar="S", help="average the stream over S s")
+    cal.add_argument("--inventory", type=path_arg, metavar="FLEET.yaml", help="to name bodies by robot id")
+    cal.add_argument(
+        "--seconds",
+        type=number(float, 0, 600, "s", lo_open=True),
+        default=3.0,
+        metavar="S",
+        help="average the stream over S s",
+    )
     cal.add_argument("--json", action="store_true", help="the fit as JSON on the last line of stdout")
     rep = sub.add_parser("replay", help="recompute NAS, steady state and summary from a run's poses.csv")
-    rep.add_argument("run", type=Path, metavar="RUN_DIR|POSES.csv", help="a run folder or a poses CSV")
+    rep.add_argument("run", type=path_arg, metavar="RUN_DIR|POSES.csv", help="a run folder or a poses CSV")
     rep.add_argument(
         "--scenario",
         metavar="NAME",
         help="the cue's scenario (default: the run's summary.json; needed without)",
     )
     rep.add_argument(
-        "--hold-s", type=float, metavar="S", help="hold a lost pose this long (default: the run's)"
+        "--hold-s",
+        type=number(float, rng=range_at(StationConfig, "hold_s")),
+        metavar="S",
+        help="hold a lost pose this long (default: the run's)",
     )
     rep.add_argument(
-        "--until", type=float, metavar="SECONDS", help="end at the first frame at or after this run time"
+        "--until",
+        type=number(float, 0, 1e9, "s", lo_open=True),
+        metavar="SECONDS",
+        help="end at the first frame at or after this run time",
     )
     rep.add_argument(
         "--set",
@@ -79,7 +92,7 @@ def build_parser() -> Parser:
         metavar="KEY=VALUE",
         help="scenario key, or station.KEY for the station's config (station.steady.tol=0.05)",
     )
-    rep.add_argument("--out", type=Path, metavar="DIR", help="write series.csv and summary.json here")
+    rep.add_argument("--out", type=path_arg, metavar="DIR", help="write series.csv and summary.json here")
     rep.add_argument("--force", action="store_true", help="write into a non-empty --out")
     rep.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
     _view_options(rep, tui=False)
@@ -96,19 +109,34 @@ def build_parser() -> Parser:
         metavar="A,B",
         help="beeclust, lba, rla (the scenario's schedule), rla-cyclical, rla-vdbe",
     )
-    val.add_argument("--lag", type=int, metavar="N", help="rule lag (samples; default: one window)")
-    val.add_argument("--tol", type=float, metavar="X", help="rule tolerance (default: the rule's, 0.05)")
     val.add_argument(
-        "--min-fraction", type=float, metavar="F", help="not steady before F of the phase (default: 0.7)"
+        "--lag",
+        type=number(int, rng=range_at(StationConfig, "steady.lag")),
+        metavar="N",
+        help="rule lag (samples; default: one window)",
     )
-    val.add_argument("--workers", type=int, default=2, metavar="N", help="parallel simulations")
+    val.add_argument(
+        "--tol",
+        type=number(float, rng=range_at(StationConfig, "steady.tol")),
+        metavar="X",
+        help="rule tolerance (default: the rule's, 0.05)",
+    )
+    val.add_argument(
+        "--min-fraction",
+        type=number(float, rng=range_at(StationConfig, "steady.min_fraction")),
+        metavar="F",
+        help="not steady before F of the phase (default: 0.7)",
+    )
+    val.add_argument(
+        "--workers", type=number(int, 1, 64), default=2, metavar="N", help="parallel simulations"
+    )
     val.add_argument("--json", action="store_true", help="the table as JSON on the last line of stdout")
     return p
 
 
 def _experiment_options(q: argparse.ArgumentParser, control: bool) -> None:
     q.add_argument(
-        "--inventory", type=Path, required=True, metavar="FLEET.yaml", help="the robots (and mocap_id)"
+        "--inventory", type=path_arg, required=True, metavar="FLEET.yaml", help="the robots (and mocap_id)"
     )
     add_limit_option(q)
     key_help = "fleet key file (mode 0600)" + ("" if control else "; without it, tracking only")
@@ -133,7 +161,7 @@ def _experiment_options(q: argparse.ArgumentParser, control: bool) -> None:
     )
     q.add_argument(
         "--out",
-        type=Path,
+        type=path_arg,
         metavar="DIR",
         help="the run folder (poses.csv, series.csv, events.jsonl, summary.json)",
     )
@@ -144,15 +172,23 @@ def _experiment_options(q: argparse.ArgumentParser, control: bool) -> None:
             action="store_true",
             help="run without robots that do not answer or are not tracked",
         )
-        q.add_argument("--lease-s", type=float, metavar="S", help="run lease (default: the config's, 10)")
         q.add_argument(
-            "--collect", type=Path, metavar="DIR", help="after the run: deploy/fleet collect into DIR"
+            "--lease-s",
+            type=number(float, rng=range_at(StationConfig, "lease_s")),
+            metavar="S",
+            help="run lease (default: the config's, 10)",
+        )
+        q.add_argument(
+            "--collect", type=path_arg, metavar="DIR", help="after the run: deploy/fleet collect into DIR"
         )
     q.add_argument(
-        "--hold-s", type=float, metavar="S", help="hold a lost pose this long (default: the config's, 1)"
+        "--hold-s",
+        type=number(float, rng=range_at(StationConfig, "hold_s")),
+        metavar="S",
+        help="hold a lost pose this long (default: the config's, 1)",
     )
     q.add_argument("--up", choices=("y", "z"), help="the tracker's up axis (default: the config's, y)")
-    q.add_argument("--config", type=Path, metavar="FILE", help="station config file (docs/arena.md)")
+    q.add_argument("--config", type=path_arg, metavar="FILE", help="station config file (docs/arena.md)")
     q.add_argument(
         "--set",
         dest="overrides",
@@ -234,7 +270,7 @@ def _until(text: str | None) -> tuple[float | None, bool]:
     except ValueError:
         seconds = math.nan
     if not (math.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"--until {text!r}: expected 'steady' or a number of seconds > 0")
+        raise ValueError(f"--until {show(text)}: expected 'steady' or a number of seconds > 0")
     return seconds, False
 
 
@@ -406,7 +442,7 @@ def _link(args: argparse.Namespace, robots: list[Any], settings: Any) -> Any:
         fail(str(exc), PROG)
     sender = args.sender or default_sender()
     if not SENDER_RE.fullmatch(sender):
-        fail(f"--sender {sender!r}: expected 1-64 characters of A-Za-z0-9._@:-", PROG)
+        fail(f"--sender {show(sender)}: expected 1-64 characters of A-Za-z0-9._@:-", PROG)
     try:
         client = LinkClient(key, sender, args.counter_file or default_counter_file(sender))
     except (ValueError, CounterError) as exc:
@@ -496,15 +532,17 @@ def _points(args: argparse.Namespace) -> dict[int, tuple[float, float]]:
             if not (math.isfinite(x) and math.isfinite(y)):
                 raise ValueError
         except ValueError:
-            raise ValueError(f"--point {text!r}: expected BODY=X,Y (metres)") from None
+            raise ValueError(f"--point {show(text)}: expected BODY=X,Y (metres)") from None
         if name.strip().isdigit():
             body = int(name)
         elif name in ids:
             body = ids[name]
         else:
-            raise ValueError(f"--point {text!r}: {name!r} is neither a body id nor a robot of --inventory")
+            raise ValueError(
+                f"--point {show(text)}: {show(name)} is neither a body id nor a robot of --inventory"
+            )
         if body in out:
-            raise ValueError(f"--point {text!r}: body {body} given twice")
+            raise ValueError(f"--point {show(text)}: body {body} given twice")
         out[body] = (x, y)
     return out
 
@@ -627,7 +665,15 @@ def _validate(args: argparse.Namespace) -> int:
     print(format_table(report), file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(strict_json(report))
-    return 0 if report["agrees"] else 1
+    if report["agrees"]:
+        return 0
+    need = report["agreement_required"]
+    short = [f"{g['name']} ({g['within']:.0%})" for g in report["groups"] if g["within"] < need]
+    print(
+        f"kobot-arena validate-steady: within in fewer than {need:.0%} of the runs: " + ", ".join(short),
+        file=sys.stderr,
+    )
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from hal.config import ConfigError, apply_overrides, build, read_yaml_file, require
+from hal.config import ConfigError, apply_overrides, build, ranged, read_yaml_file, require
 from tools.arena.sources import Transform2D
 from tools.arena.steady import SteadyRule
 
@@ -29,45 +29,37 @@ class StationConfig:
     #: the tracker's floor plane -> the arena frame (kobot-arena calibrate prints it)
     transform: Transform2D = field(default_factory=Transform2D)
     #: a robot whose tracking is lost keeps its last pose this long (s), then it is left out of NAS
-    hold_s: float = 1.0
+    hold_s: float = ranged(1.0, 0, 3600, "s")
     #: the run lease sent with START and renewed by every STATUS poll (s): how long the robots go on
     #: running if the station dies
-    lease_s: float = 10.0
+    lease_s: float = ranged(10.0, 0, 3600, "s", lo_open=True, doc="the robots' limit")
     #: STATUS poll period (s)
-    poll_s: float = 1.0
+    poll_s: float = ranged(1.0, 0.1, 60, "s")
     #: how long each link request waits for its reply (s)
-    link_timeout_s: float = 0.5
+    link_timeout_s: float = ranged(0.5, 0, 10, "s", lo_open=True)
     #: before START: how long to read the stream to see every robot's body (s)
-    wait_s: float = 3.0
+    wait_s: float = ranged(3.0, 0, 600, "s")
     #: the run stops (the robots too) after this long without a pose frame (s)
-    max_silence_s: float = 30.0
+    max_silence_s: float = ranged(30.0, 0, 86400, "s", lo_open=True)
     #: NAS samples at multiples of nas.interval_s on the source's own clock (a rehearsal: the world
     #: server's ground truth samples at those times) instead of counting from the run's start
     align_samples: bool = False
     #: poses.csv: a row per robot every this many source seconds (and at every NAS sample)
-    poses_every_s: float = 0.2
+    poses_every_s: float = ranged(0.2, 0.001, 3600, "s")
     #: NatNet: how long to wait for the server's answer to NAT_CONNECT (s)
-    connect_timeout_s: float = 1.0
+    connect_timeout_s: float = ranged(1.0, 0, 60, "s", lo_open=True)
     #: the steady-state rule (tools/arena/steady.py)
     steady: SteadyRule = field(default_factory=SteadyRule)
     #: the overhead camera's settings (tools/arena/sources/overhead.py, docs/arena.md)
     overhead: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        require(0 <= self.hold_s <= 3600, "hold_s", self.hold_s, "0..3600 s")
-        require(0 < self.lease_s <= 3600, "lease_s", self.lease_s, "0 < lease_s <= 3600 (the robots' limit)")
-        require(0.1 <= self.poll_s <= 60, "poll_s", self.poll_s, "0.1..60 s")
-        require(0 < self.link_timeout_s <= 10, "link_timeout_s", self.link_timeout_s, "0 < s <= 10")
         require(
             self.poll_s < self.lease_s,
             "poll_s",
             self.poll_s,
             "less than lease_s (every poll renews the lease)",
         )
-        require(0 <= self.wait_s <= 600, "wait_s", self.wait_s, "0..600 s")
-        require(self.max_silence_s > 0, "max_silence_s", self.max_silence_s, "> 0")
-        require(self.poses_every_s > 0, "poses_every_s", self.poses_every_s, "> 0")
-        require(0 < self.connect_timeout_s <= 60, "connect_timeout_s", self.connect_timeout_s, "0 < s <= 60")
 
 
 def load_station_config(path: str | Path | None, overrides: Iterable[tuple[str, Any]] = ()) -> StationConfig:

@@ -39,7 +39,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from hal.config import require
+from hal.config import ranged
 
 #: the documented acceptance: a run is within when its shortfall is at most this many spreads ...
 WITHIN_SPREADS = 2.0
@@ -53,19 +53,13 @@ class SteadyRule:
     """The steady-state rule's parameters (config ``steady.*``)."""
 
     #: samples in the moving mean; null: the scenario's nas.steady_samples (the paper's 100)
-    window: int | None = None
+    window: int | None = ranged(None, 1, 1_000_000)
     #: compare the moving mean with itself this many samples earlier; null: one window
-    lag: int | None = None
+    lag: int | None = ranged(None, 1, 1_000_000)
     #: the largest change of the moving mean over the lag that counts as steady (NAS)
-    tol: float = 0.05
+    tol: float = ranged(0.05, 0, 1, lo_open=True)
     #: never steady before this fraction of the phase's planned length (0: from the first lag)
-    min_fraction: float = 0.7
-
-    def __post_init__(self) -> None:
-        require(self.window is None or self.window >= 1, "window", self.window, ">= 1")
-        require(self.lag is None or self.lag >= 1, "lag", self.lag, ">= 1")
-        require(0 < self.tol <= 1, "tol", self.tol, "0 < tol <= 1")
-        require(0 <= self.min_fraction <= 1, "min_fraction", self.min_fraction, "0..1")
+    min_fraction: float = ranged(0.7, 0, 1)
 
     def not_before(self, start: float, length: float | None) -> float:
         """The earliest t_steady of a phase from ``start`` planned ``length`` s long (None: unknown)."""

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from hal.config import show
 from tools.arena.steady import (
     AGREEMENT,
     WITHIN_SPREADS,
@@ -51,9 +52,9 @@ def parse_seeds(text: str) -> list[int]:
         else:
             seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise ValueError(f"--seeds {text!r}: expected A..B or a comma-separated list") from None
+        raise ValueError(f"--seeds {show(text)}: expected A..B or a comma-separated list") from None
     if not seeds or min(seeds) < 0:
-        raise ValueError(f"--seeds {text!r}: expected one or more seeds >= 0")
+        raise ValueError(f"--seeds {show(text)}: expected one or more seeds >= 0")
     return seeds
 
 
@@ -62,7 +63,7 @@ def parse_methods(text: str) -> list[str]:
     methods = [m.strip() for m in text.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
-        raise ValueError(f"--methods {text!r}: expected some of {', '.join(METHODS)}")
+        raise ValueError(f"--methods {show(text)}: expected some of {', '.join(METHODS)}")
     return methods
 
 

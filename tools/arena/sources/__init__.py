@@ -23,6 +23,7 @@ from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+from hal.config import ranged
 from hal.geometry import wrap_angle
 
 SCHEMES = ("natnet", "overhead", "replay")
@@ -79,9 +80,10 @@ class Transform2D:
     shifted.  ``kobot-arena calibrate`` fits it; the identity is the default.
     """
 
-    theta_deg: float = 0.0
-    tx: float = 0.0
-    ty: float = 0.0
+    theta_deg: float = ranged(0.0, -360, 360, "deg")
+    #: the tracker's floor origin in the arena frame (a tracker's volume is a room: 1 km is plenty)
+    tx: float = ranged(0.0, -1000, 1000, "m")
+    ty: float = ranged(0.0, -1000, 1000, "m")
 
     def __post_init__(self) -> None:
         for name in ("theta_deg", "tx", "ty"):
