@@ -23,8 +23,10 @@ add_compile_options(-Wall -Wextra -Wpedantic -Werror)
 file(GLOB CORE_SOURCES CONFIGURE_DEPENDS core/src/*.cpp)
 add_library(kobot_core STATIC ${CORE_SOURCES})
 target_include_directories(kobot_core PUBLIC core/src)
-# the core must build without anything a microcontroller lacks
-target_compile_options(kobot_core PRIVATE -fno-exceptions -fno-rtti -Wconversion -Wshadow)
+# the core must build without anything a microcontroller lacks; and no cast may raise a
+# pointer's alignment (-Wcast-align=strict warns on every target, not only where it traps): the
+# wire's fields sit at odd offsets, so they are assembled from bytes (tests/test_core.cpp)
+target_compile_options(kobot_core PRIVATE -fno-exceptions -fno-rtti -Wconversion -Wshadow -Wcast-align=strict)
 
 add_executable(kobot-mcu-sim host/sim_main.cpp host/sim_board.cpp)
 target_link_libraries(kobot-mcu-sim PRIVATE kobot_core)

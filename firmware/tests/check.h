@@ -4,13 +4,17 @@
 
 #include <stdio.h>
 
-#include <functional>
-#include <string>
 #include <vector>
+
+// A test is a plain function, held by its address: binding the function itself to a reference
+// (as std::function's constructor does) is what GCC's UndefinedBehaviorSanitizer rejects on ARM
+// Thumb code, whose function addresses are odd (the Thumb bit), as "reference binding to
+// misaligned address".
+typedef void (*TestBody)();
 
 struct TestCase {
     const char* name;
-    std::function<void()> body;
+    TestBody body;
 };
 
 inline std::vector<TestCase>& test_registry() {
@@ -24,12 +28,12 @@ inline int& check_failures() {
 }
 
 struct TestRegistrar {
-    TestRegistrar(const char* name, std::function<void()> body) { test_registry().push_back({name, body}); }
+    TestRegistrar(const char* name, TestBody body) { test_registry().push_back({name, body}); }
 };
 
-#define TEST(name)                                        \
-    static void test_##name();                            \
-    static TestRegistrar registrar_##name(#name, test_##name); \
+#define TEST(name)                                          \
+    static void test_##name();                              \
+    static TestRegistrar registrar_##name(#name, &test_##name); \
     static void test_##name()
 
 #define CHECK(cond)                                                               \

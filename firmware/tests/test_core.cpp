@@ -149,6 +149,69 @@ TEST(crc_has_the_check_value_and_continues) {
     CHECK_EQ(crc16(digits + 5, 4, crc16(digits, 5)), 0x29B1);
 }
 
+// The wire is packed (docs/mcu-protocol.md section 4): a SENSOR body has its floor values at
+// offset 7, its encoders at 15, each range at 24 + 3 k, so its fields sit at odd addresses. The
+// core reads and writes every multi-byte field a byte at a time, never through a wider pointer,
+// which an AVR forgives but an ARM Cortex-M0 faults on. Here at every offset of a buffer, and
+// whole frames built at, encoded into and fed to the core from odd addresses; a load or store
+// through a misaligned pointer would abort this test (UBSan's alignment check, on any machine).
+TEST(fields_and_frames_work_at_any_address) {
+    alignas(8) uint8_t buf[8 + body::kSensor + 1 + kMaxFrame + 8];
+    for (size_t off = 0; off < 8; off++) {
+        uint8_t* p = buf + off;
+        put_u32(p, 0x89ABCDEFu);
+        CHECK(p[0] == 0xEF && p[1] == 0xCD && p[2] == 0xAB && p[3] == 0x89);
+        CHECK_EQ(get_u16(p + 1), 0xABCD);
+        CHECK_EQ(get_i16(p + 2), -30293);  // 0x89AB
+        put_u16(p + 1, 0x0102);
+        CHECK(p[0] == 0xEF && p[1] == 0x02 && p[2] == 0x01 && p[3] == 0x89);
+    }
+    SensorReport r;
+    memset(&r, 0, sizeof r);
+    r.time_ms = 0x01020304u;
+    r.cmd_seq = 0xBEEF;
+    r.floor[1] = 1023;
+    r.encoder_right = -2;
+    r.rab[7].kind = kRabRobot;
+    r.rab[7].range_mm = 0x1234;
+    uint8_t* body = buf + 1;
+    size_t n = put_sensor(body, r);
+    CHECK_EQ(n, body::kSensor);
+    CHECK_EQ(get_u16(body + 2), 0x0102);
+    CHECK_EQ(get_u16(body + 4), 0xBEEF);
+    CHECK_EQ(get_u16(body + 9), 1023);
+    CHECK(get_u16(body + 19) == 0xFFFE && get_u16(body + 21) == 0xFFFF);
+    CHECK(body[23 + 3 * 7] == kRabRobot && get_u16(body + 24 + 3 * 7) == 0x1234);
+    uint8_t* out = body + n + 1;  // buf + 49: odd again
+    Header h = {1, msg::kSensor, 0x0305};
+    size_t len = encode_frame(h, body, n, out);
+    CHECK_EQ(len, 1 + 4 + body::kSensor + 2 + 1);  // one COBS overhead byte, the 0x00 delimiter
+    Receiver rx;
+    Receiver::Result last = Receiver::kNothing;
+    for (size_t i = 0; i < len; i++) last = rx.feed(out[i]);
+    CHECK(last == Receiver::kFrame && rx.payload_len() == 4 + body::kSensor);
+    if (last == Receiver::kFrame) {
+        CHECK_EQ(get_u16(rx.payload() + 2), 0x0305);
+        CHECK(memcmp(rx.payload() + 4, body, n) == 0);
+    }
+    // a HELLO and a WHEELS from an odd address: the reply echoes the HELLO's seq, and the next
+    // SENSOR report names the WHEELS as the command it applied
+    Rig rig;
+    Bytes hello = frame(1, msg::kHello, 0x0203, kHelloBody);
+    Bytes wheels = frame(1, msg::kWheels, 0x0204, wheels_body(-300, 300));
+    Bytes stream(1, 0);  // stream[1] is odd: a vector's storage is aligned for any type
+    stream.insert(stream.end(), hello.begin(), hello.end());
+    stream.insert(stream.end(), wheels.begin(), wheels.end());
+    rig.fw.receive(stream.data() + 1, stream.size() - 1, 0);
+    run(rig.fw, 0, 20);
+    std::vector<Decoded> frames = rig.board.take();
+    const Decoded* reply = last_of(frames, msg::kHelloReply);
+    const Decoded* s = last_of(frames, msg::kSensor);
+    CHECK(reply && get_u16(&reply->body[4]) == 0x0203);
+    CHECK(s && get_u16(&s->body[4]) == 0x0204 && (s->body[6] & kFlagCmdValid));
+    CHECK(rig.fw.target(0) == -140 && rig.fw.target(1) == 140);  // the default limit, 140 mm/s
+}
+
 TEST(cobs_reference_vectors) {
     struct V {
         Bytes raw, enc;
