@@ -323,4 +323,5 @@ def _camera(cam: CameraSettings, detector: Any, source: FrameSource | None) -> L
             source = open_source(cam.source, cam.size, cam.fps, loop=cam.loop)
         except (OSError, ImportError, RuntimeError) as exc:
             raise BackendFault(f"camera {cam.source!r}: {exc}") from None
-    return LandmarkCamera(source, detector, max_age_s=cam.max_age_s).start()
+    clock = getattr(source, "clock", time.monotonic)  # the clock of the source's capture times
+    return LandmarkCamera(source, detector, max_age_s=cam.max_age_s, clock=clock).start()

@@ -1,8 +1,9 @@
 """Camera sources and the landmark camera: frames in, timestamped sightings out.
 
 Every source has one small interface: ``read()`` returns ``(capture_time, gray)`` — the
-capture time on ``time.monotonic()``'s clock, the frame a uint8 HxW array — or None when no
-frame came (end of a replay, a failed grab); ``close()`` releases the device.
+capture time on ``time.monotonic()``'s clock (or the source's own ``clock``), the frame a uint8
+HxW array — or None when no frame came (end of a replay, a failed grab); ``close()`` releases
+the device.
 
 :class:`LandmarkCamera` runs capture and detection on a daemon thread, so the control tick
 never waits for the camera: it takes the latest sightings with their capture time, and
@@ -31,7 +32,12 @@ VIDEO_SUFFIXES = frozenset({".avi", ".mp4", ".mkv", ".mov", ".h264", ".mjpeg", "
 
 
 class FrameSource(Protocol):
-    """Anything that yields grayscale frames with their capture time."""
+    """Anything that yields grayscale frames with their capture time.
+
+    Capture times are ``time.monotonic()`` unless the source names another clock as its
+    ``clock`` attribute (the HIL's rendered camera: simulated time), which the backend's
+    :class:`LandmarkCamera` then judges their age by.
+    """
 
     def read(self) -> tuple[float, np.ndarray] | None: ...
 
@@ -261,7 +267,7 @@ class LandmarkCamera:
     act on old sightings, as the robot has moved since.  Counters: ``frames`` read,
     ``detections`` (sightings summed over frames), ``errors`` (exceptions in the loop);
     ``source_ended`` tells that a replay has run out.
-    ``clock`` must be the sources' clock (``time.monotonic``); tests may pass another.
+    ``clock`` must be the source's clock (``time.monotonic`` or its ``clock``, see FrameSource).
     """
 
     def __init__(

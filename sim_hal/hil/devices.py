@@ -11,6 +11,7 @@ import dataclasses
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -81,8 +82,16 @@ class SimRobot:
 class SimCamera:
     """A FrameSource rendering what robot 0's camera sees, one frame per published pose."""
 
-    def __init__(self, renderer: PinholeRenderer, markers: list[Marker], mount: CameraMount) -> None:
+    def __init__(
+        self,
+        renderer: PinholeRenderer,
+        markers: list[Marker],
+        mount: CameraMount,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """``clock`` stamps the frames; a LandmarkCamera reading them judges their age by it."""
         self.renderer, self.markers, self.mount = renderer, markers, mount
+        self.clock = clock
         self.rendered: tuple[int, float] = (-1, -math.inf)  # (generation, capture time) of the last frame
         self._cond = threading.Condition()
         self._pose: Pose | None = None
@@ -118,7 +127,7 @@ class SimCamera:
         )
         near = [k for k in self.markers if (k.x - x) ** 2 + (k.y - y) ** 2 < 2.0]
         image = self.renderer.render(pose, near)
-        t = time.monotonic()
+        t = self.clock()
         self.rendered = (gen, t)
         return t, image
 

@@ -20,6 +20,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,11 @@ from hal.kobot.mcu_emulator import SensorValues
 from hal.kobot.protocol import PROTOCOL_VERSION, Error, Heartbeat, Message, cobs_decode, cobs_encode, encode
 
 BINARY = "kobot-mcu-sim"
+#: How long the program may take to answer (open its pty, report its counters, exit when told)
+#: before it counts as hung.  Not a deadline: whether it is still running is checked all along,
+#: so a dead program fails at once, and a slow one (the sanitizers' start under emulation or on a
+#: loaded machine takes seconds) is waited for.
+HANG_S = 120.0
 
 
 class FirmwareUnavailable(RuntimeError):
@@ -185,8 +191,9 @@ class FirmwareMcu:
             t = threading.Thread(target=target, name=f"firmware-{name}", daemon=True)
             t.start()
             self._threads.append(t)
-        if not self._plugged.wait(5.0):
-            self.close()
+        if not self._await(self._plugged.is_set):
+            with contextlib.suppress(FirmwareCrashed):
+                self.close()
             raise FirmwareCrashed(f"{binary} did not open a pty: {self._stderr_tail()}")
         self._feed_once()
         return self
@@ -202,7 +209,7 @@ class FirmwareMcu:
         with contextlib.suppress(OSError):
             proc.stdin.close()  # type: ignore[union-attr]
         try:
-            proc.wait(timeout=5.0)
+            proc.wait(timeout=HANG_S)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -258,10 +265,10 @@ class FirmwareMcu:
         """Open a fresh pty (and point ``link_path`` at it)."""
         self._plugged.clear()
         self._command("plug")
-        if not self._plugged.wait(5.0):
+        if not self._await(self._plugged.is_set):
             raise FirmwareCrashed(f"kobot-mcu-sim did not reopen its pty: {self._stderr_tail()}")
 
-    def stats(self, timeout: float = 2.0) -> dict[str, int]:
+    def stats(self) -> dict[str, int]:
         """The core's counters (frames_rx, crc_errors, ..., watchdog_trips) and max_pass_us.
 
         ``max_pass_us`` is the longest time between two passes of the program's loop so far: the
@@ -270,7 +277,18 @@ class FirmwareMcu:
         while not self._stats.empty():
             self._stats.get_nowait()
         self._command("stats")
-        return self._stats.get(timeout=timeout)
+        if not self._await(lambda: not self._stats.empty()):
+            raise FirmwareCrashed(f"kobot-mcu-sim did not report its counters: {self._stderr_tail()}")
+        return self._stats.get_nowait()
+
+    def _await(self, ready: Callable[[], bool]) -> bool:
+        """Wait for ``ready()`` while the program runs (up to HANG_S); False if it never was."""
+        deadline = time.monotonic() + HANG_S
+        while not ready():
+            if not self.alive() or time.monotonic() > deadline:
+                return ready()
+            time.sleep(0.002)
+        return True
 
     # -- the threads ----------------------------------------------------------------------
 

@@ -31,7 +31,11 @@ from sim_hal.hil.devices import (
 from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
 
-SYNC_TIMEOUT_S = 2.0
+#: A lock-step wait ends without its condition only when what it waits for has stopped (the
+#: microcontroller's thread or program, the camera thread) or after this long, a hang: how long a
+#: tick takes is the machine's business (a loaded or an emulated CPU), not a fault, and the run
+#: stays the same for a seed however slow it is.  Each such wait counts in ``sync_timeouts``.
+SYNC_TIMEOUT_S = 60.0
 #: the microcontrollers robot 0 can run on
 MCUS = ("emulator", "firmware")
 
@@ -62,7 +66,9 @@ class HilRun:
             Marker(lm.marker_id, lm.x, lm.y, MOUNT.z, math.atan2(lm.ny, lm.nx), MARKER_EDGE_M)
             for lm in self.swarm.world.landmarks
         ]
-        self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT)
+        # frames are stamped in simulated time, which stands still while a tick waits: a frame of
+        # the current pose is fresh however long its detection took, one of the last tick's is not
+        self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT, clock=lambda: self.swarm.t)
         self.mcu = mcu
         if mcu == "firmware":
             from sim_hal.hil.firmware import FirmwareMcu, resolve
@@ -177,8 +183,10 @@ class HilRun:
         self.close()
 
     def _sensors_current(self) -> bool:
-        latest, want = self.backend.link.latest(), self.robot.values
-        if latest is None:
+        """The link holds a fresh report (as ``read`` requires) of the current world state."""
+        link, want = self.backend.link, self.robot.values
+        latest = link.latest()
+        if latest is None or link.fault is not None:
             return False
         r = latest.report
         return (r.encoder_left, r.encoder_right, r.floor, r.rab) == (
@@ -193,10 +201,14 @@ class HilRun:
         latest = self.backend.camera.latest() if self.backend.camera else None
         return latest is not None and gen == self.camera.generation and latest.capture_time == t
 
+    def _alive(self) -> bool:
+        camera = self.backend.camera
+        return self.emulator.alive() and (camera is None or camera.running)
+
     def _wait(self, condition: Any) -> None:
         deadline = time.monotonic() + SYNC_TIMEOUT_S
         while not condition():
-            if time.monotonic() > deadline:
+            if not self._alive() or time.monotonic() > deadline:
                 self.sync_timeouts += 1
                 return
             time.sleep(0.0005)
