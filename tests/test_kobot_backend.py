@@ -6,6 +6,7 @@ source; every wait is bounded.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -502,20 +503,35 @@ def test_the_agent_rides_out_mcu_resets_and_ends_only_after_the_window(tmp_path:
 
 
 def test_the_agent_waits_for_a_firmware_update_instead_of_exiting(tmp_path: Path) -> None:
-    """A reply in another protocol version: retried slowly, and the agent runs once it speaks v1."""
+    """A reply in another protocol version: retried slowly, and the agent runs once it speaks v1.
+
+    Timed by the link's own promises, from its first handshake, not from the agent's start
+    (Python takes 0.3 s to start here, seconds on a Pi or an emulated CPU): each retry opens the
+    port again, which starts with the lone 0x00 of docs/mcu-protocol.md §7, at most once per
+    ``backoff_max`` (1 s), and the backend waits ``reconnect_window_s`` for an update.
+    """
     pytest.importorskip("serial")
+    from hal.kobot.mcu import McuLinkConfig
     from hal.kobot.mcu_emulator import McuEmulator
 
     port = str(tmp_path / "ttyKOBOT")
     robot = open_floor()
+    window, pace = 10.0, McuLinkConfig().backoff_max
     old = McuEmulator(protocol_version=2, link_path=port).start()
-    proc = agent(port, tmp_path, "hal.kobot.serial.reconnect_window_s=10")
+    proc = agent(port, tmp_path, f"hal.kobot.serial.reconnect_window_s={window:g}")
     try:
-        time.sleep(2.5)
-        assert proc.poll() is None and 2 <= old.hellos_rx <= 5  # once a second, not in a loop
+        assert wait_until(lambda: old.hellos_rx or proc.poll() is not None, 60.0)  # however slow the start
+        # within its window the agent keeps retrying: three handshakes take two retry periods
+        assert wait_until(lambda: len(old.empty_frames) >= 3 or proc.poll() is not None, window)
+        assert proc.poll() is None
+        opens = list(old.empty_frames)
+        gaps = [b - a for a, b in itertools.pairwise(opens)]
+        # once a second, not in a loop (an arrival is noticed up to one emulator pass late)
+        assert len(opens) >= 3 and min(gaps) >= pace - old.max_pass_s, (gaps, old.max_pass_s)
+        assert old.hellos_rx >= len(opens) and old.wheels_rx == 0  # each asked; the motors never commanded
         old.close()
         with McuEmulator(robot.sensors, robot.on_wheels, link_path=port):  # the updated firmware
-            assert wait_until(lambda: robot.last == (140, 140), 8.0)
+            assert wait_until(lambda: robot.last == (140, 140), window)  # it walks within the window
             assert proc.poll() is None
             proc.terminate()
             assert proc.wait(timeout=5.0) == 0

@@ -317,7 +317,14 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
         try:
             host.send(Hello())
             host.send(Wheels(100, 100))
-            time.sleep(2.0)  # the host reads nothing: the pty's 20 kB buffer fills within a second
+
+            def dropped() -> int:
+                return mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
+
+            # the host reads nothing: the pty's 20 kB buffer fills (within a second here, later
+            # on a slower CPU: the MCU's own pace, not a fixed time) and what does not fit is
+            # dropped, not waited for
+            assert wait_until(lambda: dropped() > 100, 60.0, every=0.05)
             assert motors.last == (0, 0) and mcu.watchdog_trips == 1
             # The loop never waited for the host (a blocking write would stall it until the host
             # reads, 1.7 s on, far over STALL_S); and the deadman stopped the motors at the loop's
@@ -326,8 +333,6 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
             gap = longest_pass(mcu)
             assert gap < STALL_S
             assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + gap + 0.002
-            dropped = mcu.stats()["tx_dropped"] if mcu_kind == "firmware" else mcu.tx_dropped
-            assert dropped > 100  # what did not fit was dropped, not waited for
             host.pump(0.3)  # the host reads again: whole frames, from the next one on
             host.received.clear()
             rejected = host.rejected()
@@ -490,7 +495,16 @@ def test_frame_faults_are_logged_at_once_then_at_most_every_fault_log_every(
     emulator: Any, caplog: pytest.LogCaptureFixture
 ) -> None:
     caplog.set_level(logging.WARNING, logger="hal.kobot.mcu")
-    with McuLink(config(emulator, fault_log_every=0.6)) as lk:
+
+    def logged() -> list[str]:
+        return [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+
+    def counts() -> list[int]:
+        return [int(line.split(": ")[1].split()[0]) for line in logged()]
+
+    every = 0.6
+    with McuLink(config(emulator, fault_log_every=every)) as lk:
+        t0 = time.monotonic()
         for _ in range(10):
             emulator.inject_corrupt()
         assert wait_until(lambda: lk.stats().crc_errors == 10, 1.0)
@@ -499,12 +513,15 @@ def test_frame_faults_are_logged_at_once_then_at_most_every_fault_log_every(
             emulator.inject_corrupt()
             time.sleep(0.01)
         assert wait_until(lambda: lk.stats().crc_errors == 30, 1.0)
-        time.sleep(0.9)
-    lines = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
-    assert 2 <= len(lines) <= 3, lines  # not 30
-    counts = [int(line.split(": ")[1].split()[0]) for line in lines]
-    assert "bad CRC" in lines[0] and counts[0] <= 10  # the first at once, with what came with it
-    assert sum(counts) == 30  # what was held back is summed up, nothing is lost
+        # what was held back comes out within `every` of the last rejection (however late the
+        # link's thread runs): summed up, nothing is lost
+        assert wait_until(lambda: sum(counts()) == 30, every + 5.0), logged()
+        elapsed = time.monotonic() - t0
+    lines = logged()
+    # the first line at once, then at most one every `every` s: 2 here, not 30 (more only when
+    # this machine made the 30 frames take longer than `every` to arrive)
+    assert 2 <= len(lines) <= 1 + elapsed / every, (lines, elapsed)
+    assert "bad CRC" in lines[0] and counts()[0] <= 10  # the first at once, with what came with it
 
 
 def test_a_host_reconnect_starts_a_new_session_without_counting_loss(mcu_kind: str, motors: Motors) -> None:

@@ -99,6 +99,11 @@ class McuEmulator:
         #: when each WHEELS frame arrived (also the ones lost by drop_wheels), and each deadman trip
         self.wheels_arrivals: deque[float] = deque(maxlen=100_000)
         self.trip_log: deque[float] = deque(maxlen=1000)
+        #: when an empty frame (a 0x00 right after another, or first on the line) arrived: the
+        #: host sends one on every opening of the port (docs/mcu-protocol.md §7), so these time
+        #: its handshake attempts (and the ends of any frame it wrote short)
+        self.empty_frames: deque[float] = deque(maxlen=1000)
+        self._rx_last = 0  # the last byte received: the line starts as if after a delimiter
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -142,6 +147,10 @@ class McuEmulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self.unplug()
+
+    def alive(self) -> bool:
+        """True while the emulator's thread runs."""
+        return self._thread is not None and self._thread.is_alive()
 
     def __enter__(self) -> McuEmulator:
         return self.start()
@@ -241,6 +250,10 @@ class McuEmulator:
             self._report_rejections(now)
 
     def _receive(self, data: bytes) -> None:
+        if 0 in data:
+            now, before = time.monotonic(), bytes([self._rx_last]) + data[:-1]
+            self.empty_frames.extend(now for b, prev in zip(data, before, strict=True) if b == prev == 0)
+        self._rx_last = data[-1]
         for frame in self.decoder.feed(data):
             msg = frame.msg
             if isinstance(msg, Hello):
