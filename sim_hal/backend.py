@@ -41,6 +41,15 @@ class SimBackend:
     def close(self) -> None:
         self._closed = True
 
+    def result(self) -> str:
+        """One line for the end of a run: the simulated time and the swarm's NAS (docs/model.md §7.1)."""
+        s = self.swarm.summary()
+        return (
+            f"simulated {self.swarm.t:.0f} s of {self.swarm.world.n} robots: the swarm's NAS "
+            f"{self.swarm.world.nas():.2f} at the end, steady NAS {s['nas_steady']:.2f} (mean of the "
+            f"last {self.swarm.scenario.nas.steady_samples} samples), {s['nas_mean']:.2f} over the run"
+        )
+
     def diagnostics(self) -> dict[str, Any]:
         """Simulation-only figures for status lines (never given to the controller)."""
         world = self.swarm.world
@@ -51,11 +60,20 @@ def open_backend(
     settings: SimSettings | Mapping[str, Any] | None,
     controller: ControllerParams | None = None,
     tick_s: float | None = None,
-) -> SimBackend:
-    """Build the sim backend from its settings (a SimSettings or the plain ``hal.sim`` mapping)."""
+    robot: Any = None,
+) -> Any:
+    """Build the sim backend from its settings (a SimSettings or the plain ``hal.sim`` mapping).
+
+    With ``world`` set it joins that world server as ``robot`` (the agent's ``robot`` section:
+    its id and body; sim_hal/serve/backend.py), else it builds a private world.
+    """
     if not isinstance(settings, SimSettings):
         settings = build(SimSettings, settings, PREFIX)
     settings.check()
+    if settings.world is not None:
+        from sim_hal.serve.backend import join_world
+
+        return join_world(settings.world, controller, tick_s, robot)
     overrides = settings.overrides()
     if tick_s is not None:
         overrides.append(("dt", tick_s))

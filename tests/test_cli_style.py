@@ -41,20 +41,25 @@ BIN = Path(sys.executable).parent
 TOOLS = {
     "kobot-agent": "kobot_agent.cli",
     "kobot-sim": "sim_hal.cli",
+    "kobot-sim serve": "sim_hal.serve.cli",
     "kobot-hil": "sim_hal.hil.cli",
     "kobot-fleet": "tools.fleet",
     "kobot-experiments": "tools.experiments.cli",
     "kobot-markers": "tools.markers",
     "kobot-calibrate": "tools.calibrate",
+    "kobot-arena": "tools.arena.cli",
+    "kobot-deploy": "tools.deploy",
     "deploy/fleet": None,
 }
 #: the modules ``python -m`` runs for a tool
-MAIN_MODULES = {"kobot-hil": "sim_hal.hil"}
+MAIN_MODULES = {"kobot-hil": "sim_hal.hil", "kobot-arena": "tools.arena"}
 
 
 def command(tool: str) -> list[str]:
     if tool == "deploy/fleet":
         return [sys.executable, str(ROOT / "deploy" / "fleet")]
+    if tool == "kobot-sim serve":  # a subcommand
+        return [*command("kobot-sim"), "serve"]
     script = BIN / tool
     return [str(script)] if script.exists() else [sys.executable, "-m", MAIN_MODULES.get(tool, TOOLS[tool])]
 

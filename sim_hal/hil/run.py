@@ -1,4 +1,5 @@
-"""The HIL driver: a swarm whose robot 0 runs on the full kobot path, in lock-step.
+"""The HIL driver: a robot on the full kobot path, in lock-step with its world (robot 0 of a
+private swarm, or with ``kobot-hil --world`` a slot of a world server: sim_hal/hil/world.py).
 
 See the package docstring and ``docs/hil.md``.
 """
@@ -11,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from hal.frames import SensorFrame
-from hal.kobot.backend import KobotBackend, nominal_matrix, open_backend
+from hal.kobot.backend import PI_CAMERA_V2_HFOV_DEG, KobotBackend, nominal_matrix, open_backend
 from hal.kobot.calibration import FloorCalibration
 from hal.kobot.drive import DiffDrive
 from hal.kobot.mcu_emulator import McuEmulator
@@ -22,12 +23,12 @@ from sim_hal.hil.devices import (
     FLOOR_RAW,
     MARKER_EDGE_M,
     MOUNT,
-    ROBOT,
     TICKS_PER_REV,
     SimCamera,
     SimRobot,
     kobot_settings,
 )
+from sim_hal.hil.world import LocalWorld
 from sim_hal.scenario import Scenario
 from sim_hal.swarm import Swarm
 
@@ -38,6 +39,32 @@ from sim_hal.swarm import Swarm
 SYNC_TIMEOUT_S = 60.0
 #: the microcontrollers robot 0 can run on
 MCUS = ("emulator", "firmware")
+#: the smallest marker edge (pixels) at the landmark range that the detector still reads reliably
+MIN_MARKER_PX = 12.0
+
+
+def camera_fov(scenario: Scenario, size: tuple[int, int]) -> tuple[float, str | None]:
+    """Robot 0's camera field of view (deg) and, when it cannot be the scenario's, one line why.
+
+    The emulated camera is a pinhole: it matches the scenario's ``sensing.fov_deg`` (what the
+    simulated peers see) when a marker at ``sensing.landmark_range`` stays at least
+    ``MIN_MARKER_PX`` wide at that width, i.e. up to 2 atan(W / 2 / f_min).  A wider view (the
+    paper presets' 180 deg, a fisheye's) is kept at the Pi camera's, the real robot's optics.
+    """
+    want = scenario.sensing.fov_deg
+    f_min = MIN_MARKER_PX * scenario.sensing.landmark_range / MARKER_EDGE_M
+    widest = math.degrees(2.0 * math.atan(0.5 * size[0] / f_min))
+    if want <= widest:
+        return want, None
+    pi = PI_CAMERA_V2_HFOV_DEG
+    w, h = size
+    why = (
+        f"robot 0's camera sees {pi:g} deg (the Pi camera's), not the scenario's {want:g} deg "
+        f"(sensing.fov_deg): a {w}x{h} pinhole wider than {widest:.0f} deg shows a "
+        f"{MARKER_EDGE_M * 100:g} cm marker at {scenario.sensing.landmark_range:g} m "
+        f"under {MIN_MARKER_PX:g} px"
+    )
+    return pi, why
 
 
 class HilRun:
@@ -45,26 +72,38 @@ class HilRun:
 
     def __init__(
         self,
-        scenario: Scenario,
-        seed: int,
+        scenario: Scenario | None,
+        seed: int | None,
         camera_size: tuple[int, int] = (320, 240),
         report_period: float = 0.01,
         mcu: str = "emulator",
         firmware: str | Path | None = None,
+        world: Any = None,
+        progress: Any = None,
     ) -> None:
         """``mcu``: ``emulator`` (the Python one) or ``firmware`` (the compiled core; ``firmware``
-        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package)."""
+        is its built ``kobot-mcu-sim`` or source folder, found by default next to the package or
+        in it; ``progress(line)`` hears each step of a first build).  ``world``: a
+        :class:`~sim_hal.hil.world.RemoteWorld` (a world server's slot; ``scenario`` and ``seed``
+        are then the server's), by default robot 0 of a private swarm."""
         if mcu not in MCUS:
             raise ValueError(f"unknown mcu {mcu!r} (known: {', '.join(MCUS)})")
-        self.swarm = Swarm(scenario, seed, external=(ROBOT,))
+        if world is None:
+            assert scenario is not None and seed is not None
+            world = LocalWorld(scenario, seed)
+        self.world = world
+        self.swarm: Swarm | None = getattr(world, "swarm", None)
+        scenario = world.scenario
         self.dt = scenario.dt
-        k = nominal_matrix(camera_size)
+        #: robot 0's camera field of view (deg) and why it is not the scenario's (None: it is)
+        self.camera_fov_deg, self.fov_note = camera_fov(scenario, camera_size)
+        k = nominal_matrix(camera_size, self.camera_fov_deg)
         floor = FloorCalibration(FLOOR_RAW, BRIGHT_RAW)
         self.drive_model = DiffDrive(max_wheel_mm_s=scenario.robot.max_speed * 1000.0)
-        self.robot = SimRobot(self.swarm, floor, Odometry(TICKS_PER_REV), self.drive_model.axle_m)
+        self.robot = SimRobot(world, floor, Odometry(TICKS_PER_REV), self.drive_model.axle_m)
         markers = [
             Marker(lm.marker_id, lm.x, lm.y, MOUNT.z, math.atan2(lm.ny, lm.nx), MARKER_EDGE_M)
-            for lm in self.swarm.world.landmarks
+            for lm in world.landmarks
         ]
         # frames are stamped in simulated time, which stands still while a tick waits: a frame of
         # the current pose is fresh however long its detection took, one of the last tick's is not
@@ -80,7 +119,7 @@ class HilRun:
                 self.robot.on_wheels,
                 report_period=report_period,
                 max_wheel_mm_s=limit,
-                binary=resolve(firmware),
+                binary=resolve(firmware, progress),
             ).start()
         else:
             self.emulator = McuEmulator(
@@ -90,17 +129,17 @@ class HilRun:
             settings = kobot_settings(scenario, self.emulator.path, camera_size, k)
             self.backend: KobotBackend = open_backend(
                 settings,
-                self.swarm.controller_params,
+                world.controller_params,
                 self.dt,
                 source=self.camera,
-                clock=lambda: self.swarm.t,
+                clock=lambda: self.world.t,
             )
         except BaseException:
             self.emulator.close()
             raise
-        self.controller = self.swarm.controllers[ROBOT]
-        self.rng = self.swarm.rngs[ROBOT]
-        self.camera.show(self.swarm.world.pose(ROBOT))
+        self.controller = world.controller
+        self.rng = world.rng
+        self.camera.show(world.pose)
         self.ticks = 0
         self.sync_timeouts = 0
         self.busy_s = 0.0
@@ -108,8 +147,9 @@ class HilRun:
         self._matched = 0  # detections the sim also reports, and their summed errors
         self._range_err = self._bearing_err = 0.0
 
-    def tick(self) -> SensorFrame:
-        """One controller tick on the kobot path, and one world tick; the frame it acted on."""
+    def tick(self) -> SensorFrame | None:
+        """One controller tick on the kobot path, and one world tick; the frame it acted on
+        (None: the world had ended the run and did not take this tick's command)."""
         begin = time.perf_counter()
         self._wait(self._sensors_current)
         self._wait(self._camera_current)
@@ -118,29 +158,37 @@ class HilRun:
         self.backend.drive(self.controller.step(frame, frame.t, self.rng))
         expected = self.backend.wheels
         self._wait(lambda: self.robot.wheels == expected)
-        self.robot.advance(self.robot.wheels, self.drive_model)  # what the motors do, not what was asked
-        self.camera.show(self.swarm.world.pose(ROBOT))
+        if not self.robot.advance(
+            self.robot.wheels, self.drive_model
+        ):  # what the motors do, not what was asked
+            return None
+        self.camera.show(self.world.pose)
         self.ticks += 1
         self.last_frame = frame
         self.busy_s += time.perf_counter() - begin
         return frame
 
-    def run(self, duration: float, progress: Any = None) -> None:
-        """Tick until ``duration`` simulated seconds; ``progress(t)`` about once a wall second."""
-        end = math.ceil(duration / self.dt - 1e-9)
+    def run(self, duration: float | None, progress: Any = None) -> None:
+        """Tick for ``duration`` simulated seconds (None: until the world ends the run);
+        ``progress(t)`` about once a wall second."""
+        world = self.world
+        end = world.first_tick + math.ceil(duration / self.dt - 1e-9) if duration is not None else None
         last = time.monotonic()
-        while self.swarm.ticks < end:
-            self.tick()
-            if progress is not None and (time.monotonic() - last >= 1.0 or self.swarm.ticks >= end):
+        while end is None or world.tick < end:
+            if self.tick() is None:
+                break
+            if progress is not None and (time.monotonic() - last >= 1.0 or world.tick == end):
                 last = time.monotonic()
-                progress(self.swarm.t)
+                progress(world.t)
 
     def summary(self) -> dict[str, Any]:
-        """kobot-sim's summary plus the kobot path's counters."""
-        out = self.swarm.summary()
+        """The world's summary (kobot-sim's; with a world server, this robot's own) plus the
+        kobot path's counters."""
+        out = self.world.summary()
         cam, link = self.backend.camera, self.backend.link.stats()
         out.update(
             mcu=self.mcu,
+            camera_fov_deg=self.camera_fov_deg,
             camera_frames=cam.frames if cam else 0,
             landmark_detections=cam.detections if cam else 0,
             sim_landmark_sightings=self.robot.sim_sightings,
@@ -170,11 +218,14 @@ class HilRun:
                 self._bearing_err += abs(math.remainder(s.bearing_rad - t.bearing_rad, math.tau))
 
     def close(self) -> None:
-        """Stop the backend (motors, camera, link), then the emulator."""
+        """Stop the backend (motors, camera, link), then the emulator; leave the world."""
         try:
             self.backend.close()
         finally:
-            self.emulator.close()
+            try:
+                self.emulator.close()
+            finally:
+                self.world.close()
 
     def __enter__(self) -> HilRun:
         return self
