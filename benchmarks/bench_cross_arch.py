@@ -5,7 +5,7 @@
 
 ``run`` writes, for each case (paper-static RLA, paper-dynamic LBA, real-6 BEECLUST), the
 ``kobot-sim --out`` folder of each kernel (``OUT/<case>/python``, and ``OUT/<case>/compiled``
-when ``pip install ./simkernel`` was done), checks that the two kernels wrote the same bytes
+when the compiled kernel is installed), checks that the two kernels wrote the same bytes
 (all but ``summary.json``'s ``wall_seconds``, which is the machine's, not the run's), and
 records the machine in ``OUT/machine.json`` (architecture, C library, Python, numpy, and
 ``GLIBC_TUNABLES``, which can switch glibc's FMA code paths off).  ``compare`` compares every
@@ -57,6 +57,8 @@ def run(out: Path, scale: float) -> int:
     import numpy
 
     kernels = ["python", *(["compiled"] if kernel_installed() else [])]
+    if os.environ.get("KOBOT_REQUIRE_KERNEL") == "1" and len(kernels) == 1:
+        raise SystemExit("bench_cross_arch: the compiled kernel is not installed (KOBOT_REQUIRE_KERNEL=1)")
     out.mkdir(parents=True, exist_ok=True)
     machine = {
         "machine": platform.machine(),
