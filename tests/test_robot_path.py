@@ -6,6 +6,7 @@ the tests CI runs again on Debian 12's own OpenCV 4.6 and numpy 1.24 (marker ``r
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -108,6 +109,10 @@ def test_the_agent_on_the_kobot_backend_runs_60_s_and_exits_0_on_sigterm(tmp_pat
         agent = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, text=True)
         try:
             wanted = int(RUN_S / STATUS_EVERY_S) + 1  # status lines at robot time 0, 10, ..., 60 s
+            # timed from the agent's first status line: its start-up (Python, numpy, OpenCV) is
+            # the machine's, a second here, a minute on an emulated CPU under load
+            started = wait_until(lambda: agent.poll() is not None or status_lines(log_path), 300.0)
+            assert started and agent.poll() is None, log_path.read_text()[-3000:]
             done = wait_until(
                 lambda: agent.poll() is not None or len(status_lines(log_path)) >= wanted, RUN_S + 30
             )
@@ -123,7 +128,11 @@ def test_the_agent_on_the_kobot_backend_runs_60_s_and_exits_0_on_sigterm(tmp_pat
     assert "Traceback" not in text and "tick failed" not in text, text[-3000:]
     first, last = status_lines(log_path)[0], status_lines(log_path)[-1]
     assert float(last["t"]) - float(first["t"]) >= RUN_S
-    assert int(last["cam_frames"]) > 100 and int(last["cam_detections"]) > 100
+    # the camera ran all along, seeing the landmarks: its frames grew in every status period (how
+    # many is the machine's detection speed: 20 a second here, one under emulation)
+    frames = [int(line["cam_frames"]) for line in status_lines(log_path)]
+    assert all(a < b for a, b in itertools.pairwise(frames[1:])), frames
+    assert int(last["cam_detections"]) >= int(last["cam_frames"]) > 0
     assert last["cam_non_finite"] == "0" and last["cam_ended"] == "False"
     assert last["mcu_crc"] == "0" and robot.moved
     shown = subprocess.run(
