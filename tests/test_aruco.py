@@ -437,20 +437,33 @@ def test_landmark_camera_drops_stale_sightings():
 
 
 def test_landmark_camera_thread_on_a_live_replay(tmp_path):
-    """Real clock, paced replay: fresh sightings keep coming; after stop they go stale."""
+    """Real clock, paced replay: fresh sightings keep coming; after stop they go stale.
+
+    A sighting is as old as a read and a detection (and the thread's wait for the GIL): 5 ms here,
+    0.3 s and more on an emulated CPU under load. So the age limit is 0.3 s plus four times the
+    longest of three cycles measured here first, not a guess at this machine's speed.
+    """
     write_frames(tmp_path, [5, 5])
     _, detector = rig((320, 240))
-    camera = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=100), detector, max_age_s=0.3).start()
+    probe = ReplaySource(tmp_path, loop=True)
+    cycles = []
+    for _ in range(3):
+        start = time.monotonic()
+        detector.detect(probe.read()[1])
+        cycles.append(time.monotonic() - start)
+    probe.close()
+    max_age = 0.3 + 4 * max(cycles)
+    camera = LandmarkCamera(ReplaySource(tmp_path, loop=True, fps=100), detector, max_age_s=max_age).start()
     try:
-        assert wait_until(lambda: camera.frames >= 10, 5.0)
+        assert wait_until(lambda: camera.frames >= 10, 5.0 + 10 * max_age)
         got = camera.latest()
-        assert got is not None and [s.marker_id for s in got.sightings] == [5]
-        assert 0.0 <= time.monotonic() - got.capture_time <= 0.35  # stamped on the monotonic clock
+        assert got is not None and [s.marker_id for s in got.sightings] == [5], cycles
+        assert 0.0 <= time.monotonic() - got.capture_time <= max_age + 0.05  # on the monotonic clock
     finally:
         camera.stop()
     assert not camera.running
     frames = camera.frames
-    time.sleep(0.35)
+    time.sleep(max_age + 0.05)
     assert camera.latest() is None and camera.frames == frames
 
 
