@@ -353,9 +353,13 @@ def test_silent_mcu_is_a_fault_within_max_age_and_the_motors_are_stopped(
         assert wait_until(lambda: link.fault is not None, 1.0, every=0.001)
         took = time.monotonic() - t0
     # By design the link notices at its first pass after max_age, and it passes once a keepalive
-    # period; on top of that, how late this process's threads ran (CI saw 0.366 s against 0.35).
+    # period; on top of that what the machine adds, each term measured here: the MCU falls silent
+    # at its next pass (its longest pass), and the link's thread and this one, which polls, each
+    # wake up late by up to late.worst (CI saw 0.366 s against 0.35; arm64 emulation 0.377 s
+    # against a bound with one late.worst of 0.366)
     assert late.worst < STALL_S
-    assert took < link.config.max_age + link.config.keepalive_period + late.worst + 0.002
+    gap = longest_pass(emulator)
+    assert took < link.config.max_age + link.config.keepalive_period + gap + 2 * late.worst + 0.002
     with pytest.raises(BackendFault, match="old"):
         link.fresh_report()
     assert wait_until(lambda: motors.last == (0, 0), 0.2)  # the link commands zero itself
