@@ -334,6 +334,12 @@ def test_the_mcu_never_waits_for_a_host_that_does_not_read(mcu_kind: str, motors
             assert gap < STALL_S
             assert 0.299 <= deadman_delay(mcu, motors.calls) < 0.3 + gap + 0.002
             host.pump(0.3)  # the host reads again: whole frames, from the next one on
+            # ... once it has read the backlog (20 kB take more than 0.3 s on a slow CPU) and one
+            # report more: the frame cut where the buffer was full is rejected only when the
+            # delimiter of the whole frame after it arrives
+            assert host.pump_until(lambda: host.port.in_waiting == 0, 60.0)
+            after = len(host.reports())
+            assert host.pump_until(lambda: len(host.reports()) > after, 60.0)
             host.received.clear()
             rejected = host.rejected()
             assert host.pump_until(lambda: len(host.reports()) > 20, 2.0)
