@@ -107,7 +107,7 @@ class HilRun:
         ]
         # frames are stamped in simulated time, which stands still while a tick waits: a frame of
         # the current pose is fresh however long its detection took, one of the last tick's is not
-        self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT, clock=lambda: self.swarm.t)
+        self.camera = SimCamera(PinholeRenderer(k, camera_size), markers, MOUNT, clock=lambda: self.world.t)
         self.mcu = mcu
         if mcu == "firmware":
             from sim_hal.hil.firmware import FirmwareMcu, resolve
