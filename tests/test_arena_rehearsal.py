@@ -1,9 +1,9 @@
 """Issue 23's end-to-end acceptance on one machine, against issue 22's world server.
 
-``kobot-sim serve`` (real-4, RLA, real time at x20, its NatNet stream on 127.0.0.1) with 4 real
-``kobot-agent`` processes, each with its own link, key and state directory; ``kobot-arena run
---source natnet://...`` checks, starts and stops them over the signed link and tracks them on the
-stream, whose timestamps are the simulated time (the station's clock).  Checked here:
+``kobot-sim serve`` (real-4, RLA, real time at x10, x20 in the SIGKILL test, its NatNet stream on
+127.0.0.1) with 4 real ``kobot-agent`` processes, each with its own link, key and state directory;
+``kobot-arena run --source natnet://...`` checks, starts and stops them over the signed link and
+tracks them on the stream, whose timestamps are the simulated time (the station's clock).  Checked here:
 
 - the station's NAS series against the server's ground truth (``--out``'s series.csv): mean
   absolute difference <= 0.01 and steady NAS within 0.005, with the plain stream and with 2 mm of
@@ -20,7 +20,7 @@ the loopback interface.
 The NAS runs are shortened for CI (``--until 1000``, the 100 samples of one steady window;
 ``KOBOT_REHEARSAL_UNTIL=1800`` runs the issue's 1800 s; benchmarks/bench_rehearsal.py measures more
 seeds, docs/arena.md has the figures).  The three runs go at once (each is paced by the wall
-clock, its processes mostly wait): about 80 s for them, 15 s for the SIGKILL test.
+clock, its processes mostly wait): about 130 s for them, 15 s for the SIGKILL test.
 """
 
 from __future__ import annotations
@@ -44,7 +44,10 @@ from tools.arena.steady import online_t_steady
 
 #: run time of the NAS comparison: 1000 s gives the 100 samples the steady NAS is the mean of
 UNTIL_S = float(os.environ.get("KOBOT_REHEARSAL_UNTIL", "1000"))
-SPEED = 20
+SPEED = 20  # the SIGKILL test's real time
+#: the NAS runs' real time: x10, so that three worlds at once keep their frames on time on 2 loaded
+#: cores (at x20 a late world's first frame after a sample instant was at times a tick late)
+NAS_SPEED = 10
 INTERVAL_S = 10.0
 WINDOW = 20  # the --until steady run's rule window (samples): 200 s, not the paper's 1000 s
 PLANNED_S = 600.0  # the --until steady run's planned duration (the scenario's): steady from 0.7 of it on
@@ -73,11 +76,11 @@ RUNS: dict[str, tuple[int, tuple[float, float], str | None, tuple[str, ...]]] = 
 
 def _rehearse(tmp: Path, name: str) -> Outcome:
     seed, noise, version, args = RUNS[name]
-    rehearsal = Rehearsal(tmp, seed=seed, mocap=noise)
+    rehearsal = Rehearsal(tmp, seed=seed, mocap=noise, speed=NAS_SPEED)
     try:
         run = subprocess.run(
             rehearsal.arena_cmd(*args, source=rehearsal.source(version)),
-            capture_output=True, text=True, timeout=3000 / SPEED + 120,
+            capture_output=True, text=True, timeout=3000 / NAS_SPEED + 120,
         )  # fmt: skip
         states = rehearsal.states()
         world = rehearsal.finish_world()

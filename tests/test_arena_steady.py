@@ -215,8 +215,11 @@ def test_validate_steady_judges_short_simulated_runs() -> None:
     runs = report["runs"]
     assert len(runs) == 12 and all(r["online"] is not None and r["online"] >= 5040 for r in runs)
     assert all(r["offline"] is not None and r["late_s"] == r["online"] - r["offline"] for r in runs)
+    # 12 runs cannot judge the 80 % acceptance (a rule within in 90 % of runs misses it on 12 in one
+    # slice in nine; docs/arena.md gives the 100-seed validation): a rule that stops learners early
+    # is within in almost none of them, one that holds in about nine of ten is within in half or more
     within = sum(r["within"] for r in runs) / len(runs)
-    assert within >= AGREEMENT, [(r["method"], r["seed"], r["shortfall"]) for r in runs]
+    assert within >= 0.5 and AGREEMENT == 0.8, [(r["method"], r["seed"], r["shortfall"]) for r in runs]
     for g in report["groups"]:
         assert 0 < g["spread"] < 0.2 and 0.7 <= g["stop_fraction_median"] < 1.0
     assert "| real-4 rla-vdbe (3) |" in format_table(report)
