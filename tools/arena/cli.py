@@ -97,7 +97,7 @@ def build_parser() -> Parser:
     rep.add_argument("--json", action="store_true", help="the summary as JSON on the last line of stdout")
     _view_options(rep, tui=False)
     val = sub.add_parser(
-        "validate-steady", help="the steady-state rule against the offline reading, simulated"
+        "validate-steady", help="the steady-state rule on simulated runs, judged by the steady NAS it costs"
     )
     val.add_argument("--seeds", default="3000..3099", metavar="A..B", help="simulation seeds")
     val.add_argument(
