@@ -39,27 +39,21 @@ class FullDisk:
     def __enter__(self) -> FullDisk:
         self.directory.mkdir(parents=True, exist_ok=True)
         forced = os.environ.get("KOBOT_TEST_FULL_DISK")  # "rlimit" tries the non-root way as root
-        mounted = (
-            forced != "rlimit"
-            and os.geteuid() == 0
-            and (
-                subprocess.run(
-                    [
-                        "mount",
-                        "-t",
-                        "tmpfs",
-                        "-o",
-                        f"size={self.size},mode=0700",
-                        "tmpfs",
-                        str(self.directory),
-                    ],
-                    capture_output=True,
-                ).returncode
-                == 0
-            )
-        )
+        mounted = forced != "rlimit" and os.geteuid() == 0 and self._mount()
         self.mode = "tmpfs" if mounted else "rlimit"
         return self
+
+    def _mount(self) -> bool:
+        """A tmpfs on the directory; False where that cannot be (no mount(8), as in a minimal
+        root, or no permission), and the rlimit way is taken instead."""
+        options = f"size={self.size},mode=0700"
+        try:
+            done = subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(self.directory)], capture_output=True
+            )
+        except OSError:
+            return False
+        return done.returncode == 0
 
     def __exit__(self, *exc: object) -> None:
         if self.mode == "tmpfs":
