@@ -6,7 +6,8 @@
 ``run`` writes, for each case (paper-static RLA, paper-dynamic LBA, real-6 BEECLUST), the
 ``kobot-sim --out`` folder of each kernel (``OUT/<case>/python``, and ``OUT/<case>/compiled``
 when the compiled kernel is installed), checks that the two kernels wrote the same bytes
-(all but ``summary.json``'s ``wall_seconds``, which is the machine's, not the run's), and
+(all but ``run.yaml``, the provenance, and ``summary.json``'s ``wall_seconds`` and the kernel's
+name, which are the machine's or the invocation's, not the run's), and
 records the machine in ``OUT/machine.json`` (architecture, C library, Python, numpy, and
 ``GLIBC_TUNABLES``, which can switch glibc's FMA code paths off).  ``compare`` compares every
 file of A with the same file of B: byte for byte, and where they differ, number by number
@@ -40,8 +41,12 @@ CASES = {
 }
 SEED = 29
 NUMBER = re.compile(rb"-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
-#: the one value that is the machine's and not the run's: summary.json's wall time
-WALL_TIME = re.compile(rb'\n *"wall_seconds": [^\n]*')
+#: what is the machine's or the invocation's and not the run's: summary.json's wall time and the
+#: kernel's name in summary.json (also as the parameter sim.kernel) and scenario.yaml: the runs
+#: record which kernel computed them
+NOT_THE_RUN = re.compile(rb'\n *"wall_seconds": [^\n]*|\n *"(?:sim\.)?kernel": [^\n]*|\n *kernel: [^\n]*')
+#: the run's provenance (the command line, the time, the git commit, the kernel): never the same
+PROVENANCE = {"run.yaml"}
 
 
 def kernel_installed() -> bool:
@@ -91,12 +96,14 @@ def run(out: Path, scale: float) -> int:
 
 
 def files(folder: Path) -> list[Path]:
-    return sorted(p.relative_to(folder) for p in folder.rglob("*") if p.is_file())
+    return sorted(
+        p.relative_to(folder) for p in folder.rglob("*") if p.is_file() and p.name not in PROVENANCE
+    )
 
 
 def content(path: Path) -> bytes:
-    """A file's bytes, less summary.json's wall time."""
-    return WALL_TIME.sub(b"", path.read_bytes())
+    """A file's bytes, less what is not the run's (:data:`NOT_THE_RUN`)."""
+    return NOT_THE_RUN.sub(b"", path.read_bytes())
 
 
 def differing(a: Path, b: Path) -> list[Path]:
