@@ -271,13 +271,15 @@ def open_backend(
     *,
     source: FrameSource | None = None,
     clock: Callable[[], float] | None = None,
+    link_clock: Callable[[], float] | None = None,
 ) -> KobotBackend:
     """Open the robot from the ``hal.kobot`` settings (a KobotSettings or the plain mapping).
 
     ``controller`` (ControllerParams) supplies the landmark ids when the settings give none;
     ``tick_s`` and ``robot`` (the agent's ``robot`` section) are accepted for the registry's
     interface.  ``source`` replaces the configured camera (tests, hardware-in-the-loop),
-    ``clock`` the frames' clock.  Bad settings raise
+    ``clock`` the frames' clock, ``link_clock`` the robot's time the link judges ages by as well
+    as the wall clock's (a HIL run: simulated time, see :class:`~hal.kobot.mcu.McuLink`).  Bad settings raise
     ConfigError; an unreachable microcontroller or camera raises BackendFault.
     """
     del tick_s, robot
@@ -297,7 +299,9 @@ def open_backend(
     if cfg.camera.enabled:
         detector = _detector(cfg, ids)
     s = cfg.serial
-    link = McuLink(McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s))
+    link = McuLink(
+        McuLinkConfig(port=s.port, baud=s.baud, max_age=s.max_age_s), clock=link_clock or time.monotonic
+    )
     # an MCU of another protocol version may be waiting for its firmware update: give it the window
     reply = link.start(timeout=s.start_timeout_s, mismatch_timeout=s.reconnect_window_s or None)
     log.info("kobot backend: MCU firmware %s on %s", ".".join(map(str, reply.firmware_version)), s.port)

@@ -10,6 +10,13 @@ nothing.  Stale sensor data is a fault: :meth:`McuLink.fresh_report` raises
 :class:`~hal.backend.BackendFault`, and the link itself commands zero speed and forgets the
 last target until the runtime sets a new one.  Rejected frames and the MCU's ERROR reports
 are logged at once and then at most every ``fault_log_every`` seconds, with counts.
+
+Ages (of the sensor data, of the runtime's target, of a silence) are judged on two clocks: the
+wall clock and the robot's ``clock``.  On a robot they are the same (``time.monotonic``); a
+hardware-in-the-loop run passes simulated time, which stands still while a tick waits, so a host
+that is slow (loaded, emulated, preempted together with the MCU it talks to) never makes current
+data look stale or a fresh target look expired.  The I/O pacing (keepalives, handshake, backoff)
+is always the wall clock's: the MCU's deadman is.
 """
 
 from __future__ import annotations
@@ -149,9 +156,14 @@ class McuLink:
     """The microcontroller over a serial port: ``start()``, ``set_wheels()``, ``fresh_report()``."""
 
     def __init__(
-        self, config: McuLinkConfig | None = None, host_version: tuple[int, int, int] = (0, 1, 0)
+        self,
+        config: McuLinkConfig | None = None,
+        host_version: tuple[int, int, int] = (0, 1, 0),
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """``clock``: the robot's time, by which ages count too (see the module docstring)."""
         self.config = config or McuLinkConfig()
+        self.clock = clock
         self._hello = Hello(PROTOCOL_VERSION, host_version)
         self._decoder = Decoder(session=MsgType.HELLO_REPLY)  # loss is counted from the handshake on
         self._lock = threading.Lock()
@@ -162,9 +174,10 @@ class McuLink:
         self._wake_r = self._wake_w = -1  # a pipe that wakes the I/O thread (new target, close())
         self._thread: threading.Thread | None = None
         self._target: Wheels | None = None
-        self._target_time = 0.0
+        self._target_time = (0.0, 0.0)  # (wall, robot) stamps, as _rx_robot and _session_start
         self._latest: TimedReport | None = None
-        self._session_start = 0.0
+        self._rx_robot = 0.0  # the robot's time when the latest report arrived
+        self._session_start = (0.0, 0.0)
         self._connected = False
         self._down_reason = "not started"
         self._mismatch: str | None = None
@@ -224,7 +237,7 @@ class McuLink:
         lim = self.config.max_wheel_mm_s
         target = Wheels(*(max(-lim, min(lim, round(v))) for v in (left_mm_s, right_mm_s)))
         with self._lock:
-            self._target, self._target_time = target, time.monotonic()
+            self._target, self._target_time = target, self._stamp()
         self._kick.set()
         self._wake()
 
@@ -251,7 +264,7 @@ class McuLink:
         latest = self._latest
         if latest is None:
             return "no sensor report yet"
-        age = time.monotonic() - latest.rx_time
+        age = self._age((latest.rx_time, self._rx_robot))
         if age > self.config.max_age:
             return f"sensor data is {age * 1e3:.0f} ms old (max {self.config.max_age * 1e3:.0f} ms)"
         return None
@@ -384,7 +397,7 @@ class McuLink:
                         self._version_mismatch(reply.protocol_version, now)
                     self._mcu, self._mismatch = reply, None
                     self._sessions += 1
-                    self._session_start = now
+                    self._session_start = (now, self.clock())
                     self._connected = True
                     log.info("mcu link up on %s: firmware %s", self.config.port, reply.firmware_version)
                     for rest in frames[k + 1 :]:  # e.g. the first SENSOR report, read in the same chunk
@@ -420,16 +433,18 @@ class McuLink:
                     self._handle(frame, now)
             self._note_rejections(now)
             latest = self._latest
-            if latest is not None and now - latest.rx_time > self.config.max_age:
-                self._outage(f"sensor data is {(now - latest.rx_time) * 1e3:.0f} ms old", now)
-            heard = max(self._session_start, latest.rx_time if latest else 0.0)
-            if now - heard > self.config.silence_reconnect:
-                raise _LinkDown(f"no sensor report for {now - heard:.2f} s")
+            rx = None if latest is None else (latest.rx_time, self._rx_robot)
+            if rx is not None and (age := self._age(rx, now)) > self.config.max_age:
+                self._outage(f"sensor data is {age * 1e3:.0f} ms old", now)
+            heard = self._session_start if rx is None or rx[0] < self._session_start[0] else rx
+            if (silence := self._age(heard, now)) > self.config.silence_reconnect:
+                raise _LinkDown(f"no sensor report for {silence:.2f} s")
         self._send(ser, _STOP)
 
     def _handle(self, frame: Frame, now: float) -> None:
         msg = frame.msg
         if isinstance(msg, SensorReport):
+            self._rx_robot = self.clock()
             self._latest = TimedReport(msg, now, frame.seq)
             self._outage_since = None
             if not self._ready.is_set():
@@ -480,7 +495,7 @@ class McuLink:
         """What to send now: the target, or zero when it expired or the sensor data is stale."""
         with self._lock:
             if self._target is not None and (
-                self.fault is not None or now - self._target_time > self.config.command_max_age
+                self.fault is not None or self._age(self._target_time, now) > self.config.command_max_age
             ):
                 self._target = None
             return self._target or _STOP
@@ -503,6 +518,15 @@ class McuLink:
             self._tx_dropped += 1
             self._fragment = self._fragment or n > 0
         return seq
+
+    def _stamp(self) -> tuple[float, float]:
+        """Now on the wall clock and on the robot's."""
+        return time.monotonic(), self.clock()
+
+    def _age(self, stamp: tuple[float, float], now: float | None = None) -> float:
+        """How old a ``_stamp()`` is: the lesser of its wall and robot ages (``now``: the wall's)."""
+        wall = (time.monotonic() if now is None else now) - stamp[0]
+        return min(wall, self.clock() - stamp[1])
 
     def _wake(self) -> None:
         with self._wake_lock, contextlib.suppress(OSError):  # full: it is awake anyway

@@ -133,6 +133,10 @@ class HilRun:
                 self.dt,
                 source=self.camera,
                 clock=lambda: self.world.t,
+                # simulated time stands still while a tick waits: however slow this machine (or
+                # the microcontroller sharing its CPU), the data of the tick is current and its
+                # wheel command fresh, as they are on a robot in real time
+                link_clock=lambda: self.world.t,
             )
         except BaseException:
             self.emulator.close()
@@ -142,6 +146,7 @@ class HilRun:
         self.camera.show(world.pose)
         self.ticks = 0
         self.sync_timeouts = 0
+        self._advanced = -math.inf  # when the world last advanced (time.monotonic)
         self.busy_s = 0.0
         self.last_frame: SensorFrame | None = None
         self._matched = 0  # detections the sim also reports, and their summed errors
@@ -157,11 +162,13 @@ class HilRun:
         self._compare(frame)
         self.backend.drive(self.controller.step(frame, frame.t, self.rng))
         expected = self.backend.wheels
-        self._wait(lambda: self.robot.wheels == expected)
-        if not self.robot.advance(
-            self.robot.wheels, self.drive_model
-        ):  # what the motors do, not what was asked
+        applied = self._wait(lambda: self.robot.wheels == expected)
+        # what the motors did when they took the command: the MCU's deadman (a wall-clock timer)
+        # may zero them on a slow host before the next keepalive, but not in simulated time
+        wheels = expected if applied else self.robot.wheels
+        if not self.robot.advance(wheels, self.drive_model):
             return None
+        self._advanced = time.monotonic()
         self.camera.show(self.world.pose)
         self.ticks += 1
         self.last_frame = frame
@@ -234,10 +241,11 @@ class HilRun:
         self.close()
 
     def _sensors_current(self) -> bool:
-        """The link holds a fresh report (as ``read`` requires) of the current world state."""
+        """The link holds a report of the current world state, received in this tick: one of the
+        last tick (in simulated time a tick old) may pass as stale on a slow host (McuLink)."""
         link, want = self.backend.link, self.robot.values
         latest = link.latest()
-        if latest is None or link.fault is not None:
+        if latest is None or latest.rx_time <= self._advanced or link.fault is not None:
             return False
         r = latest.report
         return (r.encoder_left, r.encoder_right, r.floor, r.rab) == (
@@ -256,10 +264,12 @@ class HilRun:
         camera = self.backend.camera
         return self.emulator.alive() and (camera is None or camera.running)
 
-    def _wait(self, condition: Any) -> None:
+    def _wait(self, condition: Any) -> bool:
+        """Until ``condition()``: True, or False (counted) when it did not come (see SYNC_TIMEOUT_S)."""
         deadline = time.monotonic() + SYNC_TIMEOUT_S
         while not condition():
             if not self._alive() or time.monotonic() > deadline:
                 self.sync_timeouts += 1
-                return
+                return False
             time.sleep(0.0005)
+        return True
