@@ -598,3 +598,24 @@ def test_commands_after_close_write_to_no_other_file(emulator: Any, tmp_path: Pa
         for fd in fds:
             os.close(fd)
     assert all(p.stat().st_size == 0 for p in paths)
+
+
+def test_ages_count_on_the_robots_clock_too(emulator: Any, motors: Motors) -> None:
+    """A HIL run's robot time stands still while a tick waits: a host that reads nothing for
+    longer than every age limit then neither calls its data stale, nor drops its target, nor
+    reconnects; once the robot's time has moved past the limits, the same silence is a fault."""
+    robot_time = [42.0]
+    with McuLink(config(emulator), clock=lambda: robot_time[0]) as lk:
+        lk.set_wheels(100, 100)
+        assert wait_until(lambda: motors.last == (100, 100), 0.5)
+        limits = lk.config.max_age, lk.config.command_max_age, lk.config.silence_reconnect
+        emulator.silent = True  # what a stalled host sees: no report read
+        time.sleep(max(limits) + 0.2)
+        assert lk.fault is None and lk.stats().reconnects == 0 and lk.outages == 0
+        lk.fresh_report()
+        assert motors.last == (100, 100)  # the target still goes out: no STOP was sent
+        robot_time[0] += lk.config.max_age + 0.1
+        assert lk.fault is not None and "old" in lk.fault
+        with pytest.raises(BackendFault, match="old"):
+            lk.fresh_report()
+        assert wait_until(lambda: motors.last == (0, 0), 0.5)
