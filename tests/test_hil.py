@@ -10,6 +10,9 @@ import json
 import math
 import subprocess
 import sys
+import threading
+import time
+from typing import Any
 
 import pytest
 
@@ -19,7 +22,10 @@ pytest.importorskip("serial")
 from mcu_rig import FIRMWARE, MCUS, firmware_binary
 
 from hal.geometry import rotate, wrap_angle
+from hal.kobot.mcu import McuLinkConfig
 from sim_hal.hil import HilRun
+from sim_hal.hil import run as hil_run
+from sim_hal.hil.devices import SimRobot
 from sim_hal.scenario import load_scenario
 
 pytestmark = pytest.mark.robot
@@ -130,3 +136,52 @@ def test_kobot_hil_without_a_compiler_says_so_in_one_line(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=env, cwd=str(FIRMWARE.parent))
     assert proc.returncode == 1 and proc.stderr.count("\n") == 1, proc.stderr
     assert "cmake is not installed" in proc.stderr
+
+
+class StallingSensors:
+    """Robot 0's sensor callback, which on request blocks the microcontroller's thread (no report
+    sent, nothing read) for ``stall_s``: a slow MCU, or a host preempted with its emulator."""
+
+    def __init__(self, sensors: Any, stall_s: float) -> None:
+        self.sensors, self.stall_s = sensors, stall_s
+        self.request, self.stalled = threading.Event(), threading.Event()
+
+    def __call__(self, robot: SimRobot) -> Any:
+        if self.request.is_set():
+            self.request.clear()
+            self.stalled.set()
+            time.sleep(self.stall_s)
+        return self.sensors(robot)
+
+
+def test_a_slow_microcontroller_gives_the_same_run_without_sync_timeouts(monkeypatch) -> None:
+    """Stalls longer than the link's max_age, just before the tick's wheel command goes out:
+    in simulated time nothing waited, so the run is the one of an unstalled machine."""
+    monkeypatch.setattr(hil_run, "SYNC_TIMEOUT_S", 3.0)  # a hang here is the bug: keep it short
+    overrides = [("robots", 3), ("controller.method", "rla")]
+    scenario = load_scenario("paper-static", overrides)
+
+    stall = StallingSensors(SimRobot.sensors, 1.5 * McuLinkConfig().max_age)
+    monkeypatch.setattr(SimRobot, "sensors", lambda robot: stall(robot))
+
+    def trace(stall_every: int) -> tuple[list, int]:
+        with HilRun(scenario, seed=4) as run:
+            read = run.backend.read
+
+            def slow_read() -> Any:
+                frame = read()
+                if stall_every and run.ticks % stall_every == 0:
+                    stall.request.set()
+                    assert stall.stalled.wait(5.0)  # the MCU's thread is now asleep
+                    stall.stalled.clear()
+                return frame
+
+            run.backend.read = slow_read
+            out = [(run.tick().odometry, run.robot.wheels) for _ in range(40)]
+            return out, run.sync_timeouts
+
+    fast, fast_timeouts = trace(0)
+    slow, slow_timeouts = trace(5)
+    assert fast_timeouts == slow_timeouts == 0
+    assert slow == fast
+    assert any(wheels != (0, 0) for _, wheels in fast)  # it drove: the wheels mattered
