@@ -109,7 +109,8 @@ class KobotBackend:
     """The robot: ``read`` sensors, ``drive`` wheels, ``stop``, ``close``.
 
     ``clock`` stamps the frames (``time.monotonic`` on the robot; a HIL run passes simulated
-    time); the freshness checks of link and camera always use the monotonic clock.
+    time); the camera judges a frame's age on its source's clock, the link on the wall clock and
+    its own robot clock (``open_backend``'s ``link_clock``).
     """
 
     def __init__(
