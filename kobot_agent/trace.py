@@ -113,6 +113,11 @@ class TraceFile:
     comes up short is undone (truncated back), so the file holds whole rows only.
     """
 
+    #: a failure episode ends once this much has been written since its last failed row: on a full
+    #: disk a row that fits the file's last page (or the bytes a cut-short row gave back) is written,
+    #: and the next fails again, which is the same episode, not a recovery to log
+    RECOVERY_BYTES = 4096
+
     def __init__(self, path: str | os.PathLike[str], max_bytes: int, robot: str) -> None:
         if max_bytes < 2 * len(TRACE_HEADER):
             raise ValueError(f"max_bytes {max_bytes}: too small for a trace")
@@ -124,6 +129,7 @@ class TraceFile:
         self.error: str | None = None
         #: rows that could not be written in the current failure episode
         self.failed_rows = 0
+        self._written_since_failure = 0
         self._fd: int | None = None
         self._size = 0
 
@@ -140,9 +146,11 @@ class TraceFile:
             self._failed(exc)
             return False
         if self.error is not None:
-            log.warning("trace %s written again, after %d rows could not be", self.path, self.failed_rows)
-            self.error = None
-            self.failed_rows = 0
+            self._written_since_failure += len(data)
+            if self._written_since_failure >= self.RECOVERY_BYTES:
+                log.warning("trace %s written again, after %d rows could not be", self.path, self.failed_rows)
+                self.error = None
+                self.failed_rows = 0
         return True
 
     def close(self) -> None:
@@ -202,6 +210,7 @@ class TraceFile:
 
     def _failed(self, exc: Exception) -> None:
         self.failed_rows += 1
+        self._written_since_failure = 0
         reason = f"{type(exc).__name__}: {' '.join(str(exc).split())[:160]}"
         if self.error is None:  # one line per failure episode, never one per row
             log.error("writing the trace %s failed (%s); its rows are lost until it works", self.path, reason)

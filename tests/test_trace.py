@@ -277,3 +277,35 @@ def test_write_failures_never_raise_and_log_once(tmp_path: Path, caplog: pytest.
         assert not any(trace.append(row(i)) for i in range(50))
     assert trace.error and trace.failed_rows == 50
     assert sum("writing the trace" in r.message for r in caplog.records) == 1
+
+
+def test_a_disk_that_takes_a_row_now_and_then_is_one_episode(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A full disk takes a row that fits the file's last page, then refuses the next: one ERROR,
+    and the episode ends (one warning) only once a page's worth has been written since."""
+    import kobot_agent.trace as trace_module
+
+    trace = TraceFile(tmp_path / "trace.csv", 1 << 20, "r1")
+    assert trace.append(row(0))
+    real_write, calls = trace_module.os.write, [0]
+
+    def every_other(fd: int, data: bytes) -> int:
+        calls[0] += 1
+        if calls[0] % 2:
+            raise OSError(28, "No space left on device")
+        return real_write(fd, data)
+
+    with caplog.at_level(logging.WARNING, logger="kobot_agent"):
+        monkeypatch.setattr(trace_module.os, "write", every_other)
+        written = [trace.append(row(i)) for i in range(1, 41)]
+        assert written.count(True) == 20 and trace.error is not None  # still the same episode
+        monkeypatch.setattr(trace_module.os, "write", real_write)
+        k = 41
+        while trace.error is not None and k < 1000:
+            assert trace.append(row(k))
+            k += 1
+    lines = [r.message for r in caplog.records]
+    assert sum("writing the trace" in m for m in lines) == 1
+    assert sum("written again, after 20 rows" in m for m in lines) == 1
+    assert trace.error is None and 10 < k - 41 < 200  # a page's worth of rows (about 90 bytes each)
