@@ -8,6 +8,7 @@ import importlib.machinery
 import importlib.util
 import os
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -168,3 +169,11 @@ def all_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser
             for sub in action.choices.values():
                 out += all_parsers(sub)
     return out
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A free port on 127.0.0.1 (UDP by default) for a process's config, which needs a number:
+    bound to 0 and released at once."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

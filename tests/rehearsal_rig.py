@@ -22,18 +22,12 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from helpers import wait_until
+from helpers import free_port, wait_until
 from world_rig import ServerProcess, agent, tool
 
 from kobot_agent.link import LinkClient, Target
 
 KEY = "0123456789abcdef0123456789abcdef"
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def free_data_port() -> int:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from faultkit import LYING_AGENT, FullDisk
-from helpers import wait_until
+from helpers import free_port, wait_until
 from linkkit import lock_out_attack, session_of
 from linkkit import request as link_request
 
@@ -33,12 +33,6 @@ from kobot_agent.runtime import Runtime
 from kobot_agent.store import StateStore
 
 KEY = b"0123456789abcdef0123456789abcdef"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

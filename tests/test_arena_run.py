@@ -23,18 +23,11 @@ from typing import Any
 
 import pytest
 import yaml
-from helpers import Lateness, lease_expiry, wait_until
+from helpers import Lateness, free_port, lease_expiry, wait_until
 
 from kobot_agent.link import LinkClient, LinkServer, Target
 
 KEY = "0123456789abcdef0123456789abcdef"
-
-
-def free_port() -> int:
-    """A free UDP port for an agent (its config needs a number: bound to 0 and released at once)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from helpers import STALL_S, Lateness, wait_until
+from helpers import STALL_S, Lateness, free_port, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -188,14 +188,6 @@ def test_status_carries_the_run_fields_from_the_start() -> None:
 
 
 # -- a real agent and a real station process ---------------------------------------------------
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

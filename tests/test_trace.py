@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 from faultkit import FullDisk
-from helpers import wait_until
+from helpers import free_port, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -141,14 +141,6 @@ def status(tmp_path: Path, port: int) -> dict:
         return {"actions": 0, "trace_rows": 0}
     assert isinstance(reply, dict), reply
     return reply
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_an_agent_writes_the_simulators_schema_and_status_counts_its_rows(tmp_path: Path) -> None:

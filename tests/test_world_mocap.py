@@ -66,7 +66,9 @@ def test_twenty_bodies_at_120_hz_decode_to_the_servers_true_poses_within_float32
     # paced at the camera's rate in wall time: never faster, and on time (the median gap)
     received = [f.received for f in frames]
     gaps = np.diff(received)
-    assert len(frames) <= RATE_HZ * (received[-1] - received[0]) + 2
+    # frames that queued in the socket before the first read arrive together: counted from 0.5 s on
+    later = [r for r in received if r >= received[0] + 0.5]
+    assert len(later) <= RATE_HZ * (received[-1] - later[0]) + 2
     assert abs(float(np.median(gaps)) - 1 / RATE_HZ) < 0.25 / RATE_HZ, np.median(gaps)
     compared, worst = 0, [0.0, 0.0]
     for frame in frames:
